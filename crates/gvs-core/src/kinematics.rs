@@ -1,0 +1,383 @@
+//! The forward recursion over the chain of "virtual joints" (SoRoSim's `dynamicsSolver.m`):
+//! revolute joints, fixed offsets, and one 4th-order Magnus step per rope sub-interval.
+//!
+//! At every site the recursion carries, in the body frame of that site:
+//! - `g`: the world pose,
+//! - `η = J q̇`: the body twist,
+//! - `ψ = J̇ q̇`: the velocity-product acceleration,
+//! - optionally `J` (6 × n, one [`V6`] column per generalised coordinate): `d g = g · hat(J dq)`.
+//!
+//! A virtual joint with step pose `gₛ`, motion subspace `S` (its columns of `J`) and `Ṡ q̇`
+//! updates them with `Aᵢ = Ad_{gₛ⁻¹}`:
+//! ```text
+//! ψ ← Aᵢ (ψ + Ṡ q̇ + ad(η) S q̇)      (uses the old η)
+//! η ← Aᵢ (η + S q̇)
+//! J ← Aᵢ (J + S)
+//! g ← g · gₛ
+//! ```
+//! For a rope step from `X_a` to `X_b` with Zanna strains `ξ₁, ξ₂` (`H = (X_b − X_a) L`,
+//! `c = √3/12`):
+//! ```text
+//! Ω  = H/2 (ξ₁ + ξ₂) + c H² ad(ξ₁) ξ₂            gₛ = exp(Ω)
+//! Z  = ∂Ω/∂q = H/2 (Φ₁ + Φ₂) + c H² (ad(ξ₁) Φ₂ − ad(ξ₂) Φ₁)
+//! S  = T(Ω) Z,     Ṡ q̇ = Ṫ(Ω, Ω̇) Ω̇ + T(Ω) (2 c H² ad(ξ̇₁) ξ̇₂)
+//! ```
+
+use nalgebra::Vector3;
+
+use crate::lie::{ad, ad_col, dexp_dot_apply, exp_se3, exp_so3, Dexp, Se3, V6};
+use crate::model::{MagnusStep, WhipModel};
+use crate::scalar::Real;
+
+/// `√3 / 12`, the Lie-bracket weight of the 4th-order Magnus expansion.
+const MAGNUS_C: f64 = 0.144_337_567_297_406_4;
+
+/// Pose and velocities of one site, in its body frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Frame<T: Real> {
+    /// World pose of the site.
+    pub g: Se3<T>,
+    /// Body twist `η = J q̇` [rad/s; m/s].
+    pub eta: V6<T>,
+    /// Velocity-product acceleration `ψ = J̇ q̇`.
+    pub psi: V6<T>,
+}
+
+impl<T: Real> Frame<T> {
+    /// The base: identity pose, at rest.
+    pub fn base() -> Self {
+        Frame { g: Se3::identity(), eta: V6::zeros(), psi: V6::zeros() }
+    }
+}
+
+/// Which grid the rope part of the walk uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Grid {
+    /// Gauss–Legendre points: visits link centres of mass and rope mass points.
+    Dynamics,
+    /// Evenly spaced output points: visits each of them (X = 0 first, the tip last).
+    Output,
+}
+
+/// A place the walk reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Site {
+    /// Centre of mass of the link driven by joint `joint`.
+    LinkCom {
+        /// Joint index.
+        joint: usize,
+    },
+    /// Rope mass point at the end of dynamics step `step`, with length weight `weight` [m].
+    RopeMass {
+        /// Step index.
+        step: usize,
+        /// Quadrature length weight `W L` [m].
+        weight: f64,
+    },
+    /// Output point `index` (0 = rope base, last = tip).
+    Output {
+        /// Output point index.
+        index: usize,
+    },
+}
+
+/// Converts a constant pose to scalar type `T`.
+fn pose_cst<T: Real>(g: &Se3<f64>) -> Se3<T> {
+    Se3 { r: g.r.map(T::cst), p: g.p.map(T::cst) }
+}
+
+/// Moves every quantity across a fixed offset `g_off` (no coordinates of its own).
+fn advance_fixed<T: Real>(frame: &mut Frame<T>, jac: &mut [V6<T>], n_active: usize, g_off: &Se3<T>) {
+    frame.psi = g_off.adj_inv(&frame.psi);
+    frame.eta = g_off.adj_inv(&frame.eta);
+    for col in &mut jac[..n_active] {
+        *col = g_off.adj_inv(col);
+    }
+    frame.g = frame.g.compose(g_off);
+}
+
+/// A virtual joint: step pose `gs`, `S q̇` = `s_qd`, `Ṡ q̇` = `sd_qd`; its motion-subspace
+/// columns are added to `jac` by `add_s` before the common `Ad_{gs⁻¹}` transport.
+#[inline]
+fn advance_joint_common<T: Real>(
+    frame: &mut Frame<T>,
+    jac: &mut [V6<T>],
+    n_active: usize,
+    gs: &Se3<T>,
+    s_qd: &V6<T>,
+    sd_qd: &V6<T>,
+) {
+    frame.psi = gs.adj_inv(&(frame.psi + sd_qd + ad(&frame.eta, s_qd)));
+    frame.eta = gs.adj_inv(&(frame.eta + s_qd));
+    for col in &mut jac[..n_active] {
+        *col = gs.adj_inv(col);
+    }
+    frame.g = frame.g.compose(gs);
+}
+
+/// Strain `ξ* + Φ q` at one point, given `Φ` as one value per basis column.
+#[inline]
+fn strain<T: Real>(model: &WhipModel, phi: &[f64], q: &[T], with_reference: bool) -> V6<T> {
+    let mut xi = if with_reference { model.rope.xi_star.map(T::cst).into() } else { V6::zeros() };
+    for ((c, &p), &qc) in model.rope.basis.columns.iter().zip(phi).zip(q) {
+        xi[c.row] += qc * p;
+    }
+    xi
+}
+
+/// One 4th-order Magnus step of the rope. `jac_rope` are the rope columns of `J` (all of them are
+/// active along the rope).
+fn advance_rope<T: Real>(
+    model: &WhipModel,
+    frame: &mut Frame<T>,
+    jac: &mut [V6<T>],
+    rope_col0: usize,
+    step: &MagnusStep,
+    q: &[T],
+    qd: &[T],
+    with_jacobian: bool,
+) {
+    let h = step.h;
+    let ch2 = MAGNUS_C * h * h;
+    let xi1 = strain(model, &step.phi1, q, true);
+    let xi2 = strain(model, &step.phi2, q, true);
+    let xid1 = strain(model, &step.phi1, qd, false);
+    let xid2 = strain(model, &step.phi2, qd, false);
+    let omega = (xi1 + xi2) * T::cst(0.5 * h) + ad(&xi1, &xi2) * T::cst(ch2);
+    let omega_dot = (xid1 + xid2) * T::cst(0.5 * h) + (ad(&xid1, &xi2) + ad(&xi1, &xid2)) * T::cst(ch2);
+    let zd_qd = ad(&xid1, &xid2) * T::cst(2.0 * ch2);
+    let gs = exp_se3(&omega);
+    let dexp = Dexp::new(&omega);
+    let s_qd = dexp.apply(&omega_dot);
+    let sd_qd = dexp_dot_apply(&omega, &omega_dot, &dexp.coeffs, &omega_dot) + dexp.apply(&zd_qd);
+    if with_jacobian {
+        // J ← J + S with S[:, c] = T(Ω) Z[:, c]; Z's column c is built from the sparse Φ column.
+        for (k, col) in model.rope.basis.columns.iter().enumerate() {
+            let (p1, p2) = (step.phi1[k], step.phi2[k]);
+            let mut z = ad_col(&xi1, col.row) * T::cst(ch2 * p2) - ad_col(&xi2, col.row) * T::cst(ch2 * p1);
+            z[col.row] += T::cst(0.5 * h * (p1 + p2));
+            jac[rope_col0 + k] += dexp.apply(&z);
+        }
+    }
+    let n_active = if with_jacobian { jac.len() } else { 0 };
+    advance_joint_common(frame, jac, n_active, &gs, &s_qd, &sd_qd);
+}
+
+/// Walks the chain base → tip at configuration `q` (dim n) with rates `qd` (dim n), calling
+/// `visit(site, frame, jac)` at each site of `grid`. With `jac = Some(buffer)` (len n) the
+/// Jacobian is accumulated and passed to `visit`; the buffer is overwritten.
+pub fn walk<T: Real>(
+    model: &WhipModel,
+    grid: Grid,
+    q: &[T],
+    qd: &[T],
+    jac: Option<&mut [V6<T>]>,
+    mut visit: impl FnMut(Site, &Frame<T>, &[V6<T>]),
+) {
+    let m = model.n_joints();
+    let mut empty: [V6<T>; 0] = [];
+    let with_jacobian = jac.is_some();
+    let jac: &mut [V6<T>] = match jac {
+        Some(j) => {
+            j.fill(V6::zeros());
+            j
+        }
+        None => &mut empty,
+    };
+    let mut frame = Frame::base();
+    for (i, joint) in model.joints.iter().enumerate() {
+        let axis: Vector3<T> = joint.axis.map(T::cst);
+        let s = V6::from([axis[0], axis[1], axis[2], T::zero(), T::zero(), T::zero()]);
+        let gs = Se3 { r: exp_so3(&(axis * q[i])), p: Vector3::zeros() };
+        let n_active = if with_jacobian {
+            jac[i] += s;
+            i + 1
+        } else {
+            0
+        };
+        advance_joint_common(&mut frame, jac, n_active, &gs, &(s * qd[i]), &V6::zeros());
+        let half = Se3::translation(Vector3::new(T::cst(0.5 * joint.link.length), T::zero(), T::zero()));
+        advance_fixed(&mut frame, jac, n_active, &half);
+        if grid == Grid::Dynamics {
+            visit(Site::LinkCom { joint: i }, &frame, jac);
+        }
+        advance_fixed(&mut frame, jac, n_active, &half);
+    }
+    let n_active = if with_jacobian { m } else { 0 };
+    advance_fixed(&mut frame, jac, n_active, &pose_cst(&model.rope_attachment));
+    let (qr, qdr) = (&q[m..], &qd[m..]);
+    match grid {
+        Grid::Dynamics => {
+            for (k, step) in model.rope.steps.iter().enumerate() {
+                advance_rope(model, &mut frame, jac, m, step, qr, qdr, with_jacobian);
+                if step.weight > 0.0 {
+                    visit(Site::RopeMass { step: k, weight: step.weight }, &frame, jac);
+                }
+            }
+        }
+        Grid::Output => {
+            visit(Site::Output { index: 0 }, &frame, jac);
+            let sub = model.description.rope.output_substeps;
+            for (k, step) in model.rope.output_steps.iter().enumerate() {
+                advance_rope(model, &mut frame, jac, m, step, qr, qdr, with_jacobian);
+                if (k + 1) % sub == 0 {
+                    visit(Site::Output { index: (k + 1) / sub }, &frame, jac);
+                }
+            }
+        }
+    }
+}
+
+/// Pose of the rope tip (`X = 1` on the output grid) at configuration `q`.
+pub fn tip_pose<T: Real>(model: &WhipModel, q: &[T]) -> Se3<T> {
+    let qd = vec![T::zero(); q.len()];
+    let mut tip = Se3::identity();
+    let last = model.n_points() - 1;
+    walk(model, Grid::Output, q, &qd, None, |site, frame, _| {
+        if site == (Site::Output { index: last }) {
+            tip = frame.g;
+        }
+    });
+    tip
+}
+
+/// World positions and linear velocities of the output points: `points[i] = p_i`,
+/// `velocities[i] = R_i η_v,i`.
+pub fn output_points<T: Real>(model: &WhipModel, q: &[T], qd: &[T], points: &mut [Vector3<T>], velocities: &mut [Vector3<T>]) {
+    walk(model, Grid::Output, q, qd, None, |site, frame, _| {
+        if let Site::Output { index } = site {
+            points[index] = frame.g.p;
+            velocities[index] = frame.g.r * crate::lie::lin(&frame.eta);
+        }
+    });
+}
+
+/// Tip pose and its body-frame Jacobian (6 × n columns): `d g_tip = g_tip · hat(J dq)`.
+pub fn tip_jacobian<T: Real>(model: &WhipModel, q: &[T], jac: &mut [V6<T>]) -> Se3<T> {
+    let qd = vec![T::zero(); q.len()];
+    let mut tip = Se3::identity();
+    let last = model.n_points() - 1;
+    // The tip is the last site, so the buffer holds the tip Jacobian when the walk returns.
+    walk(model, Grid::Output, q, &qd, Some(jac), |site, frame, _| {
+        if site == (Site::Output { index: last }) {
+            tip = frame.g;
+        }
+    });
+    tip
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lie::{hat3, lin};
+    use approx::assert_relative_eq;
+
+    fn random_q(n: usize, seed: u64, scale: f64) -> Vec<f64> {
+        // Small deterministic LCG: tests must not depend on an RNG crate's stream.
+        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) * scale
+            })
+            .collect()
+    }
+
+    #[test]
+    fn straight_rope_hangs_down_from_the_arm_tip() {
+        let model = WhipModel::whip20();
+        let q = vec![0.0; model.ndof()];
+        let tip = tip_pose(&model, &q);
+        assert_relative_eq!(tip.p, Vector3::new(0.7, 0.0, -1.0), epsilon = 1e-14);
+        // Rotating joint 1 by 90° swings the arm to +y.
+        let mut q1 = q.clone();
+        q1[0] = std::f64::consts::FRAC_PI_2;
+        assert_relative_eq!(tip_pose(&model, &q1).p, Vector3::new(0.0, 0.7, -1.0), epsilon = 1e-14);
+    }
+
+    #[test]
+    fn constant_curvature_bends_into_a_circular_arc() {
+        // q_0 = κ L on bend_y (P_0 = 1): the rope lies on a circle of radius 1/κ in its x–z plane.
+        let model = WhipModel::whip20();
+        let mut q = vec![0.0; model.ndof()];
+        let kappa = 2.0;
+        q[2] = kappa * 1.0;
+        let tip = tip_pose(&model, &q);
+        // Rope frame: x down; bending about local y (world y) with curvature κ.
+        let (s, c) = (kappa * 1.0_f64).sin_cos();
+        let local = Vector3::new(s / kappa, 0.0, -(1.0 - c) / kappa);
+        let expected = Vector3::new(0.7, 0.0, 0.0) + model.rope_attachment.r * local;
+        assert_relative_eq!(tip.p, expected, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn twist_and_jacobian_agree_with_finite_differences() {
+        let model = WhipModel::whip20();
+        let n = model.ndof();
+        for (seed, scale) in [(1, 0.0), (2, 1.0), (3, 3.0)] {
+            let q = random_q(n, seed, scale);
+            let mut jac = vec![V6::zeros(); n];
+            let g = tip_jacobian(&model, &q, &mut jac);
+            let ginv = g.inverse();
+            for i in 0..n {
+                let h = 1e-6;
+                let mut qp = q.clone();
+                let mut qm = q.clone();
+                qp[i] += h;
+                qm[i] -= h;
+                let (gp, gm) = (tip_pose(&model, &qp), tip_pose(&model, &qm));
+                // g⁻¹ dg = hat(J_i): rotation part R⁻¹ dR = ω^, translation R⁻¹ dp = v.
+                let dr = ginv.r * (gp.r - gm.r) / (2.0 * h);
+                let dp = ginv.r * (gp.p - gm.p) / (2.0 * h);
+                let col = jac[i];
+                assert_relative_eq!(dr, hat3(&crate::lie::ang(&col)), epsilon = 1e-7);
+                assert_relative_eq!(dp, lin(&col), epsilon = 1e-7);
+            }
+        }
+    }
+
+    #[test]
+    fn body_twist_is_jacobian_times_rates() {
+        let model = WhipModel::whip20();
+        let n = model.ndof();
+        let q = random_q(n, 7, 2.0);
+        let qd = random_q(n, 8, 5.0);
+        let mut jac = vec![V6::zeros(); n];
+        let mut checked = 0;
+        walk(&model, Grid::Dynamics, &q, &qd, Some(&mut jac), |_, frame, j| {
+            let mut eta = V6::zeros();
+            for (c, &r) in j.iter().zip(&qd) {
+                eta += c * r;
+            }
+            assert_relative_eq!(frame.eta, eta, epsilon = 1e-10);
+            checked += 1;
+        });
+        assert_eq!(checked, 2 + model.description.rope.points);
+    }
+
+    #[test]
+    fn psi_is_the_time_derivative_of_the_jacobian_times_rates() {
+        // ψ = J̇ q̇: compare with (J(q + h q̇) − J(q − h q̇)) q̇ / 2h at every mass point.
+        let model = WhipModel::whip20();
+        let n = model.ndof();
+        let q = random_q(n, 11, 1.5);
+        let qd = random_q(n, 12, 3.0);
+        let collect = |q: &[f64]| {
+            let mut out = Vec::new();
+            let mut jac = vec![V6::zeros(); n];
+            walk(&model, Grid::Dynamics, q, &qd, Some(&mut jac), |_, frame, j| out.push((frame.psi, j.to_vec())));
+            out
+        };
+        let h = 1e-6;
+        let qp: Vec<f64> = q.iter().zip(&qd).map(|(a, b)| a + h * b).collect();
+        let qm: Vec<f64> = q.iter().zip(&qd).map(|(a, b)| a - h * b).collect();
+        let (c0, cp, cm) = (collect(&q), collect(&qp), collect(&qm));
+        for k in 0..c0.len() {
+            let mut fd = V6::zeros();
+            for i in 0..n {
+                fd += (cp[k].1[i] - cm[k].1[i]) * (qd[i] / (2.0 * h));
+            }
+            assert_relative_eq!(c0[k].0, fd, epsilon = 1e-6, max_relative = 1e-6);
+        }
+    }
+}

@@ -1,0 +1,508 @@
+//! SE(3) and se(3): poses, twists, adjoints, the exponential map and its tangent operator.
+//!
+//! # Conventions (used everywhere in this crate, never mixed)
+//!
+//! - A twist, strain or wrench is a 6-vector with the **angular part first**: `x = [ω; v]`
+//!   (SoRoSim, sophus). [`V6`] stores it in that order.
+//! - Poses are `g = (R, p)`, acting as `g · X = R X + p`; `g_a_from_b` maps frame b to frame a.
+//! - Kinematics are body-frame: `∂g/∂X = g·ξ^` and `∂g/∂t = g·η^`.
+//!
+//! ```text
+//! hat(x)  = [ ω^  v ]      ad(x) = [ ω^  0  ]     coadj(x) = [ ω^  v^ ] = −ad(x)ᵀ
+//!           [ 0   0 ]              [ v^  ω^ ]                [ 0   ω^ ]
+//! Ad_g    = [ R    0 ]     Ad_g⁻¹ = [ Rᵀ       0  ]
+//!           [ p^R  R ]              [ −Rᵀp^   Rᵀ ]
+//! ```
+//!
+//! The tangent operator `T(Ω) = Σ_k ad(Ω)^k / (k+1)!` (SoRoSim's `Texp`, the left Jacobian of
+//! `exp`) satisfies `d/dt exp(Ω) = hat(T(Ω) Ω̇) exp(Ω)`. With `a = ad(Ω)` and `θ = |ω|`,
+//! `T = I + f₁ a + f₂ a² + f₃ a³ + f₄ a⁴`, and every coefficient is a function of `s = θ²`.
+//! Near `s = 0` they are evaluated as power series in `s` (never in θ), so duals carried through
+//! them stay exact at the straight rope, where `θ = √s` has no derivative.
+
+use nalgebra::{Matrix3, Matrix4, SVector, Vector3};
+
+use crate::scalar::Real;
+
+/// A 6-vector `[ω; v]` (twist, strain, wrench).
+pub type V6<T> = SVector<T, 6>;
+
+/// Skew matrix `w^` with `w^ y = w × y`.
+#[inline]
+pub fn hat3<T: Real>(w: &Vector3<T>) -> Matrix3<T> {
+    let z = T::zero();
+    Matrix3::new(z, -w[2], w[1], w[2], z, -w[0], -w[1], w[0], z)
+}
+
+/// Angular part `ω` of `[ω; v]`.
+#[inline]
+pub fn ang<T: Real>(x: &V6<T>) -> Vector3<T> {
+    Vector3::new(x[0], x[1], x[2])
+}
+
+/// Linear part `v` of `[ω; v]`.
+#[inline]
+pub fn lin<T: Real>(x: &V6<T>) -> Vector3<T> {
+    Vector3::new(x[3], x[4], x[5])
+}
+
+/// `[ω; v]` from its parts.
+#[inline]
+pub fn v6<T: Real>(w: &Vector3<T>, v: &Vector3<T>) -> V6<T> {
+    V6::from([w[0], w[1], w[2], v[0], v[1], v[2]])
+}
+
+/// `ad(x) y = [ωx × ωy; ωx × vy + vx × ωy]` (the Lie bracket `[x, y]`).
+#[inline]
+pub fn ad<T: Real>(x: &V6<T>, y: &V6<T>) -> V6<T> {
+    let (wx, vx, wy, vy) = (ang(x), lin(x), ang(y), lin(y));
+    v6(&wx.cross(&wy), &(wx.cross(&vy) + vx.cross(&wy)))
+}
+
+/// `coadj(x) h = [ω × hω + v × hv; ω × hv]` (= `−ad(x)ᵀ h`), for wrenches `h`.
+#[inline]
+pub fn coadj<T: Real>(x: &V6<T>, h: &V6<T>) -> V6<T> {
+    let (w, v, hw, hv) = (ang(x), lin(x), ang(h), lin(h));
+    v6(&(w.cross(&hw) + v.cross(&hv)), &w.cross(&hv))
+}
+
+/// `ad(x) e_r`: column `r` of `ad(x)` (used for sparse basis columns).
+#[inline]
+pub fn ad_col<T: Real>(x: &V6<T>, r: usize) -> V6<T> {
+    let (w, v) = (ang(x), lin(x));
+    let e = |i: usize| {
+        let mut u = Vector3::zeros();
+        u[i] = T::one();
+        u
+    };
+    if r < 3 {
+        let er = e(r);
+        v6(&w.cross(&er), &v.cross(&er))
+    } else {
+        v6(&Vector3::zeros(), &w.cross(&e(r - 3)))
+    }
+}
+
+/// A rigid transformation `g = (R, p)` ∈ SE(3).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Se3<T: Real> {
+    /// Rotation.
+    pub r: Matrix3<T>,
+    /// Translation.
+    pub p: Vector3<T>,
+}
+
+impl<T: Real> Se3<T> {
+    /// The identity.
+    pub fn identity() -> Self {
+        Se3 { r: Matrix3::identity(), p: Vector3::zeros() }
+    }
+
+    /// A pure translation.
+    pub fn translation(p: Vector3<T>) -> Self {
+        Se3 { r: Matrix3::identity(), p }
+    }
+
+    /// Group product `self · other`.
+    #[inline]
+    pub fn compose(&self, other: &Self) -> Self {
+        Se3 { r: self.r * other.r, p: self.r * other.p + self.p }
+    }
+
+    /// Inverse `(Rᵀ, −Rᵀ p)`.
+    pub fn inverse(&self) -> Self {
+        let rt = self.r.transpose();
+        Se3 { r: rt, p: -(rt * self.p) }
+    }
+
+    /// `Ad_g x = [R ω; p × Rω + R v]`.
+    #[inline]
+    pub fn adj(&self, x: &V6<T>) -> V6<T> {
+        let rw = self.r * ang(x);
+        v6(&rw, &(self.p.cross(&rw) + self.r * lin(x)))
+    }
+
+    /// `Ad_{g⁻¹} x = [Rᵀ ω; Rᵀ (v − p × ω)]`.
+    #[inline]
+    pub fn adj_inv(&self, x: &V6<T>) -> V6<T> {
+        let w = ang(x);
+        let rt = self.r.transpose();
+        v6(&(rt * w), &(rt * (lin(x) - self.p.cross(&w))))
+    }
+
+    /// The 4 × 4 homogeneous matrix.
+    pub fn to_matrix(&self) -> Matrix4<T> {
+        let mut m = Matrix4::identity();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.r);
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.p);
+        m
+    }
+
+    /// Converts the scalar type (drops derivatives).
+    pub fn re(&self) -> Se3<f64> {
+        Se3 { r: self.r.map(|x| x.re()), p: self.p.map(|x| x.re()) }
+    }
+}
+
+/// Horner evaluation of `Σ c_j s^j`.
+#[inline]
+fn poly<T: Real>(c: &[f64], s: T) -> T {
+    let mut acc = T::cst(c[c.len() - 1]);
+    for &cj in c[..c.len() - 1].iter().rev() {
+        acc = acc * s + cj;
+    }
+    acc
+}
+
+/// Horner evaluation of `d/ds Σ c_j s^j`.
+#[inline]
+fn dpoly<T: Real>(c: &[f64], s: T) -> T {
+    let mut acc = T::cst(c[c.len() - 1] * (c.len() - 1) as f64);
+    for j in (1..c.len() - 1).rev() {
+        acc = acc * s + c[j] * j as f64;
+    }
+    acc
+}
+
+/// Below this `s = θ²` the coefficients use their power series (11 terms: truncation below
+/// 1e-24 relative), above it the closed forms (cancellation there is below 1e-13 relative).
+pub const SERIES_BELOW: f64 = 1.0;
+
+// Taylor coefficients in s = θ² (sympy, checked against the ad⁵ = −2s ad³ − s² ad reduction).
+const C1: [f64; 11] = [1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0, -1.0 / 39916800.0, 1.0 / 6227020800.0, -1.0 / 1307674368000.0, 1.0 / 355687428096000.0, -1.0 / 121645100408832000.0, 1.0 / 51090942171709440000.0];
+const G2: [f64; 11] = [0.5, -1.0 / 24.0, 1.0 / 720.0, -1.0 / 40320.0, 1.0 / 3628800.0, -1.0 / 479001600.0, 1.0 / 87178291200.0, -1.0 / 20922789888000.0, 1.0 / 6402373705728000.0, -1.0 / 2432902008176640000.0, 1.0 / 1124000727777607680000.0];
+const G3: [f64; 11] = [1.0 / 6.0, -1.0 / 120.0, 1.0 / 5040.0, -1.0 / 362880.0, 1.0 / 39916800.0, -1.0 / 6227020800.0, 1.0 / 1307674368000.0, -1.0 / 355687428096000.0, 1.0 / 121645100408832000.0, -1.0 / 51090942171709440000.0, 1.0 / 25852016738884976640000.0];
+const F1: [f64; 11] = [0.5, 0.0, -1.0 / 720.0, 1.0 / 20160.0, -1.0 / 1209600.0, 1.0 / 119750400.0, -1.0 / 17435658240.0, 1.0 / 3487131648000.0, -1.0 / 914624815104000.0, 1.0 / 304112751022080000.0, -1.0 / 124888969753067520000.0];
+const F2: [f64; 11] = [1.0 / 6.0, 0.0, -1.0 / 5040.0, 1.0 / 181440.0, -1.0 / 13305600.0, 1.0 / 1556755200.0, -1.0 / 261534873600.0, 1.0 / 59281238016000.0, -1.0 / 17377871486976000.0, 1.0 / 6386367771463680000.0, -1.0 / 2872446304320552960000.0];
+const F3: [f64; 11] = [1.0 / 24.0, -1.0 / 360.0, 1.0 / 13440.0, -1.0 / 907200.0, 1.0 / 95800320.0, -1.0 / 14529715200.0, 1.0 / 2988969984000.0, -1.0 / 800296713216000.0, 1.0 / 270322445352960000.0, -1.0 / 112400072777760768000.0, 1.0 / 56404400157567221760000.0];
+const F4: [f64; 11] = [1.0 / 120.0, -1.0 / 2520.0, 1.0 / 120960.0, -1.0 / 9979200.0, 1.0 / 1245404160.0, -1.0 / 217945728000.0, 1.0 / 50812489728000.0, -1.0 / 15205637551104000.0, 1.0 / 5676771352412160000.0, -1.0 / 2585201673888497664000.0, 1.0 / 1410110003939180544000000.0];
+
+/// `(sin θ/θ, (1 − cos θ)/θ², (θ − sin θ)/θ³)` as functions of `s = θ²`.
+#[inline]
+pub fn exp_coeffs<T: Real>(s: T) -> [T; 3] {
+    if s.re() < SERIES_BELOW {
+        [poly(&C1, s), poly(&G2, s), poly(&G3, s)]
+    } else {
+        let t = s.sqrt();
+        let (sn, cs) = t.sin_cos();
+        [sn / t, (T::one() - cs) / s, (t - sn) / (s * t)]
+    }
+}
+
+/// Rotation `exp(w^)` (Rodrigues).
+pub fn exp_so3<T: Real>(w: &Vector3<T>) -> Matrix3<T> {
+    let [c1, g2, _] = exp_coeffs(w.dot(w));
+    let wh = hat3(w);
+    Matrix3::identity() + wh * c1 + wh * wh * g2
+}
+
+/// `exp(hat(Ω))` for `Ω = [ω; v]`:
+/// `R = I + c₁ ω^ + g₂ ω^²`, `p = (I + g₂ ω^ + g₃ ω^²) v`.
+pub fn exp_se3<T: Real>(x: &V6<T>) -> Se3<T> {
+    let (w, v) = (ang(x), lin(x));
+    let [c1, g2, g3] = exp_coeffs(w.dot(&w));
+    let wh = hat3(&w);
+    let wh2 = wh * wh;
+    let r = Matrix3::identity() + wh * c1 + wh2 * g2;
+    let p = v + (wh * v) * g2 + (wh2 * v) * g3;
+    Se3 { r, p }
+}
+
+/// The coefficients `f_k(s)` of `T(Ω)` and their derivatives `df_k/ds`.
+#[derive(Debug, Clone, Copy)]
+pub struct DexpCoeffs<T: Real> {
+    /// `f₁ … f₄`.
+    pub f: [T; 4],
+    /// `df₁/ds … df₄/ds`.
+    pub df: [T; 4],
+}
+
+/// `f_k(s)` and `df_k/ds` (closed forms from SoRoSim's `variable_expmap_gTgTgd.m`).
+pub fn dexp_coeffs<T: Real>(s: T) -> DexpCoeffs<T> {
+    if s.re() < SERIES_BELOW {
+        DexpCoeffs {
+            f: [poly(&F1, s), poly(&F2, s), poly(&F3, s), poly(&F4, s)],
+            df: [dpoly(&F1, s), dpoly(&F2, s), dpoly(&F3, s), dpoly(&F4, s)],
+        }
+    } else {
+        let t = s.sqrt();
+        let (sn, cs) = t.sin_cos();
+        let t2 = s;
+        let t3 = s * t;
+        let t4 = s * s;
+        let t5 = t4 * t;
+        let t6 = t4 * s;
+        let f1 = (T::cst(4.0) - cs * 4.0 - t * sn) / (t2 * 2.0);
+        let f2 = (t * 4.0 - sn * 5.0 + t * cs) / (t3 * 2.0);
+        let f3 = (T::cst(2.0) - cs * 2.0 - t * sn) / (t4 * 2.0);
+        let f4 = (t * 2.0 - sn * 3.0 + t * cs) / (t5 * 2.0);
+        // df_k/dθ from the closed forms; df/ds = (df/dθ) / (2θ).
+        let u3 = (T::cst(8.0) - t2) * cs + t * sn * 5.0 - 8.0;
+        let u4 = (T::cst(15.0) - t2) * sn - t * cs * 7.0 - t * 8.0;
+        let inv2t = T::one() / (t * 2.0);
+        DexpCoeffs {
+            f: [f1, f2, f3, f4],
+            df: [
+                u3 / (t3 * 2.0) * inv2t,
+                u4 / (t4 * 2.0) * inv2t,
+                u3 / (t5 * 2.0) * inv2t,
+                u4 / (t6 * 2.0) * inv2t,
+            ],
+        }
+    }
+}
+
+/// `T(Ω)` in block form `[[A, 0], [B, A]]` (every power of `ad(Ω)` has this shape).
+#[derive(Debug, Clone, Copy)]
+pub struct Dexp<T: Real> {
+    /// Diagonal block `I + Σ f_k (ω^)^k`.
+    pub a: Matrix3<T>,
+    /// Lower-left block `Σ f_k V_k`, with `ad(Ω)^k = [[(ω^)^k, 0], [V_k, (ω^)^k]]`.
+    pub b: Matrix3<T>,
+    /// The coefficients it was built from.
+    pub coeffs: DexpCoeffs<T>,
+}
+
+impl<T: Real> Dexp<T> {
+    /// `T(Ω)` for `Ω = [ω; v]`.
+    pub fn new(x: &V6<T>) -> Self {
+        let (w, v) = (ang(x), lin(x));
+        let coeffs = dexp_coeffs(w.dot(&w));
+        let wh = hat3(&w);
+        let vh = hat3(&v);
+        // Powers: W^k and V_{k+1} = V W^k + W V_k (from ad^{k+1} = ad · ad^k).
+        let w2 = wh * wh;
+        let w3 = w2 * wh;
+        let w4 = w2 * w2;
+        let v1 = vh;
+        let v2 = vh * wh + wh * v1;
+        let v3 = vh * w2 + wh * v2;
+        let v4 = vh * w3 + wh * v3;
+        let [f1, f2, f3, f4] = coeffs.f;
+        let a = Matrix3::identity() + wh * f1 + w2 * f2 + w3 * f3 + w4 * f4;
+        let b = v1 * f1 + v2 * f2 + v3 * f3 + v4 * f4;
+        Dexp { a, b, coeffs }
+    }
+
+    /// `T(Ω) z`.
+    #[inline]
+    pub fn apply(&self, z: &V6<T>) -> V6<T> {
+        let zw = ang(z);
+        v6(&(self.a * zw), &(self.b * zw + self.a * lin(z)))
+    }
+
+    /// The full 6 × 6 matrix (tests and diagnostics).
+    pub fn matrix(&self) -> nalgebra::SMatrix<T, 6, 6> {
+        let mut m = nalgebra::SMatrix::<T, 6, 6>::zeros();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.a);
+        m.fixed_view_mut::<3, 3>(3, 0).copy_from(&self.b);
+        m.fixed_view_mut::<3, 3>(3, 3).copy_from(&self.a);
+        m
+    }
+}
+
+/// `Ṫ(Ω, Ω̇) y`: the time derivative of the tangent operator along `Ω̇`, applied to `y`.
+///
+/// `Ṫ = Σ_k ḟ_k a^k + f_k d(a^k)/dt` with `ḟ_k = (df_k/ds)·2(ω·ω̇)` and
+/// `d(a^k)/dt = Σ_{i<k} a^i b a^{k−1−i}`, `b = ad(Ω̇)`. Everything is applied to vectors, so no
+/// 6 × 6 products and no division by θ.
+pub fn dexp_dot_apply<T: Real>(x: &V6<T>, xd: &V6<T>, coeffs: &DexpCoeffs<T>, y: &V6<T>) -> V6<T> {
+    let sdot = ang(x).dot(&ang(xd)) * 2.0;
+    // p[k] = a^k y
+    let mut p = [*y; 5];
+    for k in 1..5 {
+        p[k] = ad(x, &p[k - 1]);
+    }
+    let mut out = V6::zeros();
+    for k in 1..=4 {
+        out += p[k] * (coeffs.df[k - 1] * sdot);
+        // d(a^k)/dt y = Σ_{i<k} a^i b a^{k-1-i} y
+        let mut dk = V6::zeros();
+        for i in 0..k {
+            let mut u = ad(xd, &p[k - 1 - i]);
+            for _ in 0..i {
+                u = ad(x, &u);
+            }
+            dk += u;
+        }
+        out += dk * coeffs.f[k - 1];
+    }
+    out
+}
+
+/// `log` of a pose: the twist `[ω; v]` with `exp_se3(log_se3(g)) = g`, for rotation angles
+/// below π.
+pub fn log_se3(g: &Se3<f64>) -> V6<f64> {
+    let r = &g.r;
+    let cos_t = ((r.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
+    let t = cos_t.acos();
+    let vee = Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]);
+    let w = if t < 1e-6 {
+        vee * (0.5 + t * t / 12.0)
+    } else if t > std::f64::consts::PI - 1e-6 {
+        // Near π: ω from the symmetric part, sign fixed by the antisymmetric one.
+        let b = (r + r.transpose()) * 0.5 - Matrix3::identity() * cos_t;
+        let mut axis = Vector3::new(b[(0, 0)].max(0.0).sqrt(), b[(1, 1)].max(0.0).sqrt(), b[(2, 2)].max(0.0).sqrt());
+        let i = axis.imax();
+        for j in 0..3 {
+            if j != i && b[(i, j)] < 0.0 {
+                axis[j] = -axis[j];
+            }
+        }
+        if axis.dot(&vee) < 0.0 {
+            axis = -axis;
+        }
+        axis.normalize() * t
+    } else {
+        vee * (t / (2.0 * t.sin()))
+    };
+    // p = V v with V = I + g₂ ω^ + g₃ ω^²  →  v = V⁻¹ p.
+    let [_, g2, g3] = exp_coeffs(w.dot(&w));
+    let wh = hat3(&w);
+    let vmat = Matrix3::identity() + wh * g2 + wh * wh * g3;
+    let v = vmat.lu().solve(&g.p).expect("V is invertible for angles below 2π");
+    v6(&w, &v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scalar::Dual;
+    use approx::assert_relative_eq;
+    use proptest::prelude::*;
+
+    fn twist() -> impl Strategy<Value = V6<f64>> {
+        proptest::array::uniform6(-2.0f64..2.0).prop_map(V6::from)
+    }
+
+    fn vee4(m: &Matrix4<f64>) -> V6<f64> {
+        V6::from([m[(2, 1)], m[(0, 2)], m[(1, 0)], m[(0, 3)], m[(1, 3)], m[(2, 3)]])
+    }
+
+    fn hat4(x: &V6<f64>) -> Matrix4<f64> {
+        let mut m = Matrix4::zeros();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&hat3(&ang(x)));
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&lin(x));
+        m
+    }
+
+    fn ad_matrix(x: &V6<f64>) -> nalgebra::SMatrix<f64, 6, 6> {
+        let mut m = nalgebra::SMatrix::<f64, 6, 6>::zeros();
+        for r in 0..6 {
+            m.set_column(r, &ad_col(x, r));
+        }
+        m
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        #[test]
+        fn exp_log_round_trip(x in twist()) {
+            let x = if ang(&x).norm() > 3.0 { x * (3.0 / ang(&x).norm()) } else { x };
+            let back = log_se3(&exp_se3(&x));
+            assert_relative_eq!(back, x, epsilon = 1e-9);
+        }
+
+        #[test]
+        fn exp_matches_matrix_series_and_inverse(x in twist()) {
+            let g = exp_se3(&x).to_matrix();
+            // Matrix exponential by scaling and squaring of the Taylor series.
+            let h = hat4(&x) / 1024.0;
+            let mut e = Matrix4::identity();
+            let mut term = Matrix4::identity();
+            for k in 1..20 { term = term * h / k as f64; e += term; }
+            for _ in 0..10 { e = e * e; }
+            assert_relative_eq!(g, e, epsilon = 1e-10);
+            let ginv = exp_se3(&(-x));
+            assert_relative_eq!(ginv.compose(&exp_se3(&x)).to_matrix(), Matrix4::identity(), epsilon = 1e-12);
+        }
+
+        #[test]
+        fn adjoint_laws(x in twist(), y in twist(), z in twist()) {
+            let g = exp_se3(&z);
+            let gm = g.to_matrix();
+            let ginv = g.inverse().to_matrix();
+            // Ad_g x = vee(g x^ g⁻¹), and Ad_{g⁻¹} undoes it.
+            assert_relative_eq!(g.adj(&x), vee4(&(gm * hat4(&x) * ginv)), epsilon = 1e-12);
+            assert_relative_eq!(g.adj_inv(&g.adj(&x)), x, epsilon = 1e-12);
+            // ad(x) y = [x, y] = vee(x^ y^ − y^ x^), antisymmetric.
+            let br = hat4(&x) * hat4(&y) - hat4(&y) * hat4(&x);
+            assert_relative_eq!(ad(&x, &y), vee4(&br), epsilon = 1e-12);
+            assert_relative_eq!(ad(&x, &y), -ad(&y, &x), epsilon = 1e-12);
+            // Ad_g ad(x) Ad_g⁻¹ = ad(Ad_g x).
+            assert_relative_eq!(g.adj(&ad(&x, &g.adj_inv(&y))), ad(&g.adj(&x), &y), epsilon = 1e-11);
+            // coadj(x) = −ad(x)ᵀ.
+            assert_relative_eq!(coadj(&x, &y), -(ad_matrix(&x).transpose() * y), epsilon = 1e-12);
+        }
+
+        #[test]
+        fn dexp_against_finite_differences(x in twist(), d in twist()) {
+            // (exp(Ω + εδ) exp(Ω)⁻¹ − I)/ε → hat(T(Ω) δ)
+            let h = 1e-6;
+            let gp = exp_se3(&(x + d * h)).to_matrix();
+            let gm = exp_se3(&(x - d * h)).to_matrix();
+            let g_inv = exp_se3(&x).inverse().to_matrix();
+            let fd = vee4(&((gp - gm) * g_inv / (2.0 * h)));
+            assert_relative_eq!(Dexp::new(&x).apply(&d), fd, epsilon = 1e-7, max_relative = 1e-7);
+            // Matrix form equals the series Σ ad^k/(k+1)!.
+            let a = ad_matrix(&x);
+            let mut t = nalgebra::SMatrix::<f64, 6, 6>::identity();
+            let mut p = nalgebra::SMatrix::<f64, 6, 6>::identity();
+            let mut fact = 1.0;
+            for k in 1..40 { p *= a; fact *= (k + 1) as f64; t += p / fact; }
+            assert_relative_eq!(Dexp::new(&x).matrix(), t, epsilon = 1e-10, max_relative = 1e-10);
+        }
+
+        #[test]
+        fn dexp_dot_against_finite_differences(x in twist(), xd in twist(), y in twist()) {
+            let h = 1e-6;
+            let tp = Dexp::new(&(x + xd * h)).apply(&y);
+            let tm = Dexp::new(&(x - xd * h)).apply(&y);
+            let fd = (tp - tm) / (2.0 * h);
+            let an = dexp_dot_apply(&x, &xd, &Dexp::new(&x).coeffs, &y);
+            assert_relative_eq!(an, fd, epsilon = 1e-7, max_relative = 1e-6);
+        }
+    }
+
+    #[test]
+    fn series_and_closed_forms_agree_at_the_switch() {
+        for s in [SERIES_BELOW * (1.0 - 1e-12), SERIES_BELOW * (1.0 + 1e-12)] {
+            let lo = {
+                let c = dexp_coeffs::<f64>(SERIES_BELOW * (1.0 - 1e-12));
+                (c, exp_coeffs::<f64>(SERIES_BELOW * (1.0 - 1e-12)))
+            };
+            let hi = (dexp_coeffs::<f64>(s), exp_coeffs::<f64>(s));
+            for k in 0..4 {
+                assert_relative_eq!(lo.0.f[k], hi.0.f[k], max_relative = 1e-12);
+                assert_relative_eq!(lo.0.df[k], hi.0.df[k], max_relative = 1e-9);
+            }
+            for k in 0..3 {
+                assert_relative_eq!(lo.1[k], hi.1[k], max_relative = 1e-12);
+            }
+        }
+        // And far from the switch on both sides the two forms describe the same functions.
+        for s in [0.3, 0.7, 1.5, 4.0] {
+            let t: f64 = f64::sqrt(s);
+            let closed_f1 = (4.0 - 4.0 * t.cos() - t * t.sin()) / (2.0 * s);
+            assert_relative_eq!(dexp_coeffs::<f64>(s).f[0], closed_f1, max_relative = 1e-12);
+        }
+    }
+
+    #[test]
+    fn derivatives_through_exp_are_exact_at_zero() {
+        // d/dε exp(ε δ) at ε = 0 is hat(δ): the dual path must give it exactly at the straight
+        // configuration, where θ = |ω| is not differentiable.
+        let delta = V6::from([0.3, -0.2, 0.5, 0.1, 0.7, -0.4]);
+        let x: V6<Dual<1>> = delta.map(|d| Dual { re: 0.0, eps: [d] });
+        let g = exp_se3(&x);
+        let dg = Se3 { r: g.r.map(|v| v.eps[0]), p: g.p.map(|v| v.eps[0]) };
+        assert_relative_eq!(dg.r, hat3(&ang(&delta)), epsilon = 1e-15);
+        assert_relative_eq!(dg.p, lin(&delta), epsilon = 1e-15);
+        let t = Dexp::new(&x);
+        // dT/dε at 0 = ad(δ)/2.
+        let e = V6::from([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).map(Dual::<1>::constant);
+        let dte = t.apply(&e).map(|v| v.eps[0]);
+        assert_relative_eq!(dte, ad(&delta, &V6::from([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])) * 0.5, epsilon = 1e-15);
+    }
+}

@@ -1,0 +1,437 @@
+//! The scalar types the kernels run on: `f64` for plain simulation and [`Dual`] for exact
+//! forward-mode derivatives.
+//!
+//! Every kernel in this crate is generic over [`Real`], so the tangent path is the f64 path run on
+//! another number type, never a second copy of the physics. Two operations are hooks that each
+//! scalar implements its own way because the generic version would be slow:
+//! [`Real::gram_accumulate`] (the `Jᵀ M J` sums of the mass matrix) and [`Real::solve_spd`] (the
+//! symmetric positive definite solve; for duals it factors the real part once and reuses it for
+//! every tangent).
+
+use std::fmt::Debug;
+use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssign};
+
+/// A real number type the kernels can run on.
+pub trait Real:
+    nalgebra::Scalar
+    + Copy
+    + Debug
+    + PartialEq
+    + num_traits::Zero
+    + num_traits::One
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+    + AddAssign
+    + SubAssign
+    + MulAssign
+    + DivAssign
+    + Mul<f64, Output = Self>
+    + Add<f64, Output = Self>
+    + Sub<f64, Output = Self>
+    + Send
+    + Sync
+    + 'static
+{
+    /// A constant: value `v`, zero derivative.
+    fn cst(v: f64) -> Self;
+    /// The value (real part).
+    fn re(self) -> f64;
+    /// Sine.
+    fn sin(self) -> Self;
+    /// Cosine.
+    fn cos(self) -> Self;
+    /// `(sin, cos)` in one call.
+    fn sin_cos(self) -> (Self, Self) {
+        (self.sin(), self.cos())
+    }
+    /// Square root (the caller keeps the argument away from 0 where derivatives matter).
+    fn sqrt(self) -> Self;
+    /// Natural exponential.
+    fn exp(self) -> Self;
+    /// True when the value and every derivative are finite.
+    fn is_finite(self) -> bool;
+
+    /// `out += rowsᵀ · rows` for `rows` of shape `(m, n)` row-major and `out` of shape `(n, n)`
+    /// row-major. Only the upper triangle (`j ≥ i`) of `out` is written; callers mirror it.
+    fn gram_accumulate(rows: &[Self], m: usize, n: usize, out: &mut [Self]) {
+        for k in 0..m {
+            let row = &rows[k * n..(k + 1) * n];
+            for i in 0..n {
+                let a = row[i];
+                let out_row = &mut out[i * n..(i + 1) * n];
+                for j in i..n {
+                    out_row[j] += a * row[j];
+                }
+            }
+        }
+    }
+
+    /// Solves `A x = b` in place for symmetric positive definite `A` (`n × n`, row-major, full
+    /// storage; destroyed) and `b` (length `n`; replaced by `x`). Returns `false` when `A` is not
+    /// positive definite (for duals: when its real part is not).
+    fn solve_spd(a: &mut [Self], n: usize, b: &mut [Self]) -> bool {
+        if !cholesky_in_place(a, n) {
+            return false;
+        }
+        cholesky_solve(a, n, b);
+        true
+    }
+}
+
+/// Cholesky factorisation `A = L Lᵀ` in place: the lower triangle of `a` becomes `L`.
+/// Returns `false` if a pivot is not positive (compared on the real part).
+pub fn cholesky_in_place<T: Real>(a: &mut [T], n: usize) -> bool {
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            let l = a[j * n + k];
+            d -= l * l;
+        }
+        if !(d.re() > 0.0) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        let inv = T::one() / d;
+        for i in j + 1..n {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = s * inv;
+        }
+    }
+    true
+}
+
+/// Solves `L Lᵀ x = b` in place given the factor from [`cholesky_in_place`].
+pub fn cholesky_solve<T: Real, U>(l: &[T], n: usize, b: &mut [U])
+where
+    U: Copy + Sub<Output = U> + Mul<T, Output = U> + Div<T, Output = U>,
+{
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s = s - b[k] * l[i * n + k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s = s - b[k] * l[k * n + i];
+        }
+        b[i] = s / l[i * n + i];
+    }
+}
+
+impl Real for f64 {
+    #[inline]
+    fn cst(v: f64) -> Self {
+        v
+    }
+    #[inline]
+    fn re(self) -> f64 {
+        self
+    }
+    #[inline]
+    fn sin(self) -> Self {
+        f64::sin(self)
+    }
+    #[inline]
+    fn cos(self) -> Self {
+        f64::cos(self)
+    }
+    #[inline]
+    fn sin_cos(self) -> (Self, Self) {
+        f64::sin_cos(self)
+    }
+    #[inline]
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+    #[inline]
+    fn exp(self) -> Self {
+        f64::exp(self)
+    }
+    #[inline]
+    fn is_finite(self) -> bool {
+        f64::is_finite(self)
+    }
+}
+
+/// A number with `N` forward-mode tangents: `re + Σ eps[i] εᵢ` with `εᵢ εⱼ = 0`.
+///
+/// Seeding input `i` with `eps = eᵢ` and running any kernel gives the exact directional
+/// derivatives of every output in `eps`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dual<const N: usize> {
+    /// The value.
+    pub re: f64,
+    /// The derivatives along the `N` seeded directions.
+    pub eps: [f64; N],
+}
+
+impl<const N: usize> Dual<N> {
+    /// A constant.
+    #[inline]
+    pub fn constant(re: f64) -> Self {
+        Dual { re, eps: [0.0; N] }
+    }
+
+    /// A seeded variable: value `re`, derivative 1 along direction `i`.
+    pub fn variable(re: f64, i: usize) -> Self {
+        let mut eps = [0.0; N];
+        eps[i] = 1.0;
+        Dual { re, eps }
+    }
+
+    /// Chain rule for a scalar function with value `f` and derivative `df` at `self.re`.
+    #[inline]
+    fn chain(self, f: f64, df: f64) -> Self {
+        let mut eps = self.eps;
+        for e in &mut eps {
+            *e *= df;
+        }
+        Dual { re: f, eps }
+    }
+}
+
+impl<const N: usize> Add for Dual<N> {
+    type Output = Self;
+    #[inline]
+    fn add(mut self, o: Self) -> Self {
+        self += o;
+        self
+    }
+}
+impl<const N: usize> AddAssign for Dual<N> {
+    #[inline]
+    fn add_assign(&mut self, o: Self) {
+        self.re += o.re;
+        for i in 0..N {
+            self.eps[i] += o.eps[i];
+        }
+    }
+}
+impl<const N: usize> Sub for Dual<N> {
+    type Output = Self;
+    #[inline]
+    fn sub(mut self, o: Self) -> Self {
+        self -= o;
+        self
+    }
+}
+impl<const N: usize> SubAssign for Dual<N> {
+    #[inline]
+    fn sub_assign(&mut self, o: Self) {
+        self.re -= o.re;
+        for i in 0..N {
+            self.eps[i] -= o.eps[i];
+        }
+    }
+}
+impl<const N: usize> Mul for Dual<N> {
+    type Output = Self;
+    #[inline]
+    fn mul(self, o: Self) -> Self {
+        let mut eps = [0.0; N];
+        for i in 0..N {
+            eps[i] = self.eps[i] * o.re + self.re * o.eps[i];
+        }
+        Dual { re: self.re * o.re, eps }
+    }
+}
+impl<const N: usize> MulAssign for Dual<N> {
+    #[inline]
+    fn mul_assign(&mut self, o: Self) {
+        *self = *self * o;
+    }
+}
+impl<const N: usize> Div for Dual<N> {
+    type Output = Self;
+    #[inline]
+    fn div(self, o: Self) -> Self {
+        let inv = 1.0 / o.re;
+        let re = self.re * inv;
+        let mut eps = [0.0; N];
+        for i in 0..N {
+            eps[i] = (self.eps[i] - re * o.eps[i]) * inv;
+        }
+        Dual { re, eps }
+    }
+}
+impl<const N: usize> DivAssign for Dual<N> {
+    #[inline]
+    fn div_assign(&mut self, o: Self) {
+        *self = *self / o;
+    }
+}
+impl<const N: usize> Neg for Dual<N> {
+    type Output = Self;
+    #[inline]
+    fn neg(self) -> Self {
+        let mut eps = self.eps;
+        for e in &mut eps {
+            *e = -*e;
+        }
+        Dual { re: -self.re, eps }
+    }
+}
+impl<const N: usize> Mul<f64> for Dual<N> {
+    type Output = Self;
+    #[inline]
+    fn mul(self, s: f64) -> Self {
+        let mut eps = self.eps;
+        for e in &mut eps {
+            *e *= s;
+        }
+        Dual { re: self.re * s, eps }
+    }
+}
+impl<const N: usize> Add<f64> for Dual<N> {
+    type Output = Self;
+    #[inline]
+    fn add(mut self, s: f64) -> Self {
+        self.re += s;
+        self
+    }
+}
+impl<const N: usize> Sub<f64> for Dual<N> {
+    type Output = Self;
+    #[inline]
+    fn sub(mut self, s: f64) -> Self {
+        self.re -= s;
+        self
+    }
+}
+impl<const N: usize> num_traits::Zero for Dual<N> {
+    #[inline]
+    fn zero() -> Self {
+        Dual::constant(0.0)
+    }
+    fn is_zero(&self) -> bool {
+        self.re == 0.0 && self.eps.iter().all(|&e| e == 0.0)
+    }
+}
+impl<const N: usize> num_traits::One for Dual<N> {
+    #[inline]
+    fn one() -> Self {
+        Dual::constant(1.0)
+    }
+}
+
+impl<const N: usize> Real for Dual<N> {
+    #[inline]
+    fn cst(v: f64) -> Self {
+        Dual::constant(v)
+    }
+    #[inline]
+    fn re(self) -> f64 {
+        self.re
+    }
+    #[inline]
+    fn sin(self) -> Self {
+        let (s, c) = self.re.sin_cos();
+        self.chain(s, c)
+    }
+    #[inline]
+    fn cos(self) -> Self {
+        let (s, c) = self.re.sin_cos();
+        self.chain(c, -s)
+    }
+    #[inline]
+    fn sin_cos(self) -> (Self, Self) {
+        let (s, c) = self.re.sin_cos();
+        (self.chain(s, c), self.chain(c, -s))
+    }
+    #[inline]
+    fn sqrt(self) -> Self {
+        let r = self.re.sqrt();
+        self.chain(r, 0.5 / r)
+    }
+    #[inline]
+    fn exp(self) -> Self {
+        let e = self.re.exp();
+        self.chain(e, e)
+    }
+    fn is_finite(self) -> bool {
+        self.re.is_finite() && self.eps.iter().all(|e| e.is_finite())
+    }
+
+    /// Factors the real part once; each tangent then costs two triangular solves:
+    /// `A.re x.eps = b.eps − A.eps x.re`.
+    fn solve_spd(a: &mut [Self], n: usize, b: &mut [Self]) -> bool {
+        let mut l: Vec<f64> = a.iter().map(|x| x.re).collect();
+        if !cholesky_in_place(&mut l, n) {
+            return false;
+        }
+        let mut x: Vec<f64> = b.iter().map(|x| x.re).collect();
+        cholesky_solve(&l, n, &mut x);
+        let mut rhs = vec![0.0; n];
+        for t in 0..N {
+            for i in 0..n {
+                let mut s = b[i].eps[t];
+                for j in 0..n {
+                    s -= a[i * n + j].eps[t] * x[j];
+                }
+                rhs[i] = s;
+            }
+            cholesky_solve(&l, n, &mut rhs);
+            for i in 0..n {
+                b[i].eps[t] = rhs[i];
+            }
+        }
+        for i in 0..n {
+            b[i].re = x[i];
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn f<T: Real>(x: T, y: T) -> T {
+        (x * y).sin() + x.exp() / (y + 2.0) - (x * x + y * y).sqrt()
+    }
+
+    #[test]
+    fn dual_matches_finite_differences() {
+        let (x, y) = (0.3, -0.7);
+        let d = f(Dual::<2>::variable(x, 0), Dual::<2>::variable(y, 1));
+        let h = 1e-6;
+        let dx = (f(x + h, y) - f(x - h, y)) / (2.0 * h);
+        let dy = (f(x, y + h) - f(x, y - h)) / (2.0 * h);
+        assert!((d.re - f(x, y)).abs() < 1e-15);
+        assert!((d.eps[0] - dx).abs() < 1e-8, "{} vs {dx}", d.eps[0]);
+        assert!((d.eps[1] - dy).abs() < 1e-8, "{} vs {dy}", d.eps[1]);
+    }
+
+    #[test]
+    fn spd_solve_dual_equals_generic_dual_cholesky() {
+        // A(s) = A0 + s A1 and b(s) = b0 + s b1: d x / d s from the specialised solve must equal
+        // the fully dual Cholesky.
+        let n = 3;
+        let a0 = [4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0];
+        let a1 = [0.3, 0.1, 0.0, 0.1, -0.2, 0.4, 0.0, 0.4, 0.1];
+        let b0 = [1.0, -2.0, 0.5];
+        let b1 = [0.2, 0.0, -1.0];
+        let mk = |v0: &[f64], v1: &[f64]| -> Vec<Dual<1>> {
+            v0.iter().zip(v1).map(|(&r, &e)| Dual { re: r, eps: [e] }).collect()
+        };
+        let (mut a, mut b) = (mk(&a0, &a1), mk(&b0, &b1));
+        assert!(Dual::solve_spd(&mut a, n, &mut b));
+        let (mut a2, mut b2) = (mk(&a0, &a1), mk(&b0, &b1));
+        assert!(cholesky_in_place(&mut a2, n));
+        cholesky_solve(&a2, n, &mut b2);
+        for i in 0..n {
+            assert!((b[i].re - b2[i].re).abs() < 1e-14);
+            assert!((b[i].eps[0] - b2[i].eps[0]).abs() < 1e-13);
+        }
+    }
+}
