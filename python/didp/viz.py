@@ -1,0 +1,190 @@
+"""Figures of a whip dataset: the paper's Figure 3 (dataset overview) as PNG files.
+
+    python -m didp.datagen --describe data/whip-paper --out figures/
+
+writes fig3a_goals.png (goal positions in 3D, train vs test), fig3b_kinematic.png (mean ± std over
+time of the joint coordinates q1, q2), fig3c_dynamic.png (the same for the 18 rope coordinates),
+fig3d_system.png (the arm and rope at a few instants of one trajectory) and fig3.png (all four).
+
+Uses matplotlib's object-oriented API (`matplotlib.figure.Figure`, rendered by Agg), so it never
+touches pyplot's global state or needs a display.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from didp.data import WhipDataset, frame_moments
+
+TRAIN_COLOR = "#1f77b4"
+TEST_COLOR = "#d62728"
+# SPEC §3 link lengths [m], used when the model description does not give them.
+LINK_LENGTHS = (0.3, 0.4)
+
+
+def link_lengths(model: dict[str, Any] | None) -> tuple[float, float]:
+    """(link 1, link 2) lengths from a model description dict, else SPEC §3's (0.3, 0.4) m."""
+    try:
+        joints = model["joints"]  # type: ignore[index]
+        return float(joints[0]["link_length"]), float(joints[1]["link_length"])
+    except (KeyError, IndexError, TypeError, ValueError):
+        return LINK_LENGTHS
+
+
+def arm_points(q1: np.ndarray, q2: np.ndarray, lengths: tuple[float, float] = LINK_LENGTHS
+               ) -> np.ndarray:
+    """Base, elbow and link-2 tip of the arm, (..., 3, 3) [m], for joint angles of shape (...).
+
+    Joint 1 turns about world z at the origin and link 1 lies along the rotated x; joint 2 turns
+    about the local y at link 1's tip and link 2 lies along the doubly rotated x (SPEC §3).
+    """
+    q1, q2 = np.asarray(q1, dtype=np.float64), np.asarray(q2, dtype=np.float64)
+    l1, l2 = lengths
+    c1, s1, c2, s2 = np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2)
+    base = np.zeros(q1.shape + (3,))
+    elbow = np.stack([l1 * c1, l1 * s1, np.zeros_like(q1)], axis=-1)
+    # Rz(q1) Ry(q2) e_x = (c1 c2, s1 c2, −s2)
+    direction = np.stack([c1 * c2, s1 * c2, -s2], axis=-1)
+    tip = elbow + l2 * direction
+    return np.stack([base, elbow, tip], axis=-2)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=130)
+    os.replace(tmp, path)
+    return path
+
+
+def _equal_3d(ax: Any, pts: np.ndarray) -> None:
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3)
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+
+
+def draw_goals(ax: Any, train: np.ndarray, test: np.ndarray, max_points: int = 6000, seed: int = 0
+               ) -> None:
+    """(a) Goals in 3D: train (subsampled to `max_points`, deterministically) and test."""
+    rng = np.random.default_rng(seed)
+    def sub(g: np.ndarray) -> np.ndarray:
+        return g if len(g) <= max_points else g[rng.choice(len(g), max_points, replace=False)]
+    tr, te = sub(train), sub(test)
+    ax.scatter(tr[:, 0], tr[:, 1], tr[:, 2], s=1.5, alpha=0.35, color=TRAIN_COLOR,
+               label=f"train ({len(train):,})", depthshade=False)
+    ax.scatter(te[:, 0], te[:, 1], te[:, 2], s=3, alpha=0.8, color=TEST_COLOR,
+               label=f"test ({len(test):,})", depthshade=False)
+    ax.scatter([0], [0], [0], s=15, color="k", marker="^", label="arm base")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    _equal_3d(ax, np.concatenate([tr, te, np.zeros((1, 3))]))
+    ax.legend(loc="upper left", fontsize=7, markerscale=2)
+    ax.set_title("(a) goal positions")
+
+
+def draw_bands(ax: Any, t: np.ndarray, mean: np.ndarray, std: np.ndarray, labels: list[str],
+               title: str, ylabel: str) -> None:
+    """Mean ± std over time for each column of `mean` / `std` (F, D)."""
+    cmap = _colors(mean.shape[1])
+    for d in range(mean.shape[1]):
+        ax.plot(t, mean[:, d], color=cmap[d], lw=1.2, label=labels[d])
+        ax.fill_between(t, mean[:, d] - std[:, d], mean[:, d] + std[:, d], color=cmap[d],
+                        alpha=0.15 if mean.shape[1] <= 4 else 0.06, lw=0)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, ncol=max(1, mean.shape[1] // 6), loc="best")
+
+
+def _colors(n: int) -> list[Any]:
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10" if n <= 10 else "viridis"]
+    return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
+
+
+def draw_system(ax: Any, q: np.ndarray, points: np.ndarray, t: np.ndarray, goal: np.ndarray,
+                lengths: tuple[float, float] = LINK_LENGTHS, n_instants: int = 6) -> None:
+    """(d) The arm (thick) and rope (thin) at `n_instants` evenly spaced frames of one trajectory,
+    earlier instants lighter, plus the tip's path and the goal."""
+    frames = np.linspace(0, len(t) - 1, n_instants).round().astype(int)
+    arm = arm_points(q[:, 0], q[:, 1], lengths)  # (F, 3, 3)
+    for j, f in enumerate(frames):
+        shade = 0.25 + 0.75 * j / max(len(frames) - 1, 1)
+        color = (0.1 * shade, 0.3 * shade, 0.9 * shade, 0.35 + 0.65 * shade)
+        ax.plot(arm[f, :, 0], arm[f, :, 1], arm[f, :, 2], color="0.25", lw=4, alpha=color[3],
+                solid_capstyle="round")
+        ax.plot(points[f, :, 0], points[f, :, 1], points[f, :, 2], color=color, lw=1.5,
+                label=f"t = {t[f]:.2f} s")
+    ax.plot(points[:, -1, 0], points[:, -1, 1], points[:, -1, 2], ":", color="0.4", lw=1,
+            label="tip path")
+    ax.scatter([goal[0]], [goal[1]], [goal[2]], marker="*", s=120, color=TEST_COLOR, label="goal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    _equal_3d(ax, np.concatenate([points.reshape(-1, 3), arm.reshape(-1, 3)]))
+    ax.legend(fontsize=6, loc="upper left")
+    ax.set_title("(d) arm and rope at a few instants")
+
+
+def figure3(path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+            trajectory: int = 0) -> dict[str, Path]:
+    """Draw Figure 3 of the paper for the dataset at `path` into `out_dir`; returns the PNG paths.
+
+    (b) and (c) are over all trajectories (train and test), read shard by shard. `trajectory` is
+    the position in the test split of the trajectory drawn in (d).
+    """
+    out_dir = Path(out_dir)
+    full = WhipDataset(path, split="all", fields=("q", "points", "goal"))
+    train = WhipDataset(path, split="train", fields=())
+    test = WhipDataset(path, split="test", fields=("q", "points", "goal"))
+    t = full.t
+    moments = frame_moments(full, "q")
+    assert moments.mean is not None
+    mean, std = moments.mean, moments.std
+    lengths = link_lengths(full.meta.get("model"))
+    shown = test if len(test) else full
+    item = shown[min(trajectory, len(shown) - 1)]
+
+    names = [f"$q_{{{d + 1}}}$" for d in range(mean.shape[1])]
+    paths: dict[str, Path] = {}
+
+    fig = Figure(figsize=(6, 5.5))
+    draw_goals(fig.add_subplot(projection="3d"), train.goals(), test.goals())
+    paths["a"] = _save(fig, out_dir / "fig3a_goals.png")
+
+    fig = Figure(figsize=(6, 4))
+    draw_bands(fig.add_subplot(), t, mean[:, :2], std[:, :2], names[:2],
+               "(b) kinematic states (joints): mean ± std", "angle [rad]")
+    paths["b"] = _save(fig, out_dir / "fig3b_kinematic.png")
+
+    fig = Figure(figsize=(6, 4))
+    draw_bands(fig.add_subplot(), t, mean[:, 2:], std[:, 2:], names[2:],
+               "(c) dynamic states (rope strain modes): mean ± std", "strain coordinate [1/m]")
+    paths["c"] = _save(fig, out_dir / "fig3c_dynamic.png")
+
+    fig = Figure(figsize=(6, 5.5))
+    draw_system(fig.add_subplot(projection="3d"), item["q"], item["points"], t, item["goal"], lengths)
+    paths["d"] = _save(fig, out_dir / "fig3d_system.png")
+
+    fig = Figure(figsize=(13, 10.5))
+    draw_goals(fig.add_subplot(2, 2, 1, projection="3d"), train.goals(), test.goals())
+    draw_bands(fig.add_subplot(2, 2, 2), t, mean[:, :2], std[:, :2], names[:2],
+               "(b) kinematic states (joints): mean ± std", "angle [rad]")
+    draw_bands(fig.add_subplot(2, 2, 3), t, mean[:, 2:], std[:, 2:], names[2:],
+               "(c) dynamic states (rope strain modes): mean ± std", "strain coordinate [1/m]")
+    draw_system(fig.add_subplot(2, 2, 4, projection="3d"), item["q"], item["points"], t,
+                item["goal"], lengths)
+    fig.suptitle(f"Dataset overview: {len(full):,} trajectories, {len(t)} frames")
+    paths["all"] = _save(fig, out_dir / "fig3.png")
+    return paths
