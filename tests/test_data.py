@@ -97,6 +97,16 @@ def test_bad_arguments(root: Path, tmp_path: Path) -> None:
         WhipDataset(partial)
 
 
+def test_importing_data_does_not_import_torch() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, didp.data, didp.datagen; print('torch' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
+
+
 def test_pickles_for_dataloader_workers(root: Path) -> None:
     ds = WhipDataset(root, "train")
     ds[0]  # opens a shard handle, which cannot be pickled
@@ -183,6 +193,9 @@ def test_torch_adapter(root: Path) -> None:
     assert item["id"] == 4
     batch = next(iter(torch.utils.data.DataLoader(tds, batch_size=7, shuffle=False)))
     assert tuple(batch["q"].shape) == (7, 51, 20)
+    assert isinstance(tds, torch.utils.data.Dataset)
+    clone = pickle.loads(pickle.dumps(tds))  # what spawned DataLoader workers receive
+    assert torch.equal(clone[9]["q"], tds[9]["q"])
     np.testing.assert_allclose(batch["goal"].numpy(), train.goals()[:7], rtol=1e-6)
     norm = Normalizer.fit(train, fields=("q",))
     z = norm.normalize("q", batch["q"].double())

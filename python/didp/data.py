@@ -209,27 +209,48 @@ class WhipDataset:
     # -- torch ----------------------------------------------------------------------------------
 
     def as_torch(self, fields: Sequence[str] | None = None, dtype: Any = None) -> Any:
-        """A `torch.utils.data.Dataset` over this split: item i is {field: tensor} (+ "id").
+        """A `torch.utils.data.Dataset` (`TorchWhipDataset`) over this split: item i is
+        {field: tensor, "id": int}. `dtype` (e.g. torch.float32) converts the float arrays;
+        default keeps float64. Picklable, so DataLoader workers can use it."""
+        base = self if fields is None else WhipDataset(self.path, self.split, fields)
+        return _torch_dataset_class()(base, dtype)
 
-        `dtype` (e.g. torch.float32) converts the float arrays; default keeps float64.
-        """
+
+_TORCH_CLASS: Any = None
+
+
+def _torch_dataset_class() -> Any:
+    """Builds (once) the torch Dataset class; torch is imported only here."""
+    global _TORCH_CLASS
+    if _TORCH_CLASS is None:
         import torch
 
-        base = self if fields is None else WhipDataset(self.path, self.split, fields)
-
         class TorchWhipDataset(torch.utils.data.Dataset):  # type: ignore[misc]
-            def __init__(self) -> None:
+            """torch view of a WhipDataset: item i is {field: tensor, "id": int}."""
+
+            def __init__(self, base: WhipDataset, dtype: Any = None) -> None:
                 self.base = base
+                self.dtype = dtype
 
             def __len__(self) -> int:
                 return len(self.base)
 
             def __getitem__(self, i: int) -> dict[str, Any]:
                 item = self.base[i]
-                return {k: (torch.as_tensor(v, dtype=dtype) if isinstance(v, np.ndarray) else v)
+                return {k: (torch.as_tensor(v, dtype=self.dtype) if isinstance(v, np.ndarray) else v)
                         for k, v in item.items()}
 
-        return TorchWhipDataset()
+        # Pickle finds the class as didp.data.TorchWhipDataset (module __getattr__ below).
+        TorchWhipDataset.__module__ = __name__
+        TorchWhipDataset.__qualname__ = "TorchWhipDataset"
+        _TORCH_CLASS = TorchWhipDataset
+    return _TORCH_CLASS
+
+
+def __getattr__(name: str) -> Any:
+    if name == "TorchWhipDataset":  # built lazily, so importing didp.data never imports torch
+        return _torch_dataset_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # --------------------------------------------------------------------------------------------------
