@@ -1,0 +1,159 @@
+//! Exact derivatives (forward-mode tangents in gvs-core): tip Jacobians, the SE(3) log error and
+//! the derivatives of tip(T) with respect to θ or to joint knots through the RK4 rollout.
+
+use gvs_core::batch;
+use numpy::PyArrayDyn;
+use pyo3::prelude::*;
+
+use crate::convert::{check_threads, to_numpy, ArrayArg, Dim};
+use crate::error::run_detached;
+use crate::kinematics::configurations;
+use crate::model::PyWhipModel;
+use crate::simulate::options;
+
+type Arr<'py> = Bound<'py, PyArrayDyn<f64>>;
+
+/// Body-frame Jacobian of the tip pose, `[ω; v]` rows.
+///
+/// Args:
+///     model (WhipModel): the model.
+///     q (numpy.ndarray[float64]): (B, ndof).
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     numpy.ndarray[float64]: (B, 6, ndof).
+#[pyfunction]
+#[pyo3(signature = (model, q, threads=None))]
+pub fn tip_jacobian<'py>(py: Python<'py>, model: &Bound<'py, PyWhipModel>, q: &Bound<'py, PyAny>, threads: Option<usize>) -> PyResult<Arr<'py>> {
+    let model = &model.get().inner;
+    let n = model.ndof();
+    let (q, b) = configurations(py, q, "q", n)?;
+    let threads = check_threads(py, threads)?;
+    let out = run_detached(py, move || batch::tip_jacobian(model, &q, threads))?;
+    to_numpy(py, "tip_jacobian", out, &[b, 6, n])
+}
+
+/// Derivative of the world tip position with respect to q.
+///
+/// Args:
+///     model (WhipModel): the model.
+///     q (numpy.ndarray[float64]): (B, ndof).
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     numpy.ndarray[float64]: (B, 3, ndof) [m].
+#[pyfunction]
+#[pyo3(signature = (model, q, threads=None))]
+pub fn tip_position_jacobian<'py>(py: Python<'py>, model: &Bound<'py, PyWhipModel>, q: &Bound<'py, PyAny>, threads: Option<usize>) -> PyResult<Arr<'py>> {
+    let model = &model.get().inner;
+    let n = model.ndof();
+    let (q, b) = configurations(py, q, "q", n)?;
+    let threads = check_threads(py, threads)?;
+    let out = run_detached(py, move || batch::tip_position_jacobian(model, &q, threads))?;
+    to_numpy(py, "tip_position_jacobian", out, &[b, 3, n])
+}
+
+/// SE(3) log error `δ = log(goal⁻¹ · g_tip(q))` and its derivative.
+///
+/// Args:
+///     model (WhipModel): the model.
+///     q (numpy.ndarray[float64]): (B, ndof).
+///     goal_pose (numpy.ndarray[float64]): (B, 4, 4) goal poses.
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     tuple: δ (B, 6) `[ω; v]` and dδ/dq (B, 6, ndof).
+#[pyfunction]
+#[pyo3(signature = (model, q, goal_pose, threads=None))]
+pub fn tip_log_error<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, PyWhipModel>,
+    q: &Bound<'py, PyAny>,
+    goal_pose: &Bound<'py, PyAny>,
+    threads: Option<usize>,
+) -> PyResult<(Arr<'py>, Arr<'py>)> {
+    let model = &model.get().inner;
+    let n = model.ndof();
+    let (q, b) = configurations(py, q, "q", n)?;
+    let g = ArrayArg::extract(goal_pose, "goal_pose")?;
+    g.expect(py, &[Dim::Named("B = len(q)", b), Dim::Is(4), Dim::Is(4)])?;
+    g.expect_finite(py)?;
+    let goal = g.data;
+    let threads = check_threads(py, threads)?;
+    let (d, j) = run_detached(py, move || batch::tip_log_error(model, &q, &goal, threads))?;
+    Ok((to_numpy(py, "tip_log_error", d, &[b, 6])?, to_numpy(py, "tip_log_error jacobian", j, &[b, 6, n])?))
+}
+
+/// tip(T) of θ-driven rollouts and its exact derivative with respect to θ.
+///
+/// Args:
+///     model (WhipModel): the model.
+///     theta (numpy.ndarray[float64]): (B, n_joints, S).
+///     dt (float): RK4 step [s].
+///     duration (float): horizon T [s], a whole number of steps.
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     tuple: tip (B, 3) [m], jac (B, 3, n_joints, S) [m/rad], status (list of B str).
+#[pyfunction]
+#[pyo3(signature = (model, theta, dt, duration, threads=None))]
+pub fn rollout_jacobian_theta<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, PyWhipModel>,
+    theta: &Bound<'py, PyAny>,
+    dt: f64,
+    duration: f64,
+    threads: Option<usize>,
+) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
+    let model = &model.get().inner;
+    let m = model.n_joints();
+    let theta = ArrayArg::extract(theta, "theta")?;
+    let shape = theta.expect(py, &[Dim::Any("B", 0), Dim::Is(m), Dim::Any("S", 1)])?;
+    theta.expect_finite(py)?;
+    let threads = check_threads(py, threads)?;
+    let steps = options(py, dt, duration, 1)?.steps;
+    let (b, s) = (shape[0], shape[2]);
+    let data = theta.data;
+    let r = run_detached(py, move || batch::rollout_jacobian_theta(model, &data, s, dt, steps, threads))?;
+    let status = r.status.iter().map(|s| s.to_string()).collect();
+    Ok((to_numpy(py, "tip", r.tip, &[b, 3])?, to_numpy(py, "jac", r.jac, &[b, 3, m, s])?, status))
+}
+
+/// tip(T) of knot-driven rollouts and its exact derivative with respect to the joint knots.
+///
+/// Args:
+///     model (WhipModel): the model.
+///     knot_times (numpy.ndarray[float64]): (K,) knot times [s].
+///     joint_knots (numpy.ndarray[float64]): (B, K, n_joints) joint angles [rad].
+///     dt (float): RK4 step [s].
+///     duration (float): horizon [s], a whole number of steps.
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     tuple: tip (B, 3) [m], jac (B, 3, K, n_joints) [m/rad], status (list of B str).
+#[pyfunction]
+#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, threads=None))]
+pub fn rollout_jacobian_joints<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, PyWhipModel>,
+    knot_times: &Bound<'py, PyAny>,
+    joint_knots: &Bound<'py, PyAny>,
+    dt: f64,
+    duration: f64,
+    threads: Option<usize>,
+) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
+    let model = &model.get().inner;
+    let m = model.n_joints();
+    let kt = ArrayArg::extract(knot_times, "knot_times")?;
+    let k = kt.expect(py, &[Dim::Any("K", 1)])?[0];
+    kt.expect_finite(py)?;
+    let kv = ArrayArg::extract(joint_knots, "joint_knots")?;
+    let b = kv.expect(py, &[Dim::Any("B", 0), Dim::Named("K = len(knot_times)", k), Dim::Is(m)])?[0];
+    kv.expect_finite(py)?;
+    let threads = check_threads(py, threads)?;
+    let steps = options(py, dt, duration, 1)?.steps;
+    let (kt, kv) = (kt.data, kv.data);
+    let r = run_detached(py, move || batch::rollout_jacobian_joints(model, &kt, &kv, dt, steps, threads))?;
+    let status = r.status.iter().map(|s| s.to_string()).collect();
+    Ok((to_numpy(py, "tip", r.tip, &[b, 3])?, to_numpy(py, "jac", r.jac, &[b, 3, k, m])?, status))
+}

@@ -1,0 +1,38 @@
+//! # gvs-py: the `didp._gvs` extension module
+//!
+//! Thin PyO3 + rust-numpy bindings of `gvs-core`. Every function extracts and checks its
+//! arguments while holding the GIL (raising `ShapeError` / `InvalidValueError` / `TypeError`
+//! with a message naming the argument), releases the GIL for the computation (rayon inside the
+//! core), catches any panic of the core as `GvsError`, and moves the result buffers into NumPy
+//! without copying. Signatures are documented in `python/didp/_gvs.pyi`; users call the typed
+//! facade `didp.sim`.
+
+mod convert;
+mod error;
+mod jacobian;
+mod kinematics;
+mod model;
+mod simulate;
+
+use pyo3::prelude::*;
+
+/// Native core of didp: the GVS whip simulator (use `didp.sim`).
+#[pymodule]
+fn _gvs(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    error::register(m)?;
+    m.add_class::<model::PyWhipModel>()?;
+    m.add_function(wrap_pyfunction!(simulate::simulate_theta, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate::simulate_joints, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate::simulate_torques, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate::theta_joint_path, m)?)?;
+    m.add_function(wrap_pyfunction!(kinematics::tip_pose, m)?)?;
+    m.add_function(wrap_pyfunction!(kinematics::mass_matrix, m)?)?;
+    m.add_function(wrap_pyfunction!(kinematics::energy, m)?)?;
+    m.add_function(wrap_pyfunction!(jacobian::tip_jacobian, m)?)?;
+    m.add_function(wrap_pyfunction!(jacobian::tip_position_jacobian, m)?)?;
+    m.add_function(wrap_pyfunction!(jacobian::tip_log_error, m)?)?;
+    m.add_function(wrap_pyfunction!(jacobian::rollout_jacobian_theta, m)?)?;
+    m.add_function(wrap_pyfunction!(jacobian::rollout_jacobian_joints, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

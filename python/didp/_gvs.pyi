@@ -1,0 +1,141 @@
+"""Type stubs of the native extension ``didp._gvs`` (the single source of truth for its signatures).
+
+Users call the typed facade :mod:`didp.sim`; this module is its engine. Conventions:
+
+- Every array argument is a ``numpy.ndarray`` of dtype float64 (any memory layout); other types
+  raise ``TypeError`` naming the argument. Shapes are checked (``ShapeError``) and values must be
+  finite (``InvalidValueError``).
+- ``B`` is the batch size, ``n`` = ``model.ndof`` (20), ``m`` = ``model.n_joints`` (2),
+  ``r`` = ``model.n_rope`` (18), ``P`` = ``model.n_points`` (21), ``S`` the number of θ segments,
+  ``K`` the number of knots, ``F`` the number of recorded frames (``steps // record_every + 1``).
+- ``threads``: ``None`` uses the global rayon pool, ``k >= 1`` a pool of ``k`` threads. Results do
+  not depend on it. The GIL is released during every computation.
+- Outputs own their buffers (moved from Rust, no copy). All units SI; twists are ``[ω; v]``.
+"""
+
+from typing import TypedDict
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+F64 = npt.NDArray[np.float64]
+
+class GvsError(Exception):
+    """Base class of every error raised by the gvs simulator."""
+
+class ShapeError(GvsError, ValueError):
+    """An array argument has the wrong number of dimensions or the wrong sizes."""
+
+class InvalidValueError(GvsError, ValueError):
+    """A non-finite or out-of-domain value, or an invalid model description."""
+
+class DivergenceError(GvsError):
+    """A rollout diverged where the caller asked for divergence to be an error."""
+
+class WhipModel:
+    """A validated, precomputed whip model (immutable). ``WhipModel()`` is whip20."""
+
+    def __init__(self) -> None: ...
+    @staticmethod
+    def from_json(json: str) -> WhipModel:
+        """Parses a (possibly partial) JSON description; unknown keys raise InvalidValueError."""
+    @staticmethod
+    def default_json() -> str:
+        """Canonical JSON of the default description."""
+    def to_json(self) -> str:
+        """Canonical JSON (every key present, fixed key order)."""
+    @property
+    def ndof(self) -> int: ...
+    @property
+    def n_joints(self) -> int: ...
+    @property
+    def n_rope(self) -> int: ...
+    @property
+    def n_points(self) -> int: ...
+    @property
+    def name(self) -> str: ...
+    def __eq__(self, other: object) -> bool: ...
+
+class RolloutDict(TypedDict):
+    t: F64  # (F,) [s]
+    q: F64  # (B, F, n)
+    qd: F64  # (B, F, n)
+    torque: F64  # (B, F, m) [N·m]
+    points: F64  # (B, F, P, 3) [m]
+    points_vel: F64  # (B, F, P, 3) [m/s]
+    ok: npt.NDArray[np.bool_]  # (B,)
+    status: list[str]  # B strings: "ok" or "diverged at t = ... s (step ...): why"
+
+def simulate_theta(
+    model: WhipModel,
+    theta: F64,  # (B, m, S) [rad]
+    dt: float,
+    duration: float,
+    record_every: int,
+    threads: int | None = None,
+) -> RolloutDict: ...
+def simulate_joints(
+    model: WhipModel,
+    knot_times: F64,  # (K,) [s]
+    joint_knots: F64,  # (B, K, m) [rad]
+    dt: float,
+    duration: float,
+    record_every: int,
+    rope_q0: F64 | None = None,  # (B, r)
+    rope_qd0: F64 | None = None,  # (B, r)
+    threads: int | None = None,
+) -> RolloutDict: ...
+def simulate_torques(
+    model: WhipModel,
+    knot_times: F64,  # (K,) [s]
+    torque_knots: F64,  # (B, K, m) [N·m]
+    dt: float,
+    duration: float,
+    record_every: int,
+    q0: F64 | None = None,  # (B, n)
+    qd0: F64 | None = None,  # (B, n)
+    threads: int | None = None,
+) -> RolloutDict: ...
+def theta_joint_path(
+    model: WhipModel,
+    theta: F64,  # (B, m, S)
+    duration: float,
+    times: F64,  # (F,)
+) -> F64:  # (B, F, m, 3): q, qd, qdd
+    ...
+def tip_pose(model: WhipModel, q: F64, threads: int | None = None) -> F64:  # (B, 4, 4)
+    ...
+def mass_matrix(model: WhipModel, q: F64, threads: int | None = None) -> F64:  # (B, n, n)
+    ...
+def energy(model: WhipModel, q: F64, qd: F64, threads: int | None = None) -> F64:  # (B,) [J]
+    ...
+def tip_jacobian(model: WhipModel, q: F64, threads: int | None = None) -> F64:  # (B, 6, n)
+    ...
+def tip_position_jacobian(model: WhipModel, q: F64, threads: int | None = None) -> F64:  # (B, 3, n)
+    ...
+def tip_log_error(
+    model: WhipModel,
+    q: F64,  # (B, n)
+    goal_pose: F64,  # (B, 4, 4)
+    threads: int | None = None,
+) -> tuple[F64, F64]:  # δ (B, 6), dδ/dq (B, 6, n)
+    ...
+def rollout_jacobian_theta(
+    model: WhipModel,
+    theta: F64,  # (B, m, S)
+    dt: float,
+    duration: float,
+    threads: int | None = None,
+) -> tuple[F64, F64, list[str]]:  # tip (B, 3), jac (B, 3, m, S), status
+    ...
+def rollout_jacobian_joints(
+    model: WhipModel,
+    knot_times: F64,  # (K,)
+    joint_knots: F64,  # (B, K, m)
+    dt: float,
+    duration: float,
+    threads: int | None = None,
+) -> tuple[F64, F64, list[str]]:  # tip (B, 3), jac (B, 3, K, m), status
+    ...
