@@ -181,7 +181,7 @@ def test_rollout_jacobian_joints_matches_finite_differences(model):
     k, t_end = 11, 0.3
     kt = np.linspace(0.0, t_end, k)
     jk = np.zeros((1, k, 2))
-    jk[0, 1:] = np.cumsum(rng.normal(0.0, 0.25, (k - 1, 2)), axis=0)
+    jk[0, 1:] = np.cumsum(rng.normal(0.0, 0.1, (k - 1, 2)), axis=0)  # about 1 rad over 0.3 s
     tip, jac = sim.rollout_jacobian_joints(kt, jk, model)
     assert tip.shape == (1, 3) and jac.shape == (1, 3, k, 2)
     r = sim.simulate_joints(kt, jk, model, record_every=300)
@@ -209,6 +209,16 @@ def test_rollout_jacobian_joints_many_knots(model):
     rp = sim.simulate_joints(kt, jp, model, record_every=500)
     fd = (rp.tip_final[0] - rp.tip_final[1]) / (2 * H)
     assert rel_err(jac[0, :, col[0], col[1]], fd) <= 1e-4
+
+
+def test_rollout_jacobian_of_a_diverged_sample_is_nan(model):
+    tiny = sim.WhipModel(limits={"max_abs_q": 1e-3})
+    theta = np.zeros((2, 2, 4))
+    theta[1] = [[2.0, -1.0, 1.5, 0.5], [-1.0, 0.5, -0.5, 0.2]]
+    tip, jac = sim.rollout_jacobian(theta, tiny, duration=0.1)
+    assert np.isnan(tip[1]).all() and np.isnan(jac[1]).all()
+    np.testing.assert_allclose(tip[0], [0.7, 0.0, -1.0], atol=1e-12)  # θ = 0: nothing moves
+    assert np.isfinite(jac[0]).all()
 
 
 def test_tangents_are_thread_independent(rng, model):

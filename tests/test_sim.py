@@ -286,10 +286,11 @@ def test_simulate_torques_shapes(model):
     np.testing.assert_array_equal(r0.q, r.q)
 
 
-def test_empty_batch(model):
-    r = sim.simulate(np.zeros((0, 2, 4)), model, duration=0.01)
-    assert r.q.shape == (0, 11, 20) and r.ok.shape == (0,) and r.status == []
-    assert sim.tip_pose(np.zeros((0, 20)), model).shape == (0, 4, 4)
+def test_empty_batch_is_a_shape_error(raises_naming, model):
+    with raises_naming(ShapeError, "theta", "B >= 1"):
+        sim.simulate(np.zeros((0, 2, 4)), model, duration=0.01)
+    with raises_naming(ShapeError, "q", "B >= 1"):
+        sim.tip_pose(np.zeros((0, 20)), model)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -321,7 +322,7 @@ def test_simulate_bad_theta(raises_naming, theta, exc, name):
 def test_shape_error_message_shows_both_shapes(raises_naming):
     with raises_naming(ShapeError, "theta", "(B, 2, S)", "(2, 3, 4)"):
         sim.simulate(np.zeros((2, 3, 4)))
-    with raises_naming(InvalidValueError, "theta", "nan", "[0, 1, 2]"):
+    with raises_naming(InvalidValueError, "theta", "NaN", "[0, 1, 2]"):
         t = np.zeros((1, 2, 4))
         t[0, 1, 2] = np.nan
         sim.simulate(t)

@@ -607,8 +607,9 @@ def simulate_torques(
 
     Args:
         knot_times: (K,) [s], starting at 0 and strictly increasing.
-        torque_knots: (B, K, m) joint torques at the knots [N·m], interpolated by the core
-            between knots and held after the last one.
+        torque_knots: (B, K, m) joint torques at the knots [N·m], interpolated like joint
+            paths (the C² cubic spline through the knots with zero rate at t = 0), held after
+            the last knot.
         model: the model (default whip20).
         dt: RK4 step [s].
         duration: horizon [s] (default: the last knot time).

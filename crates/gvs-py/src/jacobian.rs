@@ -108,7 +108,7 @@ pub fn rollout_jacobian_theta<'py>(
     let model = &model.get().inner;
     let m = model.n_joints();
     let theta = ArrayArg::extract(theta, "theta")?;
-    let shape = theta.expect(py, &[Dim::Any("B", 0), Dim::Is(m), Dim::Any("S", 1)])?;
+    let shape = theta.expect(py, &[Dim::Any("B", 1), Dim::Is(m), Dim::Any("S", 1)])?;
     theta.expect_finite(py)?;
     let threads = check_threads(py, threads)?;
     let steps = options(py, dt, duration, 1)?.steps;
@@ -148,7 +148,7 @@ pub fn rollout_jacobian_joints<'py>(
     let k = kt.expect(py, &[Dim::Any("K", 1)])?[0];
     kt.expect_finite(py)?;
     let kv = ArrayArg::extract(joint_knots, "joint_knots")?;
-    let b = kv.expect(py, &[Dim::Any("B", 0), Dim::Named("K = len(knot_times)", k), Dim::Is(m)])?[0];
+    let b = kv.expect(py, &[Dim::Any("B", 1), Dim::Named("K = len(knot_times)", k), Dim::Is(m)])?[0];
     kv.expect_finite(py)?;
     let threads = check_threads(py, threads)?;
     let steps = options(py, dt, duration, 1)?.steps;

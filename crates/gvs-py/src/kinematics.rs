@@ -11,7 +11,7 @@ use crate::model::PyWhipModel;
 /// Extracts a batch of configurations (B, ndof) and returns them with B.
 pub fn configurations(py: Python<'_>, obj: &Bound<'_, PyAny>, name: &'static str, n: usize) -> PyResult<(Vec<f64>, usize)> {
     let a = ArrayArg::extract(obj, name)?;
-    let b = a.expect(py, &[Dim::Any("B", 0), Dim::Named("ndof", n)])?[0];
+    let b = a.expect(py, &[Dim::Any("B", 1), Dim::Named("ndof", n)])?[0];
     a.expect_finite(py)?;
     Ok((a.data, b))
 }

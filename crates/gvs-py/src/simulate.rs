@@ -62,7 +62,7 @@ pub fn simulate_theta<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let model = &model.get().inner;
     let theta = ArrayArg::extract(theta, "theta")?;
-    let shape = theta.expect(py, &[Dim::Any("B", 0), Dim::Is(model.n_joints()), Dim::Any("S", 1)])?;
+    let shape = theta.expect(py, &[Dim::Any("B", 1), Dim::Is(model.n_joints()), Dim::Any("S", 1)])?;
     theta.expect_finite(py)?;
     let threads = check_threads(py, threads)?;
     let opts = options(py, dt, duration, record_every)?;
@@ -83,7 +83,7 @@ fn knots<'py>(
     let k = kt.expect(py, &[Dim::Any("K", 1)])?[0];
     kt.expect_finite(py)?;
     let kv = ArrayArg::extract(values, values_name)?;
-    let b = kv.expect(py, &[Dim::Any("B", 0), Dim::Named("K = len(knot_times)", k), Dim::Is(model.n_joints())])?[0];
+    let b = kv.expect(py, &[Dim::Any("B", 1), Dim::Named("K = len(knot_times)", k), Dim::Is(model.n_joints())])?[0];
     kv.expect_finite(py)?;
     Ok((kt, kv, b))
 }
@@ -211,7 +211,7 @@ pub fn theta_joint_path<'py>(
     let model = &model.get().inner;
     let m = model.n_joints();
     let theta = ArrayArg::extract(theta, "theta")?;
-    let shape = theta.expect(py, &[Dim::Any("B", 0), Dim::Is(m), Dim::Any("S", 1)])?;
+    let shape = theta.expect(py, &[Dim::Any("B", 1), Dim::Is(m), Dim::Any("S", 1)])?;
     theta.expect_finite(py)?;
     let times = ArrayArg::extract(times, "times")?;
     let f = times.expect(py, &[Dim::Any("F", 0)])?[0];
