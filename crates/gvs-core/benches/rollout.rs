@@ -1,1 +1,79 @@
-fn main() {}
+//! Criterion benchmarks for SPEC §8. Run: `cargo bench -p gvs-core`.
+//!
+//! Names carry the sizes. Inputs are seeded and fixed so runs are comparable.
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use std::hint::black_box;
+
+use gvs_core::actuation::FilteredSteps;
+use gvs_core::batch::{rollout_jacobian_theta, simulate_theta, RolloutOptions};
+use gvs_core::dynamics::{assemble, Workspace};
+use gvs_core::integrate::{rollout, Prescribed};
+use gvs_core::kinematics::tip_jacobian;
+use gvs_core::lie::V6;
+use gvs_core::WhipModel;
+
+/// θ samples from SPEC §3.1 by a fixed LCG (no RNG crate needed).
+fn thetas(batch: usize, seed: u64) -> Vec<f64> {
+    let mut s = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut u = || {
+        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let pi = std::f64::consts::PI;
+    let mut out = Vec::with_capacity(batch * 8);
+    for _ in 0..batch {
+        for _ in 0..4 {
+            out.push(-pi + 2.0 * pi * u());
+        }
+        for _ in 0..4 {
+            out.push(-pi / 2.0 + 0.75 * pi * u());
+        }
+    }
+    out
+}
+
+fn bench(c: &mut Criterion) {
+    let model = WhipModel::whip20();
+    let n = model.ndof();
+    let theta = thetas(64, 1);
+    let opts = RolloutOptions::new(1e-3, 0.5, 10).unwrap();
+
+    // One evaluation of M(q) and F(q, q̇) at a mid-rollout state.
+    let batch = simulate_theta(&model, &theta[..8], 4, opts, Some(1)).unwrap();
+    let q = batch.q[25 * n..26 * n].to_vec();
+    let qd = batch.qd[25 * n..26 * n].to_vec();
+    let mut ws = Workspace::<f64>::new(&model);
+    c.bench_function("generalized_forces/n=20", |b| b.iter(|| assemble(&model, &mut ws, black_box(&q), black_box(&qd))));
+
+    let mut jac = vec![V6::zeros(); n];
+    c.bench_function("tip_fk_jacobian/n=20", |b| b.iter(|| tip_jacobian(&model, black_box(&q), &mut jac)));
+
+    // One 0.5 s rollout (500 RK4 steps), no recording: the integrator alone.
+    let path = FilteredSteps::new(&theta[..8], 2, 4, 0.5, model.description.actuation.filter_bandwidth);
+    let x0 = vec![0.0; 2 * model.n_rope()];
+    c.bench_function("rollout/T=0.5s/dt=1ms", |b| {
+        b.iter(|| {
+            let mut sys = Prescribed::new(&model, &mut ws, &path);
+            rollout(&mut sys, &model, black_box(&x0), &opts, |_, _, _, _, _| {})
+        })
+    });
+
+    // The same rollout with 8 forward-mode tangents (d/dθ).
+    let mut group = c.benchmark_group("rollout_tangents");
+    group.sample_size(10);
+    group.bench_function("T=0.5s/tangents=8", |b| b.iter(|| rollout_jacobian_theta(&model, black_box(&theta[..8]), 4, 1e-3, 500, Some(1)).unwrap()));
+    group.finish();
+
+    // A batch of 64 recorded rollouts (51 frames) on 1 and 2 threads.
+    let mut group = c.benchmark_group("simulate_batch");
+    group.sample_size(10);
+    for threads in [1, 2] {
+        group.bench_with_input(BenchmarkId::new("B=64/T=0.5s/threads", threads), &threads, |b, &t| {
+            b.iter(|| simulate_theta(&model, black_box(&theta), 4, opts, Some(t)).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -41,31 +41,46 @@ impl<T: Real> FilteredSteps<T> {
         FilteredSteps { theta: theta.to_vec(), m, segments, segment_duration: horizon / segments as f64, bandwidth }
     }
 
-    /// Filter response weights `(q, q̇, q̈)` of a unit step applied `tau` seconds ago.
-    #[inline]
-    fn step_response(&self, tau: f64) -> [f64; 3] {
-        if tau <= 0.0 {
-            return [0.0; 3];
-        }
+    /// Filter response weights `(q, q̇, q̈)` at time `t` of a unit step applied at `t_k`, for every
+    /// segment `k` that has started (the others are zero). One `exp` per call: the decays
+    /// `e^{−ω (t − t_k)}` of consecutive steps differ by the constant factor `e^{ω Δ}`.
+    fn step_responses(&self, t: f64, out: &mut [[f64; 3]]) -> usize {
         let w = self.bandwidth;
-        let x = w * tau;
-        let e = (-x).exp();
-        [1.0 - e * (1.0 + x + 0.5 * x * x), w * e * 0.5 * x * x, w * w * e * (x - 0.5 * x * x)]
+        let started = ((t / self.segment_duration).ceil() as usize).min(self.segments);
+        if started == 0 {
+            return 0;
+        }
+        // Start from the latest step (smallest τ) so the running product only grows towards
+        // e^{−ω τ} ≤ 1 for the earlier ones: no overflow for long horizons.
+        let latest = started - 1;
+        let mut decay = (-w * (t - latest as f64 * self.segment_duration)).exp();
+        let factor = (-w * self.segment_duration).exp();
+        for k in (0..started).rev() {
+            let x = w * (t - k as f64 * self.segment_duration);
+            out[k] = [1.0 - decay * (1.0 + x + 0.5 * x * x), w * decay * 0.5 * x * x, w * w * decay * (x - 0.5 * x * x)];
+            decay *= factor;
+        }
+        started
     }
 }
 
 impl<T: Real> JointPath<T> for FilteredSteps<T> {
     fn eval(&self, t: f64, q: &mut [T], qd: &mut [T], qdd: &mut [T]) {
+        let mut weights = [[0.0; 3]; 16];
+        let mut heap = Vec::new();
+        let weights: &mut [[f64; 3]] = if self.segments <= 16 {
+            &mut weights[..self.segments]
+        } else {
+            heap.resize(self.segments, [0.0; 3]);
+            &mut heap
+        };
+        let started = self.step_responses(t, weights);
         for j in 0..self.m {
             let (mut a, mut b, mut c) = (T::zero(), T::zero(), T::zero());
             let row = &self.theta[j * self.segments..(j + 1) * self.segments];
-            for k in 0..self.segments {
-                let tk = k as f64 * self.segment_duration;
-                if t <= tk {
-                    break;
-                }
+            for k in 0..started {
                 let delta = if k == 0 { row[0] } else { row[k] - row[k - 1] };
-                let [wq, wqd, wqdd] = self.step_response(t - tk);
+                let [wq, wqd, wqdd] = weights[k];
                 a += delta * wq;
                 b += delta * wqd;
                 c += delta * wqdd;

@@ -5,8 +5,17 @@
 //! bit-identical on 1 and N threads. `threads: None` uses rayon's global pool, `Some(n)` a pool of
 //! `n` threads.
 
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+
+use crate::actuation::{check_knot_times, CubicSpline, FilteredSteps, JointPath};
+use crate::dynamics::{self, assemble, Workspace};
 use crate::error::{Error, Result};
+use crate::integrate::{rollout, Prescribed, System, TorqueDriven};
+use crate::kinematics::{self, output_points};
+use crate::lie::{lin, Se3, V6};
 use crate::model::WhipModel;
+use crate::tangent::{self, PathParams};
 
 /// Time stepping of a rollout.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -102,4 +111,363 @@ pub struct RolloutBatch {
     pub points_vel: Vec<f64>,
     /// Per sample.
     pub status: Vec<Status>,
+}
+
+/// Runs `f` on rayon's global pool (`None`) or on a dedicated pool of `threads` threads.
+pub fn with_threads<R: Send>(threads: Option<usize>, f: impl FnOnce() -> R + Send) -> Result<R> {
+    match threads {
+        None => Ok(f()),
+        Some(0) => Err(Error::value("threads", "None or an integer ≥ 1", 0)),
+        Some(n) => {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(|e| Error::value("threads", "a thread count the system can start", format!("{n} ({e})")))?;
+            Ok(pool.install(f))
+        }
+    }
+}
+
+/// Number of samples in a buffer of `per_sample`-sized rows; errors name the argument.
+fn batch_of(what: &str, values: &[f64], per_sample: usize, shape: &str) -> Result<usize> {
+    if per_sample == 0 || values.len() % per_sample != 0 || values.is_empty() {
+        return Err(Error::shape(what, format!("shape {shape} with B ≥ 1 ({per_sample} values per sample)"), format!("{} values", values.len())));
+    }
+    crate::error::check_finite(what, values)?;
+    Ok(values.len() / per_sample)
+}
+
+/// Checks an optional per-sample buffer against the batch size.
+fn optional_rows<'a>(what: &str, values: Option<&'a [f64]>, batch: usize, per_sample: usize, shape: &str) -> Result<Option<&'a [f64]>> {
+    if let Some(v) = values {
+        if v.len() != batch * per_sample {
+            return Err(Error::shape(what, format!("shape {shape} with B = {batch}"), format!("{} values", v.len())));
+        }
+        crate::error::check_finite(what, v)?;
+    }
+    Ok(values)
+}
+
+/// One sample's recorded frames.
+struct SampleFrames {
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    torque: Vec<f64>,
+    points: Vec<f64>,
+    points_vel: Vec<f64>,
+    status: Status,
+}
+
+/// Integrates one sample of `sys` and records every frame (NaN after a divergence).
+fn record<S: System<f64>>(model: &WhipModel, sys: &mut S, x0: &[f64], opts: &RolloutOptions) -> SampleFrames {
+    let (n, m, p, f) = (model.ndof(), model.n_joints(), model.n_points(), opts.n_frames());
+    let mut out = SampleFrames {
+        q: vec![f64::NAN; f * n],
+        qd: vec![f64::NAN; f * n],
+        torque: vec![f64::NAN; f * m],
+        points: vec![f64::NAN; f * p * 3],
+        points_vel: vec![f64::NAN; f * p * 3],
+        status: Status::Ok,
+    };
+    let mut pts = vec![Vector3::zeros(); p];
+    let mut vel = vec![Vector3::zeros(); p];
+    out.status = rollout(sys, model, x0, opts, |k, _, q, qd, tau| {
+        out.q[k * n..(k + 1) * n].copy_from_slice(q);
+        out.qd[k * n..(k + 1) * n].copy_from_slice(qd);
+        out.torque[k * m..(k + 1) * m].copy_from_slice(tau);
+        output_points(model, q, qd, &mut pts, &mut vel);
+        for i in 0..p {
+            for c in 0..3 {
+                out.points[(k * p + i) * 3 + c] = pts[i][c];
+                out.points_vel[(k * p + i) * 3 + c] = vel[i][c];
+            }
+        }
+    });
+    out
+}
+
+fn gather(batch: usize, opts: &RolloutOptions, samples: Vec<SampleFrames>) -> RolloutBatch {
+    let t = (0..opts.n_frames()).map(|k| (k * opts.record_every) as f64 * opts.dt).collect();
+    let mut out = RolloutBatch { batch, t, q: vec![], qd: vec![], torque: vec![], points: vec![], points_vel: vec![], status: vec![] };
+    for s in samples {
+        out.q.extend(s.q);
+        out.qd.extend(s.qd);
+        out.torque.extend(s.torque);
+        out.points.extend(s.points);
+        out.points_vel.extend(s.points_vel);
+        out.status.push(s.status);
+    }
+    out
+}
+
+/// Rollouts driven by θ (B, m, S): each joint follows the filtered set points of its row, the
+/// `S` segments splitting the horizon `opts.steps · opts.dt` equally; the rope starts hanging at
+/// rest.
+pub fn simulate_theta(model: &WhipModel, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
+    let m = model.n_joints();
+    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    let horizon = opts.steps as f64 * opts.dt;
+    let bw = model.description.actuation.filter_bandwidth;
+    let x0 = vec![0.0; 2 * model.n_rope()];
+    let samples = with_threads(threads, || {
+        theta
+            .par_chunks(m * n_segments)
+            .map_init(
+                || Workspace::new(model),
+                |ws, th| {
+                    let path = FilteredSteps::new(th, m, n_segments, horizon, bw);
+                    record(model, &mut Prescribed::new(model, ws, &path), &x0, &opts)
+                },
+            )
+            .collect()
+    })?;
+    Ok(gather(b, &opts, samples))
+}
+
+/// Rollouts whose joints follow the C² cubic spline through `joint_knots` (B, K, m) at
+/// `knot_times` (K,) (zero velocity at t = 0, held after the last knot); the rope starts at
+/// `rope_q0`, `rope_qd0` (B, r) or hanging at rest.
+pub fn simulate_joints(
+    model: &WhipModel,
+    knot_times: &[f64],
+    joint_knots: &[f64],
+    rope_q0: Option<&[f64]>,
+    rope_qd0: Option<&[f64]>,
+    opts: RolloutOptions,
+    threads: Option<usize>,
+) -> Result<RolloutBatch> {
+    check_knot_times(knot_times)?;
+    let (m, r, k) = (model.n_joints(), model.n_rope(), knot_times.len());
+    let b = batch_of("joint_knots", joint_knots, k * m, &format!("(B, {k}, {m})"))?;
+    let q0 = optional_rows("rope_q0", rope_q0, b, r, &format!("(B, {r})"))?;
+    let qd0 = optional_rows("rope_qd0", rope_qd0, b, r, &format!("(B, {r})"))?;
+    let samples = with_threads(threads, || {
+        (0..b)
+            .into_par_iter()
+            .map_init(
+                || Workspace::new(model),
+                |ws, i| {
+                    let path = CubicSpline::new(knot_times, &joint_knots[i * k * m..(i + 1) * k * m], m);
+                    let mut x0 = vec![0.0; 2 * r];
+                    if let Some(q0) = q0 {
+                        x0[..r].copy_from_slice(&q0[i * r..(i + 1) * r]);
+                    }
+                    if let Some(qd0) = qd0 {
+                        x0[r..].copy_from_slice(&qd0[i * r..(i + 1) * r]);
+                    }
+                    record(model, &mut Prescribed::new(model, ws, &path), &x0, &opts)
+                },
+            )
+            .collect()
+    })?;
+    Ok(gather(b, &opts, samples))
+}
+
+/// Rollouts driven by joint torques: `torque_knots` (B, K, m) [N·m] at `knot_times` (K,),
+/// interpolated like joint paths; the state starts at `q0`, `qd0` (B, n) or at rest at 0.
+pub fn simulate_torques(
+    model: &WhipModel,
+    knot_times: &[f64],
+    torque_knots: &[f64],
+    q0: Option<&[f64]>,
+    qd0: Option<&[f64]>,
+    opts: RolloutOptions,
+    threads: Option<usize>,
+) -> Result<RolloutBatch> {
+    check_knot_times(knot_times)?;
+    let (m, n, k) = (model.n_joints(), model.ndof(), knot_times.len());
+    let b = batch_of("torque_knots", torque_knots, k * m, &format!("(B, {k}, {m})"))?;
+    let q0 = optional_rows("q0", q0, b, n, &format!("(B, {n})"))?;
+    let qd0 = optional_rows("qd0", qd0, b, n, &format!("(B, {n})"))?;
+    let samples = with_threads(threads, || {
+        (0..b)
+            .into_par_iter()
+            .map_init(
+                || Workspace::new(model),
+                |ws, i| {
+                    let input = CubicSpline::new(knot_times, &torque_knots[i * k * m..(i + 1) * k * m], m);
+                    let mut x0 = vec![0.0; 2 * n];
+                    if let Some(q0) = q0 {
+                        x0[..n].copy_from_slice(&q0[i * n..(i + 1) * n]);
+                    }
+                    if let Some(qd0) = qd0 {
+                        x0[n..].copy_from_slice(&qd0[i * n..(i + 1) * n]);
+                    }
+                    record(model, &mut TorqueDriven::new(model, ws, &input), &x0, &opts)
+                },
+            )
+            .collect()
+    })?;
+    Ok(gather(b, &opts, samples))
+}
+
+/// Maps `f` over the rows of `q` (B, n) in parallel and concatenates the results.
+fn per_configuration(
+    model: &WhipModel,
+    what: &str,
+    q: &[f64],
+    threads: Option<usize>,
+    f: impl Fn(&[f64]) -> Vec<f64> + Sync + Send,
+) -> Result<Vec<f64>> {
+    let n = model.ndof();
+    batch_of(what, q, n, &format!("(B, {n})"))?;
+    let rows: Vec<Vec<f64>> = with_threads(threads, || q.par_chunks(n).map(&f).collect())?;
+    Ok(rows.concat())
+}
+
+/// Tip poses (B, 4, 4) at configurations `q` (B, n).
+pub fn tip_pose(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
+    per_configuration(model, "q", q, threads, |q| {
+        let m = kinematics::tip_pose(model, q).to_matrix();
+        (0..16).map(|i| m[(i / 4, i % 4)]).collect()
+    })
+}
+
+/// Mass matrices (B, n, n) at configurations `q` (B, n).
+pub fn mass_matrix(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
+    let zero = vec![0.0; model.ndof()];
+    per_configuration(model, "q", q, threads, |q| {
+        let mut ws = Workspace::new(model);
+        assemble(model, &mut ws, q, &zero);
+        ws.mass.clone()
+    })
+}
+
+/// Total energies (B,) [J] at `q`, `qd` (B, n).
+pub fn energy(model: &WhipModel, q: &[f64], qd: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
+    let n = model.ndof();
+    let b = batch_of("q", q, n, &format!("(B, {n})"))?;
+    optional_rows("qd", Some(qd), b, n, &format!("(B, {n})"))?;
+    with_threads(threads, || q.par_chunks(n).zip(qd.par_chunks(n)).map(|(q, qd)| dynamics::energy(model, q, qd)).collect())
+}
+
+/// Body-frame tip Jacobians (B, 6, n), `[ω; v]` rows: `d g_tip = g_tip · hat(J dq)`.
+pub fn tip_jacobian(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
+    let n = model.ndof();
+    per_configuration(model, "q", q, threads, |q| {
+        let mut jac = vec![V6::zeros(); n];
+        kinematics::tip_jacobian(model, q, &mut jac);
+        (0..6 * n).map(|i| jac[i % n][i / n]).collect()
+    })
+}
+
+/// World tip-position Jacobians (B, 3, n): `d p_tip = R_tip J_v dq`.
+pub fn tip_position_jacobian(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
+    let n = model.ndof();
+    per_configuration(model, "q", q, threads, |q| {
+        let mut jac = vec![V6::zeros(); n];
+        let g = kinematics::tip_jacobian(model, q, &mut jac);
+        let mut out = vec![0.0; 3 * n];
+        for (c, col) in jac.iter().enumerate() {
+            let v = g.r * lin(col);
+            for k in 0..3 {
+                out[k * n + c] = v[k];
+            }
+        }
+        out
+    })
+}
+
+/// Parses a (4, 4) row-major rigid transformation, checking that it is one.
+fn parse_pose(what: &str, m: &[f64]) -> Result<Se3<f64>> {
+    let r = Matrix3::from_fn(|i, j| m[i * 4 + j]);
+    let p = Vector3::new(m[3], m[7], m[11]);
+    let bottom = [m[12], m[13], m[14], m[15]];
+    let orth = (r.transpose() * r - Matrix3::identity()).amax();
+    if bottom != [0.0, 0.0, 0.0, 1.0] || orth > 1e-6 || r.determinant() < 0.0 {
+        return Err(Error::value(what, "rigid transformations (rotation block orthonormal with det +1, last row [0, 0, 0, 1])", format!("a matrix with |RᵀR − I| = {orth:.3e}, last row {bottom:?}")));
+    }
+    Ok(Se3 { r, p })
+}
+
+/// SE(3) log errors `δ = log(goal⁻¹ g_tip(q))` (B, 6) and `dδ/dq` (B, 6, n) for `q` (B, n) and
+/// `goal` (B, 4, 4).
+pub fn tip_log_error(model: &WhipModel, q: &[f64], goal: &[f64], threads: Option<usize>) -> Result<(Vec<f64>, Vec<f64>)> {
+    let n = model.ndof();
+    let b = batch_of("q", q, n, &format!("(B, {n})"))?;
+    optional_rows("goal_pose", Some(goal), b, 16, "(B, 4, 4)")?;
+    let goals = goal.chunks(16).map(|g| parse_pose("goal_pose", g)).collect::<Result<Vec<_>>>()?;
+    let rows: Vec<(V6<f64>, Vec<f64>)> =
+        with_threads(threads, || q.par_chunks(n).zip(goals.par_iter()).map(|(q, g)| tangent::tip_log_error(model, q, g)).collect())?;
+    let mut delta = Vec::with_capacity(6 * b);
+    let mut jac = Vec::with_capacity(6 * n * b);
+    for (d, j) in rows {
+        delta.extend(d.iter());
+        jac.extend(j);
+    }
+    Ok((delta, jac))
+}
+
+/// Final tip positions and their derivatives with respect to rollout parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TipJacobian {
+    /// tip(T) (B, 3) [m].
+    pub tip: Vec<f64>,
+    /// d tip(T) / d params (B, 3, params…) row-major.
+    pub jac: Vec<f64>,
+    /// Per sample.
+    pub status: Vec<Status>,
+}
+
+fn tip_jacobians(batch: usize, results: Vec<(Status, [f64; 3], Vec<f64>)>) -> TipJacobian {
+    let mut out = TipJacobian { tip: Vec::with_capacity(3 * batch), jac: Vec::new(), status: Vec::with_capacity(batch) };
+    for (s, tip, jac) in results {
+        out.tip.extend(tip);
+        out.jac.extend(jac);
+        out.status.push(s);
+    }
+    out
+}
+
+/// tip(T) (B, 3) and d tip(T)/dθ (B, 3, m, S) of θ-driven rollouts (exact, forward mode).
+pub fn rollout_jacobian_theta(model: &WhipModel, theta: &[f64], n_segments: usize, dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
+    let m = model.n_joints();
+    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    let opts = RolloutOptions::new(dt, steps as f64 * dt, steps)?;
+    let results = with_threads(threads, || {
+        theta
+            .par_chunks(m * n_segments)
+            .map(|th| tangent::rollout_tip_jacobian(model, PathParams::Theta { theta: th, segments: n_segments }, &opts))
+            .collect()
+    })?;
+    Ok(tip_jacobians(b, results))
+}
+
+/// tip(T) (B, 3) and d tip(T)/d joint_knots (B, 3, K, m) of spline-driven rollouts.
+pub fn rollout_jacobian_joints(model: &WhipModel, knot_times: &[f64], joint_knots: &[f64], dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
+    check_knot_times(knot_times)?;
+    let (m, k) = (model.n_joints(), knot_times.len());
+    let b = batch_of("joint_knots", joint_knots, k * m, &format!("(B, {k}, {m})"))?;
+    let opts = RolloutOptions::new(dt, steps as f64 * dt, steps)?;
+    let results = with_threads(threads, || {
+        joint_knots
+            .par_chunks(k * m)
+            .map(|v| tangent::rollout_tip_jacobian(model, PathParams::Knots { times: knot_times, values: v }, &opts))
+            .collect()
+    })?;
+    Ok(tip_jacobians(b, results))
+}
+
+/// Joint paths of θ (B, m, S) over `duration` at `times` (F,): (B, F, m, 3) holding
+/// `(q, q̇, q̈)` of each joint.
+pub fn theta_joint_path(model: &WhipModel, theta: &[f64], n_segments: usize, duration: f64, times: &[f64]) -> Result<Vec<f64>> {
+    let m = model.n_joints();
+    batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(Error::value("duration", "a finite number > 0", duration));
+    }
+    crate::error::check_finite("times", times)?;
+    let bw = model.description.actuation.filter_bandwidth;
+    let mut out = Vec::with_capacity(theta.len() / n_segments * times.len() * 3);
+    let (mut q, mut qd, mut qdd) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+    for th in theta.chunks(m * n_segments) {
+        let path = FilteredSteps::new(th, m, n_segments, duration, bw);
+        for &t in times {
+            path.eval(t, &mut q, &mut qd, &mut qdd);
+            for j in 0..m {
+                out.extend([q[j], qd[j], qdd[j]]);
+            }
+        }
+    }
+    Ok(out)
 }

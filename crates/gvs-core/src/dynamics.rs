@@ -60,6 +60,16 @@ fn site_inertia(model: &WhipModel, site: Site) -> [f64; 6] {
     }
 }
 
+/// Entrywise square root of [`site_inertia`] (precomputed in the model).
+#[inline]
+fn site_sqrt_inertia(model: &WhipModel, site: Site) -> &[f64; 6] {
+    match site {
+        Site::LinkCom { joint } => &model.joints[joint].link.sqrt_inertia,
+        Site::RopeMass { step, .. } => &model.rope.steps[step].sqrt_inertia,
+        Site::Output { .. } => unreachable!("the dynamics grid has no output sites"),
+    }
+}
+
 /// Fills `ws.mass` with `M(q)` and `ws.force` with `F(q, q̇) − K q − D q̇`.
 pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: &[T]) {
     let n = model.ndof();
@@ -70,9 +80,10 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
     let mut site_index = 0;
     walk(model, Grid::Dynamics, q, qd, Some(jac), |site, frame, j| {
         let inertia = site_inertia(model, site);
+        let sqrt_inertia = site_sqrt_inertia(model, site);
         let block = &mut rows[6 * site_index * n..6 * (site_index + 1) * n];
         for k in 0..6 {
-            let sqrt_m = inertia[k].sqrt();
+            let sqrt_m = sqrt_inertia[k];
             for (c, col) in j.iter().enumerate() {
                 block[k * n + c] = col[k] * sqrt_m;
             }

@@ -90,9 +90,7 @@ fn pose_cst<T: Real>(g: &Se3<f64>) -> Se3<T> {
 fn advance_fixed<T: Real>(frame: &mut Frame<T>, jac: &mut [V6<T>], n_active: usize, g_off: &Se3<T>) {
     frame.psi = g_off.adj_inv(&frame.psi);
     frame.eta = g_off.adj_inv(&frame.eta);
-    for col in &mut jac[..n_active] {
-        *col = g_off.adj_inv(col);
-    }
+    g_off.adj_inv_in_place(&mut jac[..n_active]);
     frame.g = frame.g.compose(g_off);
 }
 
@@ -109,9 +107,7 @@ fn advance_joint_common<T: Real>(
 ) {
     frame.psi = gs.adj_inv(&(frame.psi + sd_qd + ad(&frame.eta, s_qd)));
     frame.eta = gs.adj_inv(&(frame.eta + s_qd));
-    for col in &mut jac[..n_active] {
-        *col = gs.adj_inv(col);
-    }
+    gs.adj_inv_in_place(&mut jac[..n_active]);
     frame.g = frame.g.compose(gs);
 }
 
@@ -151,12 +147,18 @@ fn advance_rope<T: Real>(
     let s_qd = dexp.apply(&omega_dot);
     let sd_qd = dexp_dot_apply(&omega, &omega_dot, &dexp.coeffs, &omega_dot) + dexp.apply(&zd_qd);
     if with_jacobian {
-        // J ← J + S with S[:, c] = T(Ω) Z[:, c]; Z's column c is built from the sparse Φ column.
+        // J ← J + S, S[:, c] = T(Ω) Z[:, c]. Column c of Φ is φ_c e_r (one strain row r), so
+        // Z[:, c] = φ₂ c H² ad(ξ₁) e_r − φ₁ c H² ad(ξ₂) e_r + (φ₁ + φ₂) H/2 e_r and, T being
+        // linear, S[:, c] combines three vectors per strain row computed once per step.
+        let mut per_row: [Option<[V6<T>; 3]>; 6] = [None; 6];
         for (k, col) in model.rope.basis.columns.iter().enumerate() {
+            let [u1, u2, e] = *per_row[col.row].get_or_insert_with(|| {
+                let mut er = V6::zeros();
+                er[col.row] = T::cst(0.5 * h);
+                [dexp.apply(&(ad_col(&xi1, col.row) * T::cst(ch2))), dexp.apply(&(ad_col(&xi2, col.row) * T::cst(ch2))), dexp.apply(&er)]
+            });
             let (p1, p2) = (step.phi1[k], step.phi2[k]);
-            let mut z = ad_col(&xi1, col.row) * T::cst(ch2 * p2) - ad_col(&xi2, col.row) * T::cst(ch2 * p1);
-            z[col.row] += T::cst(0.5 * h * (p1 + p2));
-            jac[rope_col0 + k] += dexp.apply(&z);
+            jac[rope_col0 + k] += u1 * T::cst(p2) - u2 * T::cst(p1) + e * T::cst(p1 + p2);
         }
     }
     let n_active = if with_jacobian { jac.len() } else { 0 };
@@ -208,11 +210,10 @@ pub fn walk<T: Real>(
     let (qr, qdr) = (&q[m..], &qd[m..]);
     match grid {
         Grid::Dynamics => {
-            for (k, step) in model.rope.steps.iter().enumerate() {
+            // The last step (to the massless tip) is never visited: skip it.
+            for (k, step) in model.rope.steps.iter().enumerate().filter(|(_, s)| s.weight > 0.0) {
                 advance_rope(model, &mut frame, jac, m, step, qr, qdr, with_jacobian);
-                if step.weight > 0.0 {
-                    visit(Site::RopeMass { step: k, weight: step.weight }, &frame, jac);
-                }
+                visit(Site::RopeMass { step: k, weight: step.weight }, &frame, jac);
             }
         }
         Grid::Output => {

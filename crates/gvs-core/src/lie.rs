@@ -130,6 +130,16 @@ impl<T: Real> Se3<T> {
         v6(&(rt * w), &(rt * (lin(x) - self.p.cross(&w))))
     }
 
+    /// `Ad_{g⁻¹}` applied in place to many twists (the transpose is formed once).
+    #[inline]
+    pub fn adj_inv_in_place(&self, xs: &mut [V6<T>]) {
+        let rt = self.r.transpose();
+        for x in xs {
+            let w = ang(x);
+            *x = v6(&(rt * w), &(rt * (lin(x) - self.p.cross(&w))));
+        }
+    }
+
     /// The 4 × 4 homogeneous matrix.
     pub fn to_matrix(&self) -> Matrix4<T> {
         let mut m = Matrix4::identity();
@@ -268,19 +278,18 @@ impl<T: Real> Dexp<T> {
     pub fn new(x: &V6<T>) -> Self {
         let (w, v) = (ang(x), lin(x));
         let coeffs = dexp_coeffs(w.dot(&w));
+        let s = w.dot(&w);
         let wh = hat3(&w);
         let vh = hat3(&v);
-        // Powers: W^k and V_{k+1} = V W^k + W V_k (from ad^{k+1} = ad · ad^k).
-        let w2 = wh * wh;
-        let w3 = w2 * wh;
-        let w4 = w2 * w2;
-        let v1 = vh;
-        let v2 = vh * wh + wh * v1;
+        // Powers of ω^: W² = ωωᵀ − s I, W³ = −s W, W⁴ = −s W². Lower blocks of ad^k:
+        // V₁ = V, V_{k+1} = V W^k + W V_k (from ad^{k+1} = ad · ad^k).
+        let w2 = w * w.transpose() - Matrix3::identity() * s;
+        let v2 = vh * wh + wh * vh;
         let v3 = vh * w2 + wh * v2;
-        let v4 = vh * w3 + wh * v3;
+        let v4 = -(vh * wh) * s + wh * v3;
         let [f1, f2, f3, f4] = coeffs.f;
-        let a = Matrix3::identity() + wh * f1 + w2 * f2 + w3 * f3 + w4 * f4;
-        let b = v1 * f1 + v2 * f2 + v3 * f3 + v4 * f4;
+        let a = Matrix3::identity() + wh * (f1 - s * f3) + w2 * (f2 - s * f4);
+        let b = vh * f1 + v2 * f2 + v3 * f3 + v4 * f4;
         Dexp { a, b, coeffs }
     }
 
@@ -308,24 +317,14 @@ impl<T: Real> Dexp<T> {
 /// 6 × 6 products and no division by θ.
 pub fn dexp_dot_apply<T: Real>(x: &V6<T>, xd: &V6<T>, coeffs: &DexpCoeffs<T>, y: &V6<T>) -> V6<T> {
     let sdot = ang(x).dot(&ang(xd)) * 2.0;
-    // p[k] = a^k y
-    let mut p = [*y; 5];
-    for k in 1..5 {
-        p[k] = ad(x, &p[k - 1]);
-    }
+    // p_k = a^k y and d_k = d(a^k)/dt y by d_{k+1} = a d_k + b p_k (from a^{k+1} = a · a^k).
     let mut out = V6::zeros();
-    for k in 1..=4 {
-        out += p[k] * (coeffs.df[k - 1] * sdot);
-        // d(a^k)/dt y = Σ_{i<k} a^i b a^{k-1-i} y
-        let mut dk = V6::zeros();
-        for i in 0..k {
-            let mut u = ad(xd, &p[k - 1 - i]);
-            for _ in 0..i {
-                u = ad(x, &u);
-            }
-            dk += u;
-        }
-        out += dk * coeffs.f[k - 1];
+    let mut p = *y;
+    let mut d = V6::zeros();
+    for k in 0..4 {
+        d = ad(x, &d) + ad(xd, &p);
+        p = ad(x, &p);
+        out += p * (coeffs.df[k] * sdot) + d * coeffs.f[k];
     }
     out
 }

@@ -96,7 +96,7 @@ impl Default for RopeDescription {
             order: Order::All(8),
             points: DEFAULT_POINTS,
             output_points: 21,
-            output_substeps: 2,
+            output_substeps: 1,
         }
     }
 }
@@ -196,6 +196,8 @@ pub struct RigidLink {
     /// Spatial inertia at the centre of mass, diagonal in [ω; v] order:
     /// `(Ixx, Iyy, Izz, m, m, m)` [kg·m², kg].
     pub inertia: [f64; 6],
+    /// Its entrywise square root (the mass matrix is a Gram matrix of `√M_p J`).
+    pub sqrt_inertia: [f64; 6],
 }
 
 /// One Magnus step of the rope kinematics, from `X_a` to `X_b` (4th order, two Zanna points).
@@ -211,6 +213,8 @@ pub struct MagnusStep {
     pub weight: f64,
     /// `Φ(X_b)` (used by the stiffness and damping sums; empty when `weight` is 0).
     pub phi_end: Vec<f64>,
+    /// `√` of the diagonal spatial inertia `W L ρ (J, I, I, A, A, A)` of the mass point at `X_b`.
+    pub sqrt_inertia: [f64; 6],
 }
 
 /// The rope, precomputed.
@@ -300,7 +304,7 @@ impl WhipModel {
             let iyy = m * (3.0 * r * r + l * l) / 12.0;
             joints.push(JointModel {
                 axis: axis / n,
-                link: RigidLink { length: l, mass: m, inertia: [ixx, iyy, iyy, m, m, m] },
+                link: RigidLink { length: l, mass: m, inertia: [ixx, iyy, iyy, m, m, m], sqrt_inertia: [ixx, iyy, iyy, m, m, m].map(f64::sqrt) },
             });
         }
         let rope = build_rope(&d.rope)?;
@@ -359,7 +363,7 @@ impl WhipModel {
 /// Zanna points of one Magnus step, as fractions of the step.
 const ZANNA: [f64; 2] = [0.5 - 0.288_675_134_594_812_9, 0.5 + 0.288_675_134_594_812_9];
 
-fn magnus_steps(basis: &LegendreBasis, length: f64, xs: &[f64], weights: &[f64]) -> Vec<MagnusStep> {
+fn magnus_steps(basis: &LegendreBasis, mass_density: &[f64; 6], length: f64, xs: &[f64], weights: &[f64]) -> Vec<MagnusStep> {
     xs.windows(2)
         .zip(weights.iter().skip(1))
         .map(|(x, &w)| {
@@ -370,6 +374,7 @@ fn magnus_steps(basis: &LegendreBasis, length: f64, xs: &[f64], weights: &[f64])
                 phi2: basis.eval(a + ZANNA[1] * (b - a)),
                 weight: w * length,
                 phi_end: if w > 0.0 { basis.eval(b) } else { Vec::new() },
+                sqrt_inertia: mass_density.map(|m| (m * w * length).sqrt()),
             }
         })
         .collect()
@@ -425,21 +430,6 @@ fn build_rope(d: &RopeDescription) -> Result<RopeModel> {
 
     let l = d.length;
     let basis = LegendreBasis::new(&rows, &orders, l);
-    let (gx, gw) = gauss_legendre(d.points);
-    let mut xs = vec![0.0];
-    xs.extend(&gx);
-    xs.push(1.0);
-    let mut ws = vec![0.0];
-    ws.extend(&gw);
-    ws.push(0.0);
-    let steps = magnus_steps(&basis, l, &xs, &ws);
-
-    let n_out = d.output_points;
-    let sub = d.output_substeps;
-    let out_grid: Vec<f64> = (0..=(n_out - 1) * sub).map(|i| i as f64 / ((n_out - 1) * sub) as f64).collect();
-    let output_steps = magnus_steps(&basis, l, &out_grid, &vec![0.0; out_grid.len()]);
-    let output_x = (0..n_out).map(|i| i as f64 / (n_out - 1) as f64).collect();
-
     // Cross-section (MEG.m): A = πr², I = πr⁴/4, J = 2I; [ω; v] order.
     let r = d.radius;
     let area = std::f64::consts::PI * r * r;
@@ -451,6 +441,21 @@ fn build_rope(d: &RopeDescription) -> Result<RopeModel> {
     let es = [g * j, e * i2, e * i2, e * area, g * area, g * area];
     let eta = d.damping;
     let gs = [eta * j, 3.0 * eta * i2, 3.0 * eta * i2, 3.0 * eta * area, eta * area, eta * area];
+
+    let (gx, gw) = gauss_legendre(d.points);
+    let mut xs = vec![0.0];
+    xs.extend(&gx);
+    xs.push(1.0);
+    let mut ws = vec![0.0];
+    ws.extend(&gw);
+    ws.push(0.0);
+    let steps = magnus_steps(&basis, &mass_density, l, &xs, &ws);
+
+    let n_out = d.output_points;
+    let sub = d.output_substeps;
+    let out_grid: Vec<f64> = (0..=(n_out - 1) * sub).map(|i| i as f64 / ((n_out - 1) * sub) as f64).collect();
+    let output_steps = magnus_steps(&basis, &mass_density, l, &out_grid, &vec![0.0; out_grid.len()]);
+    let output_x = (0..n_out).map(|i| i as f64 / (n_out - 1) as f64).collect();
 
     let n = basis.dof();
     let mut stiffness = vec![0.0; n * n];

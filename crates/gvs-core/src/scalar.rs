@@ -55,7 +55,7 @@ pub trait Real:
     fn is_finite(self) -> bool;
 
     /// `out += rowsᵀ · rows` for `rows` of shape `(m, n)` row-major and `out` of shape `(n, n)`
-    /// row-major. Only the upper triangle (`j ≥ i`) of `out` is written; callers mirror it.
+    /// row-major. At least the upper triangle (`j ≥ i`) of `out` is updated; callers mirror it.
     fn gram_accumulate(rows: &[Self], m: usize, n: usize, out: &mut [Self]) {
         for k in 0..m {
             let row = &rows[k * n..(k + 1) * n];
@@ -160,6 +160,17 @@ impl Real for f64 {
     #[inline]
     fn is_finite(self) -> bool {
         f64::is_finite(self)
+    }
+
+    /// One GEMM through nalgebra (which hands large enough f64 products to `matrixmultiply`, with
+    /// run-time AVX/FMA dispatch): this is the single largest cost of an evaluation.
+    fn gram_accumulate(rows: &[f64], m: usize, n: usize, out: &mut [f64]) {
+        // Column-major views of the row-major buffer: X = rowsᵀ (n × m) and rows itself (m × n).
+        let x = nalgebra::DMatrixView::from_slice_with_strides(&rows[..m * n], n, m, 1, n);
+        let a = nalgebra::DMatrixView::from_slice_with_strides(&rows[..m * n], m, n, n, 1);
+        // `out` is symmetric, so its row-major and column-major readings coincide.
+        let mut c = nalgebra::DMatrixViewMut::from_slice(out, n, n);
+        c.gemm(1.0, &x, &a, 1.0);
     }
 }
 
@@ -410,6 +421,22 @@ mod tests {
         assert!((d.re - f(x, y)).abs() < 1e-15);
         assert!((d.eps[0] - dx).abs() < 1e-8, "{} vs {dx}", d.eps[0]);
         assert!((d.eps[1] - dy).abs() < 1e-8, "{} vs {dy}", d.eps[1]);
+    }
+
+    #[test]
+    fn f64_gram_equals_the_generic_loops() {
+        let (m, n) = (13, 7);
+        let rows: Vec<f64> = (0..m * n).map(|i| ((i * 37 % 11) as f64 - 5.0) * 0.3).collect();
+        let mut fast = vec![0.0; n * n];
+        f64::gram_accumulate(&rows, m, n, &mut fast);
+        let d: Vec<Dual<1>> = rows.iter().map(|&r| Dual::constant(r)).collect();
+        let mut slow = vec![Dual::constant(0.0); n * n];
+        Dual::gram_accumulate(&d, m, n, &mut slow);
+        for i in 0..n {
+            for j in i..n {
+                assert!((fast[i * n + j] - slow[i * n + j].re).abs() < 1e-12);
+            }
+        }
     }
 
     #[test]
