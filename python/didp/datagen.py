@@ -722,8 +722,8 @@ def _generate(out: Path, cfg: DatagenConfig, *, resume: bool, model: Any, progre
             counts["accepted"] += accepted
             counts["rejected"] += rejected
             session["candidates_simulated"] += accepted + rejected
-            bar.update(accepted)
             bar.set_postfix(accepted=counts["accepted"], rejected=counts["rejected"], refresh=False)
+            bar.update(accepted)
 
         bar.set_postfix(accepted=counts["accepted"], rejected=counts["rejected"], refresh=False)
         try:

@@ -116,13 +116,16 @@ def _colors(n: int) -> list[Any]:
 def draw_system(ax: Any, q: np.ndarray, points: np.ndarray, t: np.ndarray, goal: np.ndarray,
                 lengths: tuple[float, float] = LINK_LENGTHS, n_instants: int = 6) -> None:
     """(d) The arm (thick) and rope (thin) at `n_instants` evenly spaced frames of one trajectory,
-    earlier instants lighter, plus the tip's path and the goal."""
+    coloured by time, plus the tip's path and the goal."""
+    from matplotlib import colormaps
+
     frames = np.linspace(0, len(t) - 1, n_instants).round().astype(int)
     arm = arm_points(q[:, 0], q[:, 1], lengths)  # (F, 3, 3)
+    cmap = colormaps["plasma"]
     for j, f in enumerate(frames):
-        shade = 0.25 + 0.75 * j / max(len(frames) - 1, 1)
-        color = (0.1 * shade, 0.3 * shade, 0.9 * shade, 0.35 + 0.65 * shade)
-        ax.plot(arm[f, :, 0], arm[f, :, 1], arm[f, :, 2], color="0.25", lw=4, alpha=color[3],
+        u = j / max(len(frames) - 1, 1)
+        color = cmap(0.85 * u)
+        ax.plot(arm[f, :, 0], arm[f, :, 1], arm[f, :, 2], color=color, lw=4, alpha=0.45 + 0.5 * u,
                 solid_capstyle="round")
         ax.plot(points[f, :, 0], points[f, :, 1], points[f, :, 2], color=color, lw=1.5,
                 label=f"t = {t[f]:.2f} s")
