@@ -58,7 +58,6 @@ import fcntl
 import hashlib
 import json
 import logging
-import math
 import os
 import resource
 import shutil
@@ -91,11 +90,6 @@ RUN_FILE = "generation.json"
 # Rollouts per `sim.simulate` call. Only sets how often the progress bar moves: every rollout is
 # independent, so the bytes do not depend on it.
 SIM_CHUNK = 100
-
-# SPEC §3.1: bounds of the uniform θ distribution, row j = joint j, column s = segment s (what
-# `sim.sample_theta` draws from; recorded in meta.json).
-THETA_LOW = np.array([[-math.pi] * 4, [-math.pi / 2] * 4])
-THETA_HIGH = np.array([[math.pi] * 4, [math.pi / 4] * 4])
 
 # A run gives up when a shard has drawn this many more rejected candidates than its size: the model
 # is then unusable (SPEC §3.2 wants at most 2 % divergence), and looping on would never end.
@@ -404,6 +398,8 @@ def _array_doc(cfg: DatagenConfig) -> dict[str, Any]:
 
 def base_meta(cfg: DatagenConfig, model: Any) -> dict[str, Any]:
     """meta.json of a run before any shard exists (status "in_progress")."""
+    from didp import sim
+
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -415,8 +411,9 @@ def base_meta(cfg: DatagenConfig, model: Any) -> dict[str, Any]:
         "sampler": {
             "theta_shape": [2, 4],
             "distribution": "independent uniform per entry (SPEC §3.1)",
-            "low": THETA_LOW.tolist(),
-            "high": THETA_HIGH.tolist(),
+            # per entry θ[j, s]: the bounds `sim.sample_theta` draws from (SPEC §3.1)
+            "low": np.repeat(np.asarray(sim.THETA_LOW, dtype=float)[:, None], 4, axis=1).tolist(),
+            "high": np.repeat(np.asarray(sim.THETA_HIGH, dtype=float)[:, None], 4, axis=1).tolist(),
             "rng": "numpy PCG64; shard k: default_rng(SeedSequence(seed, spawn_key=(k,)))",
             "rule": "shard k draws shard_size candidates, then as many as are still missing, "
                     "until shard_size rollouts did not diverge; kept in draw order",
