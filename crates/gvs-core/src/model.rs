@@ -424,8 +424,8 @@ fn build_rope(d: &RopeDescription) -> Result<RopeModel> {
     if d.output_points < 2 || d.output_points > 1001 {
         return Err(Error::InvalidModel(format!("rope.output_points: expected 2..=1001, got {}", d.output_points)));
     }
-    if d.output_substeps < 1 || d.output_substeps > 64 {
-        return Err(Error::InvalidModel(format!("rope.output_substeps: expected 1..=64, got {}", d.output_substeps)));
+    if d.output_substeps < 1 || d.output_substeps > 4096 {
+        return Err(Error::InvalidModel(format!("rope.output_substeps: expected 1..=4096, got {}", d.output_substeps)));
     }
 
     let l = d.length;

@@ -1,0 +1,106 @@
+//! Batched entry points: thread-count independence, shapes, error messages, consistency between
+//! the actuation modes.
+mod common;
+
+use gvs_core::batch::{self, RolloutOptions};
+use gvs_core::WhipModel;
+
+#[test]
+fn results_are_identical_on_one_and_two_threads() {
+    let model = WhipModel::whip20();
+    let theta = common::thetas(6, 3);
+    let opts = RolloutOptions::new(1e-3, 0.3, 10).unwrap();
+    let a = batch::simulate_theta(&model, &theta, 4, opts, Some(1)).unwrap();
+    let b = batch::simulate_theta(&model, &theta, 4, opts, Some(2)).unwrap();
+    assert_eq!(a, b);
+    let ja = batch::rollout_jacobian_theta(&model, &theta[..16], 4, 1e-3, 200, Some(1)).unwrap();
+    let jb = batch::rollout_jacobian_theta(&model, &theta[..16], 4, 1e-3, 200, Some(2)).unwrap();
+    assert_eq!(ja, jb);
+}
+
+#[test]
+fn shapes_and_frames() {
+    let model = WhipModel::whip20();
+    let theta = common::thetas(3, 4);
+    let opts = RolloutOptions::new(1e-3, 0.5, 10).unwrap();
+    let out = batch::simulate_theta(&model, &theta, 4, opts, None).unwrap();
+    assert_eq!(out.t.len(), 51);
+    assert!((out.t[50] - 0.5).abs() < 1e-12);
+    assert_eq!(out.q.len(), 3 * 51 * 20);
+    assert_eq!(out.points.len(), 3 * 51 * 21 * 3);
+    assert!(out.status.iter().all(|s| s.is_ok()));
+    // The last output point is the tip pose of the recorded q.
+    let q_end = &out.q[(51 - 1) * 20..51 * 20];
+    let pose = batch::tip_pose(&model, q_end, None).unwrap();
+    let tip = &out.points[(51 * 21 - 1) * 3..51 * 21 * 3];
+    for k in 0..3 {
+        assert!((pose[4 * k + 3] - tip[k]).abs() < 1e-14);
+    }
+    // At t = 0 everything is at rest, the rope hanging straight.
+    assert!(out.q[..20].iter().all(|&v| v == 0.0));
+    assert!((out.points[20 * 3 + 2] + 1.0).abs() < 1e-14);
+}
+
+#[test]
+fn errors_name_the_argument_expected_and_given() {
+    let model = WhipModel::whip20();
+    let opts = RolloutOptions::new(1e-3, 0.5, 1).unwrap();
+    let e = batch::simulate_theta(&model, &[0.0; 7], 4, opts, None).unwrap_err().to_string();
+    assert!(e.contains("theta") && e.contains("(B, 2, 4)") && e.contains("7 values"), "{e}");
+    let mut theta = vec![0.0; 8];
+    theta[3] = f64::NAN;
+    let e = batch::simulate_theta(&model, &theta, 4, opts, None).unwrap_err().to_string();
+    assert!(e.contains("theta") && e.contains("finite") && e.contains("NaN"), "{e}");
+    let e = RolloutOptions::new(0.0, 0.5, 1).unwrap_err().to_string();
+    assert!(e.contains("dt") && e.contains("> 0"), "{e}");
+    let e = RolloutOptions::new(1e-3, 0.5005, 1).unwrap_err().to_string();
+    assert!(e.contains("duration") && e.contains("whole number"), "{e}");
+    let e = RolloutOptions::new(1e-3, 0.5, 7).unwrap_err().to_string();
+    assert!(e.contains("record_every"), "{e}");
+    let e = batch::simulate_theta(&model, &[0.0; 8], 4, opts, Some(0)).unwrap_err().to_string();
+    assert!(e.contains("threads"), "{e}");
+    let e = batch::tip_pose(&model, &[0.0; 19], None).unwrap_err().to_string();
+    assert!(e.contains("q") && e.contains("(B, 20)"), "{e}");
+}
+
+#[test]
+fn joint_spline_replays_a_theta_rollout() {
+    // Feed the joint angles of a θ rollout, at every step, as spline knots: same tip(T).
+    let model = WhipModel::whip20();
+    let theta = common::thetas(2, 5);
+    let opts = RolloutOptions::new(1e-3, 0.5, 1).unwrap();
+    let a = batch::simulate_theta(&model, &theta, 4, opts, None).unwrap();
+    let f = opts.n_frames();
+    let mut knots = Vec::new();
+    for b in 0..2 {
+        for k in 0..f {
+            knots.extend_from_slice(&a.q[(b * f + k) * 20..(b * f + k) * 20 + 2]);
+        }
+    }
+    let s = batch::simulate_joints(&model, &a.t, &knots, None, None, opts, None).unwrap();
+    for b in 0..2 {
+        let i = ((b * f + f - 1) * 21 + 20) * 3;
+        let d: f64 = (0..3).map(|c| (a.points[i + c] - s.points[i + c]).powi(2)).sum::<f64>().sqrt();
+        assert!(d < 1e-3, "sample {b}: tip(T) differs by {d} m");
+    }
+}
+
+#[test]
+fn torque_mode_replays_the_prescribed_torques() {
+    // The joint torques a θ rollout needs, fed back as inputs, reproduce its motion.
+    let model = WhipModel::whip20();
+    let theta = common::thetas(1, 6);
+    let opts = RolloutOptions::new(1e-3, 0.3, 1).unwrap();
+    let a = batch::simulate_theta(&model, &theta, 4, opts, None).unwrap();
+    let s = batch::simulate_torques(&model, &a.t, &a.torque, None, None, opts, None).unwrap();
+    let f = opts.n_frames();
+    for k in [f / 2, f - 1] {
+        for j in 0..2 {
+            let (x, y) = (a.q[k * 20 + j], s.q[k * 20 + j]);
+            assert!((x - y).abs() < 1e-3, "frame {k} joint {j}: {x} vs {y}");
+        }
+        let i = (k * 21 + 20) * 3;
+        let d: f64 = (0..3).map(|c| (a.points[i + c] - s.points[i + c]).powi(2)).sum::<f64>().sqrt();
+        assert!(d < 5e-3, "frame {k}: tip differs by {d} m");
+    }
+}
