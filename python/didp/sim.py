@@ -93,7 +93,7 @@ def _f64(x: Any, name: str) -> F64:
             if arr.dtype.kind not in _REAL_KINDS:
                 raise TypeError
         return np.ascontiguousarray(arr, dtype=np.float64)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, RuntimeError) as e:  # RuntimeError: e.g. a torch tensor that requires grad
         detail = f": {e}" if str(e) else ""
         raise TypeError(
             f"{name}: expected an array of real numbers convertible to float64, "
