@@ -47,6 +47,13 @@ fn bench(c: &mut Criterion) {
 
     let mut jac = vec![V6::zeros(); n];
     c.bench_function("tip_fk_jacobian/n=20", |b| b.iter(|| tip_jacobian(&model, black_box(&q), &mut jac)));
+    c.bench_function("tip_fk/n=20", |b| b.iter(|| gvs_core::kinematics::tip_pose(&model, black_box(&q))));
+    c.bench_function("walk_dynamics_grid/jacobian", |b| {
+        b.iter(|| gvs_core::kinematics::walk(&model, gvs_core::kinematics::Grid::Dynamics, black_box(&q), &qd, Some(&mut jac), |_, _, _| {}))
+    });
+    c.bench_function("walk_dynamics_grid/no_jacobian", |b| {
+        b.iter(|| gvs_core::kinematics::walk(&model, gvs_core::kinematics::Grid::Dynamics, black_box(&q), &qd, None, |_, _, _| {}))
+    });
 
     // One 0.5 s rollout (500 RK4 steps), no recording: the integrator alone.
     let path = FilteredSteps::new(&theta[..8], 2, 4, 0.5, model.description.actuation.filter_bandwidth);

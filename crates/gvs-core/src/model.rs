@@ -103,7 +103,7 @@ impl Default for RopeDescription {
 
 /// Default number of rope integration points, settled by `python -m didp.bench wellposed`
 /// (see the README).
-pub const DEFAULT_POINTS: usize = 16;
+pub const DEFAULT_POINTS: usize = 24;
 
 /// How the joints are driven when their motion is prescribed by θ.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,0 +1,348 @@
+"""Benchmarks and the well-posedness study of the benchmark system (SPEC §3.2, §8).
+
+Commands::
+
+    python -m didp.bench sim        [--batch 64] [--repeat 5]        # rollouts per second, 1 and 2 threads
+    python -m didp.bench wellposed  [--out runs/wellposed] [--n 2000] # SPEC §3.2 study + ω_f sweep
+
+``wellposed`` writes ``report.md``, ``report.json`` and PNG figures into ``--out`` and prints the
+report. It measures, for θ drawn from SPEC §3.1 (fixed seeds):
+
+1. divergence: the share of rollouts that diverge at dt = 1 ms;
+2. time step: |tip(T) at dt = 1 ms − tip(T) at dt = 0.25 ms|;
+3. space: tip(T) at the default number of integration points vs twice as many, plus the curve of
+   error and cost against the number of points (reference: 48 points);
+4. coverage: the extent of the goals tip(T);
+5. a sweep of the filter bandwidth ω_f with the same measures on fewer samples.
+
+Speed numbers are wall-clock on whatever machine runs this; the README says which one it was.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from didp import sim
+
+
+def _machine() -> str:
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.release()}"
+
+
+def _tips(rollout: sim.Rollout) -> np.ndarray:
+    return rollout.tip[:, -1, :]
+
+
+def _pct(x: np.ndarray, q: float) -> float:
+    """Percentile that is NaN (not an exception) when nothing survived to be measured."""
+    return float(np.percentile(x, q)) if x.size else float("nan")
+
+
+# ----------------------------------------------------------------------------------------------
+# sim: rollouts per second
+
+
+def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
+    """Times `sim.simulate` on a batch of θ (0.5 s, dt 1 ms, 51 frames) on 1 and 2 threads."""
+    theta = sim.sample_theta(batch, seed)
+    sim.simulate(theta[:2], record_every=10)  # warm-up (page faults, thread pools)
+    results: dict[str, Any] = {"batch": batch, "repeat": repeat, "machine": _machine()}
+    for threads in (1, 2):
+        best = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            sim.simulate(theta, record_every=10, threads=threads)
+            best = min(best, time.perf_counter() - t0)
+        results[f"threads_{threads}"] = {
+            "seconds_per_batch": best,
+            "rollouts_per_second": batch / best,
+            "ms_per_rollout_per_thread": 1e3 * best * threads / batch,
+        }
+    results["speedup_2_threads"] = results["threads_1"]["seconds_per_batch"] / results["threads_2"]["seconds_per_batch"]
+    # Exact d tip(T)/dθ (8 forward-mode tangents) on one thread.
+    t0 = time.perf_counter()
+    sim.rollout_jacobian(theta[: max(1, batch // 8)], threads=1)
+    tj = (time.perf_counter() - t0) / max(1, batch // 8)
+    results["rollout_jacobian_ms"] = 1e3 * tj
+    results["tangent_cost_ratio"] = tj / (results["threads_1"]["seconds_per_batch"] / batch)
+    return results
+
+
+def print_sim(r: dict[str, Any]) -> None:
+    print(f"machine: {r['machine']}")
+    print(f"batch {r['batch']} θ-rollouts (T = 0.5 s, dt = 1 ms, 51 frames), best of {r['repeat']}:")
+    for threads in (1, 2):
+        x = r[f"threads_{threads}"]
+        print(
+            f"  {threads} thread{'s' if threads > 1 else ' '}: {x['rollouts_per_second']:8.1f} rollouts/s"
+            f"  ({x['ms_per_rollout_per_thread']:.2f} ms per rollout per thread)"
+        )
+    print(f"  speed-up on 2 threads: {r['speedup_2_threads']:.2f}x")
+    print(f"  rollout + exact d tip(T)/dθ (8 tangents): {r['rollout_jacobian_ms']:.1f} ms = {r['tangent_cost_ratio']:.1f}x a plain rollout")
+
+
+# ----------------------------------------------------------------------------------------------
+# wellposed: SPEC §3.2
+
+
+@dataclass
+class Measures:
+    """The SPEC §3.2 figures for one model."""
+
+    filter_bandwidth: float
+    points: int
+    n: int
+    diverged_share: float
+    dt_error_p50_mm: float
+    dt_error_p99_mm: float
+    dt_error_max_mm: float
+    goal_min: list[float]
+    goal_max: list[float]
+    goal_std: list[float]
+    joint1_final_std_rad: float
+
+
+def _model(filter_bandwidth: float | None = None, points: int | None = None) -> sim.WhipModel:
+    base = sim.WhipModel()
+    rope: dict[str, Any] = {}
+    actuation: dict[str, Any] = {}
+    if points is not None:
+        rope["points"] = points
+    if filter_bandwidth is not None:
+        actuation["filter_bandwidth"] = filter_bandwidth
+    return sim.WhipModel(rope=rope, actuation=actuation) if rope or actuation else base
+
+
+def measure(model: sim.WhipModel, n: int, n_dt: int, seed: int) -> tuple[Measures, np.ndarray, np.ndarray]:
+    """Divergence share over `n` θ, dt error over the first `n_dt` accepted ones, goal extent."""
+    theta = sim.sample_theta(n, seed)
+    coarse = sim.simulate(theta, model, dt=1e-3, record_every=500)
+    ok = coarse.ok
+    goals = _tips(coarse)[ok]
+    idx = np.flatnonzero(ok)[:n_dt]
+    fine = sim.simulate(theta[idx], model, dt=2.5e-4, record_every=2000)
+    both = fine.ok
+    err = np.linalg.norm(_tips(fine)[both] - _tips(coarse)[idx][both], axis=1) * 1e3
+    # A sample that only diverges at the finer step counts as an infinite error.
+    err = np.concatenate([err, np.full(int((~both).sum()), np.inf)])
+    q1_final = coarse.q[ok, -1, 0]
+    m = Measures(
+        filter_bandwidth=model.to_dict()["actuation"]["filter_bandwidth"],
+        points=model.to_dict()["rope"]["points"],
+        n=n,
+        diverged_share=float(1.0 - ok.mean()),
+        dt_error_p50_mm=_pct(err, 50),
+        dt_error_p99_mm=_pct(err, 99),
+        dt_error_max_mm=_pct(err, 100),
+        goal_min=goals.min(axis=0).tolist(),
+        goal_max=goals.max(axis=0).tolist(),
+        goal_std=goals.std(axis=0).tolist(),
+        joint1_final_std_rad=float(q1_final.std()),
+    )
+    return m, goals, err
+
+
+def space_convergence(n: int, seed: int, points_list: list[int], reference: int, default: int) -> dict[str, Any]:
+    """tip(T) error against a reference number of integration points, and the cost of each."""
+    theta = sim.sample_theta(n, seed)
+    ref = sim.simulate(theta, _model(points=reference), record_every=500)
+    rows = []
+    for p in sorted(set(points_list + [default, 2 * default])):
+        model = _model(points=p)
+        t0 = time.perf_counter()
+        out = sim.simulate(theta, model, record_every=500, threads=1)
+        cost_ms = 1e3 * (time.perf_counter() - t0) / n
+        both = out.ok & ref.ok
+        err = np.linalg.norm(_tips(out)[both] - _tips(ref)[both], axis=1) * 1e3
+        rows.append(
+            {
+                "points": p,
+                "ms_per_rollout": cost_ms,
+                "diverged_share": float(1.0 - out.ok.mean()),
+                "err_vs_ref_p50_mm": _pct(err, 50),
+                "err_vs_ref_p95_mm": _pct(err, 95),
+                "err_vs_ref_max_mm": _pct(err, 100),
+            }
+        )
+    # The SPEC §3.2 criterion: default vs twice as many.
+    a = sim.simulate(theta, _model(points=default), record_every=500)
+    b = sim.simulate(theta, _model(points=2 * default), record_every=500)
+    both = a.ok & b.ok
+    d = np.linalg.norm(_tips(a)[both] - _tips(b)[both], axis=1) * 1e3
+    return {
+        "n": n,
+        "reference_points": reference,
+        "curve": rows,
+        "default": default,
+        "default_vs_double_p50_mm": _pct(d, 50),
+        "default_vs_double_p95_mm": _pct(d, 95),
+        "default_vs_double_max_mm": _pct(d, 100),
+    }
+
+
+def _figures(out: Path, goals: np.ndarray, err: np.ndarray, space: dict[str, Any], sweep: list[Measures]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    fig = plt.figure(figsize=(11, 3.6))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    ax.scatter(goals[:, 0], goals[:, 1], goals[:, 2], s=2, alpha=0.4)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title("goals tip(T)")
+    ax = fig.add_subplot(1, 3, 2)
+    finite = err[np.isfinite(err)]
+    ax.hist(np.log10(np.maximum(finite, 1e-6)), bins=40)
+    ax.axvline(0.0, color="r", lw=1, label="1 mm")
+    ax.set_xlabel("log10 |tip(T; 1 ms) − tip(T; 0.25 ms)| [mm]")
+    ax.legend()
+    ax = fig.add_subplot(1, 3, 3)
+    pts = [r["points"] for r in space["curve"]]
+    ax.loglog(pts, [max(r["err_vs_ref_p50_mm"], 1e-6) for r in space["curve"]], "o-", label="median")
+    ax.loglog(pts, [max(r["err_vs_ref_p95_mm"], 1e-6) for r in space["curve"]], "s-", label="95th pct")
+    ax.set_xlabel("integration points")
+    ax.set_ylabel(f"tip(T) error vs {space['reference_points']} points [mm]")
+    ax2 = ax.twinx()
+    ax2.plot(pts, [r["ms_per_rollout"] for r in space["curve"]], "k--", label="cost")
+    ax2.set_ylabel("ms per rollout (1 thread)")
+    ax.legend(loc="lower left")
+    fig.tight_layout()
+    path = out / "wellposed.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    written.append(str(path))
+
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.2))
+    w = [m.filter_bandwidth for m in sweep]
+    axes[0].plot(w, [100 * m.diverged_share for m in sweep], "o-")
+    axes[0].set_ylabel("diverged [%]")
+    axes[1].semilogy(w, [m.dt_error_p99_mm for m in sweep], "o-")
+    axes[1].axhline(1.0, color="r", lw=1)
+    axes[1].set_ylabel("dt error, 99th pct [mm]")
+    axes[2].plot(w, [float(np.prod(np.array(m.goal_max) - np.array(m.goal_min))) for m in sweep], "o-")
+    axes[2].set_ylabel("goal bounding-box volume [m³]")
+    for ax in axes:
+        ax.set_xlabel("ω_f [rad/s]")
+    fig.tight_layout()
+    path = out / "bandwidth_sweep.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    written.append(str(path))
+    return written
+
+
+def _report_md(main: Measures, space: dict[str, Any], sweep: list[Measures], seconds: float) -> str:
+    lines = [
+        "# Well-posedness study (SPEC §3.2)",
+        "",
+        f"Command: `python -m didp.bench wellposed --n {main.n}`; machine: {_machine()}; {seconds:.0f} s.",
+        f"Model: whip20 defaults (ω_f = {main.filter_bandwidth} rad/s, {main.points} integration points), θ ~ SPEC §3.1.",
+        "",
+        "| measure | value | target |",
+        "|---|---|---|",
+        f"| diverged at dt = 1 ms | {100 * main.diverged_share:.2f} % of {main.n} | ≤ 2 % |",
+        f"| dt error 1 ms vs 0.25 ms, median / 99th pct / max | {main.dt_error_p50_mm:.2e} / {main.dt_error_p99_mm:.3f} / {main.dt_error_max_mm:.3f} mm | p99 < 1 mm |",
+        f"| {space['default']} vs {2 * space['default']} points, median / 95th pct / max | {space['default_vs_double_p50_mm']:.3f} / {space['default_vs_double_p95_mm']:.3f} / {space['default_vs_double_max_mm']:.3f} mm | < 1 mm / < 10 mm |",
+        f"| goal extent x / y / z | {main.goal_min[0]:.2f}…{main.goal_max[0]:.2f} / {main.goal_min[1]:.2f}…{main.goal_max[1]:.2f} / {main.goal_min[2]:.2f}…{main.goal_max[2]:.2f} m | spread over the workspace |",
+        f"| goal std x / y / z | {main.goal_std[0]:.2f} / {main.goal_std[1]:.2f} / {main.goal_std[2]:.2f} m | |",
+        "",
+        f"Integration points (tip(T) error against {space['reference_points']} points, {space['n']} θ; cost on 1 thread):",
+        "",
+        "| points | ms / rollout | median [mm] | 95th pct [mm] | max [mm] | diverged |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in space["curve"]:
+        lines.append(
+            f"| {r['points']} | {r['ms_per_rollout']:.1f} | {r['err_vs_ref_p50_mm']:.3f} | {r['err_vs_ref_p95_mm']:.3f} | {r['err_vs_ref_max_mm']:.2f} | {100 * r['diverged_share']:.1f} % |"
+        )
+    lines += [
+        "",
+        f"Filter bandwidth sweep ({sweep[0].n} θ each, dt error over the accepted ones):",
+        "",
+        "| ω_f [rad/s] | diverged | dt err p99 [mm] | dt err max [mm] | goal x range [m] | goal y range [m] | goal z range [m] | std q1(T) [rad] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for m in sweep:
+        lines.append(
+            f"| {m.filter_bandwidth:g} | {100 * m.diverged_share:.1f} % | {m.dt_error_p99_mm:.3f} | {m.dt_error_max_mm:.2f} | "
+            f"{m.goal_min[0]:.2f}…{m.goal_max[0]:.2f} | {m.goal_min[1]:.2f}…{m.goal_max[1]:.2f} | {m.goal_min[2]:.2f}…{m.goal_max[2]:.2f} | {m.joint1_final_std_rad:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def wellposed(out: Path, n: int, n_dt: int, n_space: int, n_sweep: int, bandwidths: list[float], seed: int) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    default = sim.WhipModel()
+    d = default.to_dict()
+    print(f"[1/3] divergence and dt error at the defaults ({n} θ, dt error over {n_dt}) ...", flush=True)
+    main, goals, err = measure(default, n, n_dt, seed)
+    print(f"[2/3] integration-point convergence ({n_space} θ) ...", flush=True)
+    default_points = d["rope"]["points"]
+    space = space_convergence(n_space, seed + 1, [8, 12, 16, 24, 32], 48, default_points)
+    print(f"[3/3] filter-bandwidth sweep {bandwidths} ({n_sweep} θ each) ...", flush=True)
+    sweep = [measure(_model(filter_bandwidth=w), n_sweep, n_sweep, seed + 2)[0] for w in bandwidths]
+    seconds = time.perf_counter() - t0
+    report = {
+        "machine": _machine(),
+        "seconds": seconds,
+        "default_model": d,
+        "main": asdict(main),
+        "space": space,
+        "sweep": [asdict(m) for m in sweep],
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    md = _report_md(main, space, sweep, seconds)
+    (out / "report.md").write_text(md)
+    figures = _figures(out, goals, err, space, sweep)
+    print(md)
+    print("wrote", out / "report.md", out / "report.json", *figures)
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m didp.bench", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("sim", help="rollouts per second on 1 and 2 threads")
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, default=None, help="also write the results here")
+    p = sub.add_parser("wellposed", help="the SPEC §3.2 study")
+    p.add_argument("--out", type=Path, default=Path("runs/wellposed"))
+    p.add_argument("--n", type=int, default=2000, help="θ for the divergence share")
+    p.add_argument("--n-dt", type=int, default=500, help="θ for the dt study")
+    p.add_argument("--n-space", type=int, default=300, help="θ for the integration-point study")
+    p.add_argument("--n-sweep", type=int, default=400, help="θ per filter bandwidth")
+    p.add_argument("--bandwidths", type=float, nargs="+", default=[7.0, 10.0, 12.5, 15.0])
+    p.add_argument("--seed", type=int, default=2024)
+    args = parser.parse_args(argv)
+    if args.command == "sim":
+        r = bench_sim(args.batch, args.repeat, args.seed)
+        print_sim(r)
+        if args.json:
+            args.json.write_text(json.dumps(r, indent=2))
+    else:
+        for name in ("n", "n_dt", "n_space", "n_sweep"):
+            if getattr(args, name) < 1:
+                parser.error(f"--{name.replace('_', '-')}: expected an integer >= 1, got {getattr(args, name)}")
+        wellposed(args.out, args.n, args.n_dt, args.n_space, args.n_sweep, args.bandwidths, args.seed)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
