@@ -323,6 +323,11 @@ pub fn tip_pose(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<
     })
 }
 
+/// Arm points (B, m + 1, 3): the base and the tip of each link [m], at configurations `q` (B, n).
+pub fn arm_points(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
+    per_configuration(model, "q", q, threads, |q| kinematics::arm_points(model, q).iter().flat_map(|p| [p[0], p[1], p[2]]).collect())
+}
+
 /// Mass matrices (B, n, n) at configurations `q` (B, n).
 pub fn mass_matrix(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
     let zero = vec![0.0; model.ndof()];

@@ -56,7 +56,7 @@ fn site_inertia(model: &WhipModel, site: Site) -> [f64; 6] {
     match site {
         Site::LinkCom { joint } => model.joints[joint].link.inertia,
         Site::RopeMass { weight, .. } => model.rope.mass_density.map(|m| m * weight),
-        Site::Output { .. } => unreachable!("the dynamics grid has no output sites"),
+        Site::Output { .. } | Site::LinkTip { .. } => unreachable!("the dynamics grid has no output sites"),
     }
 }
 
@@ -66,7 +66,7 @@ fn site_sqrt_inertia(model: &WhipModel, site: Site) -> &[f64; 6] {
     match site {
         Site::LinkCom { joint } => &model.joints[joint].link.sqrt_inertia,
         Site::RopeMass { step, .. } => &model.rope.steps[step].sqrt_inertia,
-        Site::Output { .. } => unreachable!("the dynamics grid has no output sites"),
+        Site::Output { .. } | Site::LinkTip { .. } => unreachable!("the dynamics grid has no output sites"),
     }
 }
 

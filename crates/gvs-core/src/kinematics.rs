@@ -74,6 +74,11 @@ pub enum Site {
         /// Quadrature length weight `W L` [m].
         weight: f64,
     },
+    /// Tip of the link driven by joint `joint` (output grid only; the last one carries the rope).
+    LinkTip {
+        /// Joint index.
+        joint: usize,
+    },
     /// Output point `index` (0 = rope base, last = tip).
     Output {
         /// Output point index.
@@ -204,6 +209,9 @@ pub fn walk<T: Real>(
             visit(Site::LinkCom { joint: i }, &frame, jac);
         }
         advance_fixed(&mut frame, jac, n_active, &half);
+        if grid == Grid::Output {
+            visit(Site::LinkTip { joint: i }, &frame, jac);
+        }
     }
     let n_active = if with_jacobian { m } else { 0 };
     advance_fixed(&mut frame, jac, n_active, &pose_cst(&model.rope_attachment));
@@ -253,6 +261,18 @@ pub fn output_points<T: Real>(model: &WhipModel, q: &[T], qd: &[T], points: &mut
     });
 }
 
+/// World positions of the arm: the base (origin) and the tip of every link (m + 1 points).
+pub fn arm_points<T: Real>(model: &WhipModel, q: &[T]) -> Vec<Vector3<T>> {
+    let qd = vec![T::zero(); q.len()];
+    let mut points = vec![Vector3::zeros()];
+    walk(model, Grid::Output, q, &qd, None, |site, frame, _| {
+        if let Site::LinkTip { .. } = site {
+            points.push(frame.g.p);
+        }
+    });
+    points
+}
+
 /// Tip pose and its body-frame Jacobian (6 × n columns): `d g_tip = g_tip · hat(J dq)`.
 pub fn tip_jacobian<T: Real>(model: &WhipModel, q: &[T], jac: &mut [V6<T>]) -> Se3<T> {
     let qd = vec![T::zero(); q.len()];
@@ -294,6 +314,18 @@ mod tests {
         let mut q1 = q.clone();
         q1[0] = std::f64::consts::FRAC_PI_2;
         assert_relative_eq!(tip_pose(&model, &q1).p, Vector3::new(0.0, 0.7, -1.0), epsilon = 1e-14);
+    }
+
+    #[test]
+    fn arm_points_follow_the_joint_axes() {
+        let model = WhipModel::whip20();
+        let mut q = vec![0.0; model.ndof()];
+        q[0] = std::f64::consts::FRAC_PI_2;
+        q[1] = std::f64::consts::FRAC_PI_2; // about local y: link 2 points down
+        let p = arm_points(&model, &q);
+        assert_eq!(p.len(), 3);
+        assert_relative_eq!(p[1], Vector3::new(0.0, 0.3, 0.0), epsilon = 1e-14);
+        assert_relative_eq!(p[2], Vector3::new(0.0, 0.3, -0.4), epsilon = 1e-14);
     }
 
     #[test]
