@@ -162,16 +162,22 @@ impl Real for f64 {
         f64::is_finite(self)
     }
 
-    /// One GEMM through nalgebra (which hands large enough f64 products to `matrixmultiply`, with
-    /// run-time AVX/FMA dispatch): this is the single largest cost of an evaluation.
+    /// One GEMM (see [`gemm_tn`]): this is the single largest cost of an evaluation.
     fn gram_accumulate(rows: &[f64], m: usize, n: usize, out: &mut [f64]) {
-        // Column-major views of the row-major buffer: X = rowsᵀ (n × m) and rows itself (m × n).
-        let x = nalgebra::DMatrixView::from_slice_with_strides(&rows[..m * n], n, m, 1, n);
-        let a = nalgebra::DMatrixView::from_slice_with_strides(&rows[..m * n], m, n, n, 1);
-        // `out` is symmetric, so its row-major and column-major readings coincide.
-        let mut c = nalgebra::DMatrixViewMut::from_slice(out, n, n);
-        c.gemm(1.0, &x, &a, 1.0);
+        gemm_tn(rows, rows, m, n, out);
     }
+}
+
+/// `out += aᵀ b` for row-major `a`, `b` of shape `(m, n)` and `out` of shape `(n, n)`, through
+/// nalgebra, which hands f64 products of this size to `matrixmultiply` (run-time AVX/FMA
+/// dispatch).
+pub fn gemm_tn(a: &[f64], b: &[f64], m: usize, n: usize, out: &mut [f64]) {
+    // Column-major views of the row-major buffers: Bᵀ (n × m) and A (m × n); the column-major
+    // (j, i) entry of Bᵀ A is the row-major (i, j) entry of Aᵀ B.
+    let bt = nalgebra::DMatrixView::from_slice_with_strides(&b[..m * n], n, m, 1, n);
+    let a = nalgebra::DMatrixView::from_slice_with_strides(&a[..m * n], m, n, n, 1);
+    let mut c = nalgebra::DMatrixViewMut::from_slice(&mut out[..n * n], n, n);
+    c.gemm(1.0, &bt, &a, 1.0);
 }
 
 /// A number with `N` forward-mode tangents: `re + Σ eps[i] εᵢ` with `εᵢ εⱼ = 0`.
@@ -373,6 +379,30 @@ impl<const N: usize> Real for Dual<N> {
         self.re.is_finite() && self.eps.iter().all(|e| e.is_finite())
     }
 
+    /// `d(AᵀA) = dAᵀ A + Aᵀ dA`: one f64 GEMM for the value and one per tangent, instead of
+    /// dual arithmetic in the triple loop.
+    fn gram_accumulate(rows: &[Self], m: usize, n: usize, out: &mut [Self]) {
+        let re: Vec<f64> = rows[..m * n].iter().map(|x| x.re).collect();
+        let mut c = vec![0.0; n * n];
+        gemm_tn(&re, &re, m, n, &mut c);
+        for (o, v) in out.iter_mut().zip(&c) {
+            o.re += v;
+        }
+        let mut plane = vec![0.0; m * n];
+        for t in 0..N {
+            for (p, x) in plane.iter_mut().zip(rows) {
+                *p = x.eps[t];
+            }
+            c.fill(0.0);
+            gemm_tn(&plane, &re, m, n, &mut c);
+            for i in 0..n {
+                for j in 0..n {
+                    out[i * n + j].eps[t] += c[i * n + j] + c[j * n + i];
+                }
+            }
+        }
+    }
+
     /// Factors the real part once; each tangent then costs two triangular solves:
     /// `A.re x.eps = b.eps − A.eps x.re`.
     fn solve_spd(a: &mut [Self], n: usize, b: &mut [Self]) -> bool {
@@ -424,17 +454,37 @@ mod tests {
     }
 
     #[test]
-    fn f64_gram_equals_the_generic_loops() {
+    fn dual_gram_equals_dual_arithmetic() {
+        let (m, n) = (9, 5);
+        let rows: Vec<Dual<2>> = (0..m * n)
+            .map(|i| Dual { re: ((i * 7 % 5) as f64 - 2.0) * 0.5, eps: [((i * 3 % 4) as f64) * 0.1, -(i as f64) * 0.01] })
+            .collect();
+        let mut fast = vec![Dual::constant(0.0); n * n];
+        Dual::gram_accumulate(&rows, m, n, &mut fast);
+        for i in 0..n {
+            for j in i..n {
+                let mut s = Dual::<2>::constant(0.0);
+                for k in 0..m {
+                    s += rows[k * n + i] * rows[k * n + j];
+                }
+                assert!((fast[i * n + j].re - s.re).abs() < 1e-12);
+                for t in 0..2 {
+                    assert!((fast[i * n + j].eps[t] - s.eps[t]).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn f64_gram_equals_the_triple_loop() {
         let (m, n) = (13, 7);
         let rows: Vec<f64> = (0..m * n).map(|i| ((i * 37 % 11) as f64 - 5.0) * 0.3).collect();
         let mut fast = vec![0.0; n * n];
         f64::gram_accumulate(&rows, m, n, &mut fast);
-        let d: Vec<Dual<1>> = rows.iter().map(|&r| Dual::constant(r)).collect();
-        let mut slow = vec![Dual::constant(0.0); n * n];
-        Dual::gram_accumulate(&d, m, n, &mut slow);
         for i in 0..n {
             for j in i..n {
-                assert!((fast[i * n + j] - slow[i * n + j].re).abs() < 1e-12);
+                let slow: f64 = (0..m).map(|k| rows[k * n + i] * rows[k * n + j]).sum();
+                assert!((fast[i * n + j] - slow).abs() < 1e-12);
             }
         }
     }
