@@ -6,12 +6,17 @@ Every Jacobian is checked against central finite differences of the correspondin
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
 from didp import InvalidValueError, ShapeError, sim
 
-torch = pytest.importorskip("torch")
+if os.environ.get("CI"):
+    import torch  # CI installs torch (scripts/setup.sh): its absence is a failure, not a skip
+else:
+    torch = pytest.importorskip("torch")
 from didp import fk  # noqa: E402  (needs torch)
 
 H = 1e-6
@@ -176,12 +181,14 @@ def test_rollout_jacobian_matches_finite_differences(model, duration, which):
         assert rel_err(jac[b], fd) <= RTOL, (duration, which, b, rel_err(jac[b], fd))
 
 
-def test_rollout_jacobian_joints_matches_finite_differences(model):
+@pytest.mark.parametrize("which", ["random", "zero"])
+def test_rollout_jacobian_joints_matches_finite_differences(model, which):
     rng = np.random.default_rng(5)
     k, t_end = 11, 0.3
     kt = np.linspace(0.0, t_end, k)
     jk = np.zeros((1, k, 2))
-    jk[0, 1:] = np.cumsum(rng.normal(0.0, 0.1, (k - 1, 2)), axis=0)  # about 1 rad over 0.3 s
+    if which == "random":
+        jk[0, 1:] = np.cumsum(rng.normal(0.0, 0.1, (k - 1, 2)), axis=0)  # about 1 rad over 0.3 s
     tip, jac = sim.rollout_jacobian_joints(kt, jk, model)
     assert tip.shape == (1, 3) and jac.shape == (1, 3, k, 2)
     r = sim.simulate_joints(kt, jk, model, record_every=300)
@@ -190,7 +197,7 @@ def test_rollout_jacobian_joints_matches_finite_differences(model):
     rp = sim.simulate_joints(kt, jp, model, record_every=300)
     assert rp.ok.all()
     fd = central(rp.tip_final, H).reshape(3, k, 2)
-    assert rel_err(jac[0], fd) <= RTOL, rel_err(jac[0], fd)
+    assert rel_err(jac[0], fd) <= RTOL, (which, rel_err(jac[0], fd))
 
 
 def test_rollout_jacobian_joints_many_knots(model):
