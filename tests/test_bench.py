@@ -1,0 +1,40 @@
+"""Smoke tests of the benchmark and well-posedness commands (tiny sizes; the figures in the README
+come from the full-size runs, not from here)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from didp import bench
+
+
+def test_wellposed_writes_a_complete_report(tmp_path: Path) -> None:
+    out = tmp_path / "wp"
+    assert bench.main(["wellposed", "--out", str(out), "--n", "6", "--n-dt", "3", "--n-space", "2", "--n-sweep", "3", "--bandwidths", "10"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["main"]["n"] == 6
+    assert 0.0 <= report["main"]["diverged_share"] <= 1.0
+    # Points 8..48 plus the default and its double, each with a cost and an error.
+    points = [r["points"] for r in report["space"]["curve"]]
+    assert points == sorted(points) and report["space"]["default"] in points
+    assert all(r["ms_per_rollout"] > 0 for r in report["space"]["curve"])
+    md = (out / "report.md").read_text()
+    assert "diverged at dt = 1 ms" in md and "ω_f" in md
+    assert (out / "wellposed.png").stat().st_size > 0 and (out / "bandwidth_sweep.png").stat().st_size > 0
+
+
+def test_sim_benchmark_reports_rates(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "sim.json"
+    assert bench.main(["sim", "--batch", "2", "--repeat", "1", "--json", str(path)]) == 0
+    r = json.loads(path.read_text())
+    assert r["threads_1"]["rollouts_per_second"] > 0 and r["threads_2"]["rollouts_per_second"] > 0
+    assert r["tangent_cost_ratio"] > 1.0  # 8 dual tangents cannot be cheaper than the plain rollout
+    assert "rollouts/s" in capsys.readouterr().out
+
+
+def test_bad_sizes_are_refused() -> None:
+    with pytest.raises(SystemExit):
+        bench.main(["wellposed", "--n", "0"])
