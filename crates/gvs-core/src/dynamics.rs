@@ -82,10 +82,10 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
         let inertia = site_inertia(model, site);
         let sqrt_inertia = site_sqrt_inertia(model, site);
         let block = &mut rows[6 * site_index * n..6 * (site_index + 1) * n];
-        for k in 0..6 {
-            let sqrt_m = sqrt_inertia[k];
-            for (c, col) in j.iter().enumerate() {
-                block[k * n + c] = col[k] * sqrt_m;
+        for (k, row) in block.chunks_exact_mut(n).enumerate() {
+            let sqrt_m = T::cst(sqrt_inertia[k]);
+            for (r, col) in row.iter_mut().zip(j) {
+                *r = col[k] * sqrt_m;
             }
         }
         site_index += 1;
@@ -101,8 +101,8 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
             m_eta[k] *= T::cst(inertia[k]);
         }
         let w = acc - coadj(&frame.eta, &m_eta);
-        for (c, col) in j.iter().enumerate() {
-            force[c] += col.dot(&w);
+        for (f, col) in force.iter_mut().zip(j) {
+            *f += col.dot(&w);
         }
     });
     mass.fill(T::zero());
