@@ -211,9 +211,12 @@ def _figures(out: Path, goals: np.ndarray, err: np.ndarray, space: dict[str, Any
     ax.set_xlabel("log10 |tip(T; 1 ms) − tip(T; 0.25 ms)| [mm]")
     ax.legend()
     ax = fig.add_subplot(1, 3, 3)
+    # The reference itself has zero error by definition: leave it off the error curves.
+    curve = [r for r in space["curve"] if r["points"] != space["reference_points"]]
+    pts = [r["points"] for r in curve]
+    ax.loglog(pts, [r["err_vs_ref_p50_mm"] for r in curve], "o-", label="median")
+    ax.loglog(pts, [r["err_vs_ref_p95_mm"] for r in curve], "s-", label="95th pct")
     pts = [r["points"] for r in space["curve"]]
-    ax.loglog(pts, [max(r["err_vs_ref_p50_mm"], 1e-6) for r in space["curve"]], "o-", label="median")
-    ax.loglog(pts, [max(r["err_vs_ref_p95_mm"], 1e-6) for r in space["curve"]], "s-", label="95th pct")
     ax.set_xlabel("integration points")
     ax.set_ylabel(f"tip(T) error vs {space['reference_points']} points [mm]")
     ax2 = ax.twinx()
@@ -266,8 +269,9 @@ def _report_md(main: Measures, space: dict[str, Any], sweep: list[Measures], sec
         "|---|---|---|---|---|---|",
     ]
     for r in space["curve"]:
+        label = f"{r['points']} (reference)" if r["points"] == space["reference_points"] else str(r["points"])
         lines.append(
-            f"| {r['points']} | {r['ms_per_rollout']:.1f} | {r['err_vs_ref_p50_mm']:.3f} | {r['err_vs_ref_p95_mm']:.3f} | {r['err_vs_ref_max_mm']:.2f} | {100 * r['diverged_share']:.1f} % |"
+            f"| {label} | {r['ms_per_rollout']:.1f} | {r['err_vs_ref_p50_mm']:.3f} | {r['err_vs_ref_p95_mm']:.3f} | {r['err_vs_ref_max_mm']:.2f} | {100 * r['diverged_share']:.1f} % |"
         )
     lines += [
         "",
