@@ -173,7 +173,7 @@ def figure3(path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
 
     fig = Figure(figsize=(6, 4))
     draw_bands(fig.add_subplot(), t, mean[:, 2:], std[:, 2:], names[2:],
-               "(c) dynamic states (rope strain modes): mean ± std", "strain coordinate [1/m]")
+               "(c) dynamic states (rope strain modes): mean ± std", "strain coordinate (curvature × L) [–]")
     paths["c"] = _save(fig, out_dir / "fig3c_dynamic.png")
 
     fig = Figure(figsize=(6, 5.5))
@@ -185,7 +185,7 @@ def figure3(path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
     draw_bands(fig.add_subplot(2, 2, 2), t, mean[:, :2], std[:, :2], names[:2],
                "(b) kinematic states (joints): mean ± std", "angle [rad]")
     draw_bands(fig.add_subplot(2, 2, 3), t, mean[:, 2:], std[:, 2:], names[2:],
-               "(c) dynamic states (rope strain modes): mean ± std", "strain coordinate [1/m]")
+               "(c) dynamic states (rope strain modes): mean ± std", "strain coordinate (curvature × L) [–]")
     draw_system(fig.add_subplot(2, 2, 4, projection="3d"), item["q"], item["points"], t,
                 item["goal"], lengths)
     fig.suptitle(f"Dataset overview: {len(full):,} trajectories, {len(t)} frames")

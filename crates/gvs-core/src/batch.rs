@@ -148,6 +148,18 @@ fn optional_rows<'a>(what: &str, values: Option<&'a [f64]>, batch: usize, per_sa
     Ok(values)
 }
 
+/// The state `[q; q̇]` (2 · dim) of sample `i` from optional (B, dim) rows (zeros when absent).
+fn initial_state(q0: Option<&[f64]>, qd0: Option<&[f64]>, dim: usize, i: usize) -> Vec<f64> {
+    let mut x0 = vec![0.0; 2 * dim];
+    if let Some(q0) = q0 {
+        x0[..dim].copy_from_slice(&q0[i * dim..(i + 1) * dim]);
+    }
+    if let Some(qd0) = qd0 {
+        x0[dim..].copy_from_slice(&qd0[i * dim..(i + 1) * dim]);
+    }
+    x0
+}
+
 /// One sample's recorded frames.
 struct SampleFrames {
     q: Vec<f64>,
@@ -248,13 +260,7 @@ pub fn simulate_joints(
                 || Workspace::new(model),
                 |ws, i| {
                     let path = CubicSpline::new(knot_times, &joint_knots[i * k * m..(i + 1) * k * m], m);
-                    let mut x0 = vec![0.0; 2 * r];
-                    if let Some(q0) = q0 {
-                        x0[..r].copy_from_slice(&q0[i * r..(i + 1) * r]);
-                    }
-                    if let Some(qd0) = qd0 {
-                        x0[r..].copy_from_slice(&qd0[i * r..(i + 1) * r]);
-                    }
+                    let x0 = initial_state(q0, qd0, r, i);
                     record(model, &mut Prescribed::new(model, ws, &path), &x0, &opts)
                 },
             )
@@ -286,13 +292,7 @@ pub fn simulate_torques(
                 || Workspace::new(model),
                 |ws, i| {
                     let input = CubicSpline::new(knot_times, &torque_knots[i * k * m..(i + 1) * k * m], m);
-                    let mut x0 = vec![0.0; 2 * n];
-                    if let Some(q0) = q0 {
-                        x0[..n].copy_from_slice(&q0[i * n..(i + 1) * n]);
-                    }
-                    if let Some(qd0) = qd0 {
-                        x0[n..].copy_from_slice(&qd0[i * n..(i + 1) * n]);
-                    }
+                    let x0 = initial_state(q0, qd0, n, i);
                     record(model, &mut TorqueDriven::new(model, ws, &input), &x0, &opts)
                 },
             )

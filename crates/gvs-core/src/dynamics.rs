@@ -229,15 +229,7 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
 
-    fn lcg(n: usize, seed: u64, scale: f64) -> Vec<f64> {
-        let mut s = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        (0..n)
-            .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) * scale
-            })
-            .collect()
-    }
+    use crate::testing::uniform as lcg;
 
     fn eigenvalues(a: &[f64], n: usize) -> Vec<f64> {
         let m = nalgebra::DMatrix::from_row_slice(n, n, a);

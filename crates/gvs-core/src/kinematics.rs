@@ -293,16 +293,7 @@ mod tests {
     use crate::lie::{hat3, lin};
     use approx::assert_relative_eq;
 
-    fn random_q(n: usize, seed: u64, scale: f64) -> Vec<f64> {
-        // Small deterministic LCG: tests must not depend on an RNG crate's stream.
-        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (0..n)
-            .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) * scale
-            })
-            .collect()
-    }
+    use crate::testing::uniform as random_q;
 
     #[test]
     fn straight_rope_hangs_down_from_the_arm_tip() {

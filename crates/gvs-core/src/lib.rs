@@ -31,5 +31,20 @@ pub mod scalar;
 pub mod tangent;
 
 pub use batch::{RolloutBatch, RolloutOptions, Status};
+
+/// Deterministic test inputs shared by the unit tests.
+#[cfg(test)]
+pub(crate) mod testing {
+    /// `n` numbers uniform in `[−scale, scale)` from a fixed LCG (no RNG crate, stable streams).
+    pub(crate) fn uniform(n: usize, seed: u64, scale: f64) -> Vec<f64> {
+        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) * scale
+            })
+            .collect()
+    }
+}
 pub use error::{Error, Result};
 pub use model::{ModelDescription, WhipModel};
