@@ -421,8 +421,7 @@ def test_drawn_arm_meets_the_rope(ref: Path) -> None:
 
     ds = WhipDataset(ref, split="all", fields=("q", "points"))
     meta = json.loads((ref / "meta.json").read_text())
-    lengths = viz.link_lengths(meta["model"])
     for i in (0, 17, 39):
         item = ds[i]
-        arm = viz.arm_points(item["q"][:, 0], item["q"][:, 1], lengths)
-        np.testing.assert_allclose(arm[:, 2], item["points"][:, 0], rtol=0, atol=1e-9)
+        arm = viz.arm_points(item["q"], meta["model"])
+        np.testing.assert_allclose(arm[:, -1], item["points"][:, 0], rtol=0, atol=1e-12)

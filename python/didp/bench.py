@@ -303,7 +303,7 @@ def wellposed(out: Path, n: int, n_dt: int, n_space: int, n_sweep: int, bandwidt
     main, goals, err = measure(default, n, n_dt, seed)
     print(f"[2/3] integration-point convergence ({n_space} θ) ...", flush=True)
     default_points = d["rope"]["points"]
-    space = space_convergence(n_space, seed + 1, [8, 12, 16, 24, 32], 48, default_points)
+    space = space_convergence(n_space, seed + 1, [8, 12, 16, 20, 24, 32], 48, default_points)
     print(f"[3/3] filter-bandwidth sweep {bandwidths} ({n_sweep} θ each) ...", flush=True)
     sweep = [measure(_model(filter_bandwidth=w), n_sweep, n_sweep, seed + 2)[0] for w in bandwidths]
     seconds = time.perf_counter() - t0

@@ -678,6 +678,19 @@ def tip_pose(q: npt.ArrayLike, model: WhipModel | None = None, *, threads: int |
     return _gvs.tip_pose(_native_model(model), _f64(q, "q"), _threads(threads))
 
 
+def arm_points(q: npt.ArrayLike, model: WhipModel | None = None, *, threads: int | None = None) -> F64:
+    """World positions of the arm: its base and the tip of every link (for drawing it).
+
+    Args:
+        q: (B, n) generalised coordinates (only the joint entries matter).
+        model: the model (default whip20).
+
+    Returns:
+        (B, n_joints + 1, 3) positions [m]; the last one carries the rope.
+    """
+    return _gvs.arm_points(_native_model(model), _f64(q, "q"), _threads(threads))
+
+
 def mass_matrix(q: npt.ArrayLike, model: WhipModel | None = None, *, threads: int | None = None) -> F64:
     """Generalised mass matrix M(q): (B, n) → (B, n, n), symmetric positive definite."""
     return _gvs.mass_matrix(_native_model(model), _f64(q, "q"), _threads(threads))

@@ -23,35 +23,17 @@ from didp.data import WhipDataset, frame_moments
 
 TRAIN_COLOR = "#1f77b4"
 TEST_COLOR = "#d62728"
-# SPEC §3 link lengths [m], used when the model description does not give them.
-LINK_LENGTHS = (0.3, 0.4)
+def arm_points(q: np.ndarray, model: dict[str, Any] | None = None) -> np.ndarray:
+    """Base and link tips of the arm, (F, n_joints + 1, 3) [m], for configurations q (F, n).
 
-
-def link_lengths(model: dict[str, Any] | None) -> tuple[float, float]:
-    """(link 1, link 2) lengths from a model description dict, else SPEC §3's (0.3, 0.4) m."""
-    try:
-        joints = model["joints"]  # type: ignore[index]
-        return float(joints[0]["link_length"]), float(joints[1]["link_length"])
-    except (KeyError, IndexError, TypeError, ValueError):
-        return LINK_LENGTHS
-
-
-def arm_points(q1: np.ndarray, q2: np.ndarray, lengths: tuple[float, float] = LINK_LENGTHS
-               ) -> np.ndarray:
-    """Base, elbow and link-2 tip of the arm, (..., 3, 3) [m], for joint angles of shape (...).
-
-    Joint 1 turns about world z at the origin and link 1 lies along the rotated x; joint 2 turns
-    about the local y at link 1's tip and link 2 lies along the doubly rotated x (SPEC §3).
+    Computed by the simulator's own kinematics (`didp.sim.arm_points`) for the dataset's model
+    description (`meta.json["model"]`; the default model when None), so the drawing follows
+    whatever joints the model has.
     """
-    q1, q2 = np.asarray(q1, dtype=np.float64), np.asarray(q2, dtype=np.float64)
-    l1, l2 = lengths
-    c1, s1, c2, s2 = np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2)
-    base = np.zeros(q1.shape + (3,))
-    elbow = np.stack([l1 * c1, l1 * s1, np.zeros_like(q1)], axis=-1)
-    # Rz(q1) Ry(q2) e_x = (c1 c2, s1 c2, −s2)
-    direction = np.stack([c1 * c2, s1 * c2, -s2], axis=-1)
-    tip = elbow + l2 * direction
-    return np.stack([base, elbow, tip], axis=-2)
+    from didp import sim
+
+    whip = sim.WhipModel.from_dict(model) if model is not None else sim.WhipModel()
+    return sim.arm_points(np.asarray(q, dtype=np.float64), whip)
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -114,13 +96,13 @@ def _colors(n: int) -> list[Any]:
 
 
 def draw_system(ax: Any, q: np.ndarray, points: np.ndarray, t: np.ndarray, goal: np.ndarray,
-                lengths: tuple[float, float] = LINK_LENGTHS, n_instants: int = 6) -> None:
+                model: dict[str, Any] | None = None, n_instants: int = 6) -> None:
     """(d) The arm (thick) and rope (thin) at `n_instants` evenly spaced frames of one trajectory,
     coloured by time, plus the tip's path and the goal."""
     from matplotlib import colormaps
 
     frames = np.linspace(0, len(t) - 1, n_instants).round().astype(int)
-    arm = arm_points(q[:, 0], q[:, 1], lengths)  # (F, 3, 3)
+    arm = arm_points(q, model)  # (F, n_joints + 1, 3)
     cmap = colormaps["plasma"]
     for j, f in enumerate(frames):
         u = j / max(len(frames) - 1, 1)
@@ -155,7 +137,7 @@ def figure3(path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
     moments = frame_moments(full, "q")
     assert moments.mean is not None
     mean, std = moments.mean, moments.std
-    lengths = link_lengths(full.meta.get("model"))
+    model = full.meta.get("model")
     shown = test if len(test) else full
     item = shown[min(trajectory, len(shown) - 1)]
 
@@ -177,7 +159,7 @@ def figure3(path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
     paths["c"] = _save(fig, out_dir / "fig3c_dynamic.png")
 
     fig = Figure(figsize=(6, 5.5))
-    draw_system(fig.add_subplot(projection="3d"), item["q"], item["points"], t, item["goal"], lengths)
+    draw_system(fig.add_subplot(projection="3d"), item["q"], item["points"], t, item["goal"], model)
     paths["d"] = _save(fig, out_dir / "fig3d_system.png")
 
     fig = Figure(figsize=(13, 10.5))
@@ -187,7 +169,7 @@ def figure3(path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
     draw_bands(fig.add_subplot(2, 2, 3), t, mean[:, 2:], std[:, 2:], names[2:],
                "(c) dynamic states (rope strain modes): mean ± std", "strain coordinate (curvature × L) [–]")
     draw_system(fig.add_subplot(2, 2, 4, projection="3d"), item["q"], item["points"], t,
-                item["goal"], lengths)
+                item["goal"], model)
     fig.suptitle(f"Dataset overview: {len(full):,} trajectories, {len(t)} frames")
     paths["all"] = _save(fig, out_dir / "fig3.png")
     return paths

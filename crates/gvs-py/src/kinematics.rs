@@ -16,6 +16,31 @@ pub fn configurations(py: Python<'_>, obj: &Bound<'_, PyAny>, name: &'static str
     Ok((a.data, b))
 }
 
+/// World positions of the arm: its base and the tip of every link.
+///
+/// Args:
+///     model (WhipModel): the model.
+///     q (numpy.ndarray[float64]): (B, ndof) generalised coordinates.
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     numpy.ndarray[float64]: (B, n_joints + 1, 3) positions [m]; the last is the rope base.
+#[pyfunction]
+#[pyo3(signature = (model, q, threads=None))]
+pub fn arm_points<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, PyWhipModel>,
+    q: &Bound<'py, PyAny>,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let model = &model.get().inner;
+    let (q, b) = configurations(py, q, "q", model.ndof())?;
+    let threads = check_threads(py, threads)?;
+    let m = model.n_joints();
+    let out = run_detached(py, move || batch::arm_points(model, &q, threads))?;
+    to_numpy(py, "arm_points", out, &[b, m + 1, 3])
+}
+
 /// World pose of the rope tip.
 ///
 /// Args:

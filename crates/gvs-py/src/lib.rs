@@ -26,6 +26,7 @@ fn _gvs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate::simulate_torques, m)?)?;
     m.add_function(wrap_pyfunction!(simulate::theta_joint_path, m)?)?;
     m.add_function(wrap_pyfunction!(kinematics::tip_pose, m)?)?;
+    m.add_function(wrap_pyfunction!(kinematics::arm_points, m)?)?;
     m.add_function(wrap_pyfunction!(kinematics::mass_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(kinematics::energy, m)?)?;
     m.add_function(wrap_pyfunction!(jacobian::tip_jacobian, m)?)?;
