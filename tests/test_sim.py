@@ -586,3 +586,18 @@ def test_model_json_is_canonical(model):
     text = model.to_json()
     assert json.loads(text) == model.to_dict()
     assert sim.WhipModel.from_dict(json.loads(text)).to_json() == text
+
+
+def test_arm_points_end_where_the_rope_starts(rng, model, raises_naming):
+    """The drawn arm (base, elbow, link-2 tip) ends at the rope's first material point."""
+    theta = sim.sample_theta(2, rng)
+    r = sim.simulate(theta, model, duration=0.2, record_every=50)
+    q = r.q.reshape(-1, model.ndof)
+    arm = sim.arm_points(q, model)
+    assert arm.shape == (q.shape[0], model.n_joints + 1, 3)
+    np.testing.assert_array_equal(arm[:, 0], 0.0)
+    np.testing.assert_allclose(np.linalg.norm(arm[:, 1] - arm[:, 0], axis=1), 0.3, atol=1e-14)
+    np.testing.assert_allclose(np.linalg.norm(arm[:, 2] - arm[:, 1], axis=1), 0.4, atol=1e-14)
+    np.testing.assert_allclose(arm[:, -1], r.points.reshape(-1, model.n_points, 3)[:, 0], atol=1e-14)
+    with raises_naming(ShapeError, "q"):
+        sim.arm_points(np.zeros((2, 19)), model)
