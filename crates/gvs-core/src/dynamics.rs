@@ -90,7 +90,7 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
         }
         site_index += 1;
         // Wrench w = M_p (a_g − ψ) − coadj(η) M_p η, with a_g = [0; Rᵀ g].
-        let a_g = frame.g.r.transpose() * gravity;
+        let a_g = crate::lie::mul_mtv(&frame.g.r, &gravity);
         let mut acc = -frame.psi;
         for k in 0..3 {
             acc[3 + k] += a_g[k];

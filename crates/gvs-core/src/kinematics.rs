@@ -256,7 +256,7 @@ pub fn output_points<T: Real>(model: &WhipModel, q: &[T], qd: &[T], points: &mut
     walk(model, Grid::Output, q, qd, None, |site, frame, _| {
         if let Site::Output { index } = site {
             points[index] = frame.g.p;
-            velocities[index] = frame.g.r * crate::lie::lin(&frame.eta);
+            velocities[index] = crate::lie::mul_mv(&frame.g.r, &crate::lie::lin(&frame.eta));
         }
     });
 }

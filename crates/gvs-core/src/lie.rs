@@ -27,6 +27,34 @@ use crate::scalar::Real;
 /// A 6-vector `[ω; v]` (twist, strain, wrench).
 pub type V6<T> = SVector<T, 6>;
 
+/// `a × b`, written out: nalgebra's generic version is not inlined for dual scalars, and this
+/// is the innermost operation of the recursion.
+#[inline(always)]
+pub fn cross<T: Real>(a: &Vector3<T>, b: &Vector3<T>) -> Vector3<T> {
+    Vector3::new(a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+}
+
+/// `M v` for 3 × 3 `M`, written out (see [`cross`]).
+#[inline(always)]
+pub fn mul_mv<T: Real>(m: &Matrix3<T>, v: &Vector3<T>) -> Vector3<T> {
+    let row = |i: usize| m[(i, 0)] * v[0] + m[(i, 1)] * v[1] + m[(i, 2)] * v[2];
+    Vector3::new(row(0), row(1), row(2))
+}
+
+/// `Mᵀ v` for 3 × 3 `M`, without forming the transpose.
+#[inline(always)]
+pub fn mul_mtv<T: Real>(m: &Matrix3<T>, v: &Vector3<T>) -> Vector3<T> {
+    let col = |i: usize| m[(0, i)] * v[0] + m[(1, i)] * v[1] + m[(2, i)] * v[2];
+    Vector3::new(col(0), col(1), col(2))
+}
+
+/// `A B` for 3 × 3 matrices, written out (see [`cross`]).
+#[inline(always)]
+pub fn mul_mm<T: Real>(a: &Matrix3<T>, b: &Matrix3<T>) -> Matrix3<T> {
+    let e = |i: usize, j: usize| a[(i, 0)] * b[(0, j)] + a[(i, 1)] * b[(1, j)] + a[(i, 2)] * b[(2, j)];
+    Matrix3::new(e(0, 0), e(0, 1), e(0, 2), e(1, 0), e(1, 1), e(1, 2), e(2, 0), e(2, 1), e(2, 2))
+}
+
 /// Skew matrix `w^` with `w^ y = w × y`.
 #[inline]
 pub fn hat3<T: Real>(w: &Vector3<T>) -> Matrix3<T> {
@@ -56,14 +84,14 @@ pub fn v6<T: Real>(w: &Vector3<T>, v: &Vector3<T>) -> V6<T> {
 #[inline]
 pub fn ad<T: Real>(x: &V6<T>, y: &V6<T>) -> V6<T> {
     let (wx, vx, wy, vy) = (ang(x), lin(x), ang(y), lin(y));
-    v6(&wx.cross(&wy), &(wx.cross(&vy) + vx.cross(&wy)))
+    v6(&cross(&wx, &wy), &(cross(&wx, &vy) + cross(&vx, &wy)))
 }
 
 /// `coadj(x) h = [ω × hω + v × hv; ω × hv]` (= `−ad(x)ᵀ h`), for wrenches `h`.
 #[inline]
 pub fn coadj<T: Real>(x: &V6<T>, h: &V6<T>) -> V6<T> {
     let (w, v, hw, hv) = (ang(x), lin(x), ang(h), lin(h));
-    v6(&(w.cross(&hw) + v.cross(&hv)), &w.cross(&hv))
+    v6(&(cross(&w, &hw) + cross(&v, &hv)), &cross(&w, &hv))
 }
 
 /// `ad(x) e_r`: column `r` of `ad(x)` (used for sparse basis columns).
@@ -77,9 +105,9 @@ pub fn ad_col<T: Real>(x: &V6<T>, r: usize) -> V6<T> {
     };
     if r < 3 {
         let er = e(r);
-        v6(&w.cross(&er), &v.cross(&er))
+        v6(&cross(&w, &er), &cross(&v, &er))
     } else {
-        v6(&Vector3::zeros(), &w.cross(&e(r - 3)))
+        v6(&Vector3::zeros(), &cross(&w, &e(r - 3)))
     }
 }
 
@@ -106,37 +134,34 @@ impl<T: Real> Se3<T> {
     /// Group product `self · other`.
     #[inline]
     pub fn compose(&self, other: &Self) -> Self {
-        Se3 { r: self.r * other.r, p: self.r * other.p + self.p }
+        Se3 { r: mul_mm(&self.r, &other.r), p: mul_mv(&self.r, &other.p) + self.p }
     }
 
     /// Inverse `(Rᵀ, −Rᵀ p)`.
     pub fn inverse(&self) -> Self {
-        let rt = self.r.transpose();
-        Se3 { r: rt, p: -(rt * self.p) }
+        Se3 { r: self.r.transpose(), p: -mul_mtv(&self.r, &self.p) }
     }
 
     /// `Ad_g x = [R ω; p × Rω + R v]`.
     #[inline]
     pub fn adj(&self, x: &V6<T>) -> V6<T> {
-        let rw = self.r * ang(x);
-        v6(&rw, &(self.p.cross(&rw) + self.r * lin(x)))
+        let rw = mul_mv(&self.r, &ang(x));
+        v6(&rw, &(cross(&self.p, &rw) + mul_mv(&self.r, &lin(x))))
     }
 
     /// `Ad_{g⁻¹} x = [Rᵀ ω; Rᵀ (v − p × ω)]`.
     #[inline]
     pub fn adj_inv(&self, x: &V6<T>) -> V6<T> {
         let w = ang(x);
-        let rt = self.r.transpose();
-        v6(&(rt * w), &(rt * (lin(x) - self.p.cross(&w))))
+        v6(&mul_mtv(&self.r, &w), &mul_mtv(&self.r, &(lin(x) - cross(&self.p, &w))))
     }
 
-    /// `Ad_{g⁻¹}` applied in place to many twists (the transpose is formed once).
+    /// `Ad_{g⁻¹}` applied in place to many twists.
     #[inline]
     pub fn adj_inv_in_place(&self, xs: &mut [V6<T>]) {
-        let rt = self.r.transpose();
         for x in xs {
             let w = ang(x);
-            *x = v6(&(rt * w), &(rt * (lin(x) - self.p.cross(&w))));
+            *x = v6(&mul_mtv(&self.r, &w), &mul_mtv(&self.r, &(lin(x) - cross(&self.p, &w))));
         }
     }
 
@@ -203,7 +228,7 @@ pub fn exp_coeffs<T: Real>(s: T) -> [T; 3] {
 pub fn exp_so3<T: Real>(w: &Vector3<T>) -> Matrix3<T> {
     let [c1, g2, _] = exp_coeffs(w.dot(w));
     let wh = hat3(w);
-    Matrix3::identity() + wh * c1 + wh * wh * g2
+    Matrix3::identity() + wh * c1 + mul_mm(&wh, &wh) * g2
 }
 
 /// `exp(hat(Ω))` for `Ω = [ω; v]`:
@@ -212,9 +237,9 @@ pub fn exp_se3<T: Real>(x: &V6<T>) -> Se3<T> {
     let (w, v) = (ang(x), lin(x));
     let [c1, g2, g3] = exp_coeffs(w.dot(&w));
     let wh = hat3(&w);
-    let wh2 = wh * wh;
+    let wh2 = mul_mm(&wh, &wh);
     let r = Matrix3::identity() + wh * c1 + wh2 * g2;
-    let p = v + (wh * v) * g2 + (wh2 * v) * g3;
+    let p = v + mul_mv(&wh, &v) * g2 + mul_mv(&wh2, &v) * g3;
     Se3 { r, p }
 }
 
@@ -283,10 +308,12 @@ impl<T: Real> Dexp<T> {
         let vh = hat3(&v);
         // Powers of ω^: W² = ωωᵀ − s I, W³ = −s W, W⁴ = −s W². Lower blocks of ad^k:
         // V₁ = V, V_{k+1} = V W^k + W V_k (from ad^{k+1} = ad · ad^k).
-        let w2 = w * w.transpose() - Matrix3::identity() * s;
-        let v2 = vh * wh + wh * vh;
-        let v3 = vh * w2 + wh * v2;
-        let v4 = -(vh * wh) * s + wh * v3;
+        let w2 = Matrix3::new(w[0] * w[0], w[0] * w[1], w[0] * w[2], w[1] * w[0], w[1] * w[1], w[1] * w[2], w[2] * w[0], w[2] * w[1], w[2] * w[2])
+            - Matrix3::identity() * s;
+        let vw = mul_mm(&vh, &wh);
+        let v2 = vw + mul_mm(&wh, &vh);
+        let v3 = mul_mm(&vh, &w2) + mul_mm(&wh, &v2);
+        let v4 = -vw * s + mul_mm(&wh, &v3);
         let [f1, f2, f3, f4] = coeffs.f;
         let a = Matrix3::identity() + wh * (f1 - s * f3) + w2 * (f2 - s * f4);
         let b = vh * f1 + v2 * f2 + v3 * f3 + v4 * f4;
@@ -297,7 +324,7 @@ impl<T: Real> Dexp<T> {
     #[inline]
     pub fn apply(&self, z: &V6<T>) -> V6<T> {
         let zw = ang(z);
-        v6(&(self.a * zw), &(self.b * zw + self.a * lin(z)))
+        v6(&mul_mv(&self.a, &zw), &(mul_mv(&self.b, &zw) + mul_mv(&self.a, &lin(z))))
     }
 
     /// The full 6 × 6 matrix (tests and diagnostics).
