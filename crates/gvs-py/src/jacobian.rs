@@ -7,7 +7,7 @@ use pyo3::prelude::*;
 
 use crate::convert::{check_threads, to_numpy, ArrayArg, Dim};
 use crate::error::run_detached;
-use crate::kinematics::configurations;
+use crate::kinematics::{configurations, per_configuration};
 use crate::model::PyWhipModel;
 use crate::simulate::options;
 
@@ -26,11 +26,7 @@ type Arr<'py> = Bound<'py, PyArrayDyn<f64>>;
 #[pyo3(signature = (model, q, threads=None))]
 pub fn tip_jacobian<'py>(py: Python<'py>, model: &Bound<'py, PyWhipModel>, q: &Bound<'py, PyAny>, threads: Option<usize>) -> PyResult<Arr<'py>> {
     let model = &model.get().inner;
-    let n = model.ndof();
-    let (q, b) = configurations(py, q, "q", n)?;
-    let threads = check_threads(py, threads)?;
-    let out = run_detached(py, move || batch::tip_jacobian(model, &q, threads))?;
-    to_numpy(py, "tip_jacobian", out, &[b, 6, n])
+    per_configuration(py, model, q, threads, "tip_jacobian", &[6, model.ndof()], batch::tip_jacobian)
 }
 
 /// Derivative of the world tip position with respect to q.
@@ -46,11 +42,7 @@ pub fn tip_jacobian<'py>(py: Python<'py>, model: &Bound<'py, PyWhipModel>, q: &B
 #[pyo3(signature = (model, q, threads=None))]
 pub fn tip_position_jacobian<'py>(py: Python<'py>, model: &Bound<'py, PyWhipModel>, q: &Bound<'py, PyAny>, threads: Option<usize>) -> PyResult<Arr<'py>> {
     let model = &model.get().inner;
-    let n = model.ndof();
-    let (q, b) = configurations(py, q, "q", n)?;
-    let threads = check_threads(py, threads)?;
-    let out = run_detached(py, move || batch::tip_position_jacobian(model, &q, threads))?;
-    to_numpy(py, "tip_position_jacobian", out, &[b, 3, n])
+    per_configuration(py, model, q, threads, "tip_position_jacobian", &[3, model.ndof()], batch::tip_position_jacobian)
 }
 
 /// SE(3) log error `δ = log(goal⁻¹ · g_tip(q))` and its derivative.

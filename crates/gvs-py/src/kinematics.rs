@@ -1,6 +1,7 @@
 //! Configuration-level quantities: tip pose, mass matrix, energy.
 
 use gvs_core::batch;
+use gvs_core::WhipModel;
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 
@@ -14,6 +15,27 @@ pub fn configurations(py: Python<'_>, obj: &Bound<'_, PyAny>, name: &'static str
     let b = a.expect(py, &[Dim::Any("B", 1), Dim::Named("ndof", n)])?[0];
     a.expect_finite(py)?;
     Ok((a.data, b))
+}
+
+/// A core function of a batch of configurations: `(model, q (B, ndof), threads) → (B, …)`.
+type PerConfiguration = fn(&WhipModel, &[f64], Option<usize>) -> gvs_core::Result<Vec<f64>>;
+
+/// The common body of the functions of `q` alone: checks `q` (B, ndof) and the thread count, runs
+/// `f` with the GIL released and returns its output as a (B, *tail) array.
+pub fn per_configuration<'py>(
+    py: Python<'py>,
+    model: &WhipModel,
+    q: &Bound<'py, PyAny>,
+    threads: Option<usize>,
+    what: &str,
+    tail: &[usize],
+    f: PerConfiguration,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let (q, b) = configurations(py, q, "q", model.ndof())?;
+    let threads = check_threads(py, threads)?;
+    let out = run_detached(py, move || f(model, &q, threads))?;
+    let shape: Vec<usize> = std::iter::once(b).chain(tail.iter().copied()).collect();
+    to_numpy(py, what, out, &shape)
 }
 
 /// World positions of the arm: its base and the tip of every link.
@@ -34,11 +56,7 @@ pub fn arm_points<'py>(
     threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let model = &model.get().inner;
-    let (q, b) = configurations(py, q, "q", model.ndof())?;
-    let threads = check_threads(py, threads)?;
-    let m = model.n_joints();
-    let out = run_detached(py, move || batch::arm_points(model, &q, threads))?;
-    to_numpy(py, "arm_points", out, &[b, m + 1, 3])
+    per_configuration(py, model, q, threads, "arm_points", &[model.n_joints() + 1, 3], batch::arm_points)
 }
 
 /// World pose of the rope tip.
@@ -59,10 +77,7 @@ pub fn tip_pose<'py>(
     threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let model = &model.get().inner;
-    let (q, b) = configurations(py, q, "q", model.ndof())?;
-    let threads = check_threads(py, threads)?;
-    let out = run_detached(py, move || batch::tip_pose(model, &q, threads))?;
-    to_numpy(py, "tip_pose", out, &[b, 4, 4])
+    per_configuration(py, model, q, threads, "tip_pose", &[4, 4], batch::tip_pose)
 }
 
 /// Generalised mass matrix M(q).
@@ -84,10 +99,7 @@ pub fn mass_matrix<'py>(
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let model = &model.get().inner;
     let n = model.ndof();
-    let (q, b) = configurations(py, q, "q", n)?;
-    let threads = check_threads(py, threads)?;
-    let out = run_detached(py, move || batch::mass_matrix(model, &q, threads))?;
-    to_numpy(py, "mass_matrix", out, &[b, n, n])
+    per_configuration(py, model, q, threads, "mass_matrix", &[n, n], batch::mass_matrix)
 }
 
 /// Total energy: kinetic + gravitational + elastic.
