@@ -101,7 +101,7 @@ pub fn check_knot_times(knot_times: &[f64]) -> Result<()> {
     if knot_times[0] != 0.0 {
         return Err(Error::value("knot_times", "a first knot at t = 0", knot_times[0]));
     }
-    if let Some(i) = knot_times.windows(2).position(|w| !(w[1] > w[0])) {
+    if let Some(i) = knot_times.windows(2).position(|w| w[1] <= w[0]) {
         return Err(Error::value(
             "knot_times",
             "strictly increasing times",
@@ -194,7 +194,7 @@ fn thomas<T: Real>(sub: &[f64], diag: &[f64], sup: &[f64], mut rhs: Vec<T>) -> V
     }
     for i in (0..n - 1).rev() {
         let next = rhs[i + 1];
-        rhs[i] = rhs[i] - next * c[i];
+        rhs[i] -= next * c[i];
     }
     rhs
 }

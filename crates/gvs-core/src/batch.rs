@@ -47,7 +47,7 @@ impl RolloutOptions {
             return Err(Error::value("duration", "at most 1e8 steps", format!("{steps} steps")));
         }
         let steps = steps as usize;
-        if record_every == 0 || steps % record_every != 0 {
+        if record_every == 0 || !steps.is_multiple_of(record_every) {
             return Err(Error::value("record_every", format!("a positive divisor of the {steps} steps"), record_every));
         }
         Ok(RolloutOptions { dt, steps, record_every })
@@ -130,7 +130,7 @@ pub fn with_threads<R: Send>(threads: Option<usize>, f: impl FnOnce() -> R + Sen
 
 /// Number of samples in a buffer of `per_sample`-sized rows; errors name the argument.
 fn batch_of(what: &str, values: &[f64], per_sample: usize, shape: &str) -> Result<usize> {
-    if per_sample == 0 || values.len() % per_sample != 0 || values.is_empty() {
+    if per_sample == 0 || !values.len().is_multiple_of(per_sample) || values.is_empty() {
         return Err(Error::shape(what, format!("shape {shape} with B ≥ 1 ({per_sample} values per sample)"), format!("{} values", values.len())));
     }
     crate::error::check_finite(what, values)?;

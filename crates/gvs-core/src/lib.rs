@@ -31,6 +31,8 @@ pub mod scalar;
 pub mod tangent;
 
 pub use batch::{RolloutBatch, RolloutOptions, Status};
+pub use error::{Error, Result};
+pub use model::{ModelDescription, WhipModel};
 
 /// Deterministic test inputs shared by the unit tests.
 #[cfg(test)]
@@ -46,5 +48,3 @@ pub(crate) mod testing {
             .collect()
     }
 }
-pub use error::{Error, Result};
-pub use model::{ModelDescription, WhipModel};

@@ -90,6 +90,8 @@ pub fn cholesky_in_place<T: Real>(a: &mut [T], n: usize) -> bool {
             let l = a[j * n + k];
             d -= l * l;
         }
+        // Written so that a NaN pivot also fails.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
         if !(d.re() > 0.0) {
             return false;
         }
