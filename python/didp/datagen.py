@@ -175,15 +175,8 @@ def sample_theta(rng: np.random.Generator, m: int) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_file(path: Path) -> None:
+def _fsync(path: Path) -> None:
+    """fsync a file, or a directory (so a rename in it is durable)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -202,9 +195,9 @@ def _commit(tmp: Path, final: Path) -> None:
 
     The file gets the usual permissions (0666 less the umask; some writers create 0600 files)."""
     os.chmod(tmp, 0o666 & ~_umask())
-    _fsync_file(tmp)
+    _fsync(tmp)
     os.replace(tmp, final)
-    _fsync_dir(final.parent)
+    _fsync(final.parent)
 
 
 def _tmp_name(final: Path) -> Path:

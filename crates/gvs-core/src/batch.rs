@@ -236,6 +236,34 @@ pub fn simulate_theta(model: &WhipModel, theta: &[f64], n_segments: usize, opts:
     Ok(gather(b, &opts, samples))
 }
 
+/// Runs `run(workspace, spline, x0)` for every sample of spline-driven rollouts: `values`
+/// (B, K, m) at `knot_times`, the initial state `[q0; qd0]` (each (B, dim), zeros if absent).
+fn spline_batch(
+    model: &WhipModel,
+    knot_times: &[f64],
+    values: &[f64],
+    (q0, qd0, dim): (Option<&[f64]>, Option<&[f64]>, usize),
+    opts: RolloutOptions,
+    threads: Option<usize>,
+    run: impl Fn(&mut Workspace<f64>, &CubicSpline<f64>, &[f64]) -> SampleFrames + Sync + Send,
+) -> Result<RolloutBatch> {
+    let per_sample = knot_times.len() * model.n_joints();
+    let b = values.len() / per_sample;
+    let samples = with_threads(threads, || {
+        (0..b)
+            .into_par_iter()
+            .map_init(
+                || Workspace::new(model),
+                |ws, i| {
+                    let spline = CubicSpline::new(knot_times, &values[i * per_sample..(i + 1) * per_sample], model.n_joints());
+                    run(ws, &spline, &initial_state(q0, qd0, dim, i))
+                },
+            )
+            .collect()
+    })?;
+    Ok(gather(b, &opts, samples))
+}
+
 /// Rollouts whose joints follow the C² cubic spline through `joint_knots` (B, K, m) at
 /// `knot_times` (K,) (zero velocity at t = 0, held after the last knot); the rope starts at
 /// `rope_q0`, `rope_qd0` (B, r) or hanging at rest.
@@ -253,20 +281,9 @@ pub fn simulate_joints(
     let b = batch_of("joint_knots", joint_knots, k * m, &format!("(B, {k}, {m})"))?;
     let q0 = optional_rows("rope_q0", rope_q0, b, r, &format!("(B, {r})"))?;
     let qd0 = optional_rows("rope_qd0", rope_qd0, b, r, &format!("(B, {r})"))?;
-    let samples = with_threads(threads, || {
-        (0..b)
-            .into_par_iter()
-            .map_init(
-                || Workspace::new(model),
-                |ws, i| {
-                    let path = CubicSpline::new(knot_times, &joint_knots[i * k * m..(i + 1) * k * m], m);
-                    let x0 = initial_state(q0, qd0, r, i);
-                    record(model, &mut Prescribed::new(model, ws, &path), &x0, &opts)
-                },
-            )
-            .collect()
-    })?;
-    Ok(gather(b, &opts, samples))
+    spline_batch(model, knot_times, joint_knots, (q0, qd0, r), opts, threads, |ws, path, x0| {
+        record(model, &mut Prescribed::new(model, ws, path), x0, &opts)
+    })
 }
 
 /// Rollouts driven by joint torques: `torque_knots` (B, K, m) [N·m] at `knot_times` (K,),
@@ -285,20 +302,9 @@ pub fn simulate_torques(
     let b = batch_of("torque_knots", torque_knots, k * m, &format!("(B, {k}, {m})"))?;
     let q0 = optional_rows("q0", q0, b, n, &format!("(B, {n})"))?;
     let qd0 = optional_rows("qd0", qd0, b, n, &format!("(B, {n})"))?;
-    let samples = with_threads(threads, || {
-        (0..b)
-            .into_par_iter()
-            .map_init(
-                || Workspace::new(model),
-                |ws, i| {
-                    let input = CubicSpline::new(knot_times, &torque_knots[i * k * m..(i + 1) * k * m], m);
-                    let x0 = initial_state(q0, qd0, n, i);
-                    record(model, &mut TorqueDriven::new(model, ws, &input), &x0, &opts)
-                },
-            )
-            .collect()
-    })?;
-    Ok(gather(b, &opts, samples))
+    spline_batch(model, knot_times, torque_knots, (q0, qd0, n), opts, threads, |ws, input, x0| {
+        record(model, &mut TorqueDriven::new(model, ws, input), x0, &opts)
+    })
 }
 
 /// Maps `f` over the rows of `q` (B, n) in parallel and concatenates the results.

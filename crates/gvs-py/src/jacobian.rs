@@ -9,9 +9,15 @@ use crate::convert::{check_threads, to_numpy, ArrayArg, Dim};
 use crate::error::run_detached;
 use crate::kinematics::{configurations, per_configuration};
 use crate::model::PyWhipModel;
-use crate::simulate::options;
+use crate::simulate::{knots, options};
 
 type Arr<'py> = Bound<'py, PyArrayDyn<f64>>;
+
+/// `(tip (B, 3), jac (jac_shape), status)` from a core result.
+fn tip_jacobian_tuple<'py>(py: Python<'py>, r: batch::TipJacobian, jac_shape: &[usize]) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
+    let status = r.status.iter().map(|s| s.to_string()).collect();
+    Ok((to_numpy(py, "tip", r.tip, &[jac_shape[0], 3])?, to_numpy(py, "jac", r.jac, jac_shape)?, status))
+}
 
 /// Body-frame Jacobian of the tip pose, `[ω; v]` rows.
 ///
@@ -107,8 +113,7 @@ pub fn rollout_jacobian_theta<'py>(
     let (b, s) = (shape[0], shape[2]);
     let data = theta.data;
     let r = run_detached(py, move || batch::rollout_jacobian_theta(model, &data, s, dt, steps, threads))?;
-    let status = r.status.iter().map(|s| s.to_string()).collect();
-    Ok((to_numpy(py, "tip", r.tip, &[b, 3])?, to_numpy(py, "jac", r.jac, &[b, 3, m, s])?, status))
+    tip_jacobian_tuple(py, r, &[b, 3, m, s])
 }
 
 /// tip(T) of knot-driven rollouts and its exact derivative with respect to the joint knots.
@@ -136,16 +141,11 @@ pub fn rollout_jacobian_joints<'py>(
 ) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
     let model = &model.get().inner;
     let m = model.n_joints();
-    let kt = ArrayArg::extract(knot_times, "knot_times")?;
-    let k = kt.expect(py, &[Dim::Any("K", 1)])?[0];
-    kt.expect_finite(py)?;
-    let kv = ArrayArg::extract(joint_knots, "joint_knots")?;
-    let b = kv.expect(py, &[Dim::Any("B", 1), Dim::Named("K = len(knot_times)", k), Dim::Is(m)])?[0];
-    kv.expect_finite(py)?;
+    let (kt, kv, b) = knots(py, model, knot_times, joint_knots, "joint_knots")?;
+    let k = kt.data.len();
     let threads = check_threads(py, threads)?;
     let steps = options(py, dt, duration, 1)?.steps;
     let (kt, kv) = (kt.data, kv.data);
     let r = run_detached(py, move || batch::rollout_jacobian_joints(model, &kt, &kv, dt, steps, threads))?;
-    let status = r.status.iter().map(|s| s.to_string()).collect();
-    Ok((to_numpy(py, "tip", r.tip, &[b, 3])?, to_numpy(py, "jac", r.jac, &[b, 3, k, m])?, status))
+    tip_jacobian_tuple(py, r, &[b, 3, k, m])
 }

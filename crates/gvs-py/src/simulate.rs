@@ -72,7 +72,8 @@ pub fn simulate_theta<'py>(
     rollout_dict(py, model, r)
 }
 
-fn knots<'py>(
+/// Checks `knot_times` (K,) and the per-sample knot values (B, K, n_joints); returns them with B.
+pub fn knots<'py>(
     py: Python<'py>,
     model: &WhipModel,
     knot_times: &Bound<'py, PyAny>,
