@@ -52,8 +52,9 @@ fn bench(c: &mut Criterion) {
     let mut jac = vec![V6::zeros(); n];
     c.bench_function("tip_fk_jacobian/n=20", |b| b.iter(|| tip_jacobian(&model, black_box(&q), &mut jac)));
     c.bench_function("tip_fk/n=20", |b| b.iter(|| gvs_core::kinematics::tip_pose(&model, black_box(&q))));
+    let mut carried = gvs_core::kinematics::Jacobian::zeros(n);
     c.bench_function("walk_dynamics_grid/jacobian", |b| {
-        b.iter(|| gvs_core::kinematics::walk(&model, gvs_core::kinematics::Grid::Dynamics, black_box(&q), &qd, Some(&mut jac), |_, _, _| {}))
+        b.iter(|| gvs_core::kinematics::walk(&model, gvs_core::kinematics::Grid::Dynamics, black_box(&q), &qd, Some(&mut carried), |_, _, _| {}))
     });
     c.bench_function("walk_dynamics_grid/no_jacobian", |b| {
         b.iter(|| gvs_core::kinematics::walk(&model, gvs_core::kinematics::Grid::Dynamics, black_box(&q), &qd, None, |_, _, _| {}))

@@ -29,11 +29,22 @@ pub struct BasisColumn {
     pub degree: usize,
 }
 
+/// The contiguous run of basis columns that act on one strain row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StrainGroup {
+    /// Strain row (0..6).
+    pub row: usize,
+    /// Its columns (rope coordinate indices).
+    pub cols: std::ops::Range<usize>,
+}
+
 /// A Legendre strain basis: all columns of the first strain, then the second, ... (SoRoSim order).
 #[derive(Debug, Clone, PartialEq)]
 pub struct LegendreBasis {
     /// The columns, in generalised-coordinate order.
     pub columns: Vec<BasisColumn>,
+    /// The columns grouped by strain row, in the same order (one group per active strain).
+    pub groups: Vec<StrainGroup>,
     /// Rope length `L` [m], for the `1/L` scaling of the angular rows.
     pub length: f64,
     max_degree: usize,
@@ -43,11 +54,14 @@ impl LegendreBasis {
     /// Degrees `0..=order[i]` for strain row `rows[i]`.
     pub fn new(rows: &[usize], orders: &[usize], length: f64) -> Self {
         let mut columns = Vec::new();
+        let mut groups = Vec::new();
         for (&row, &order) in rows.iter().zip(orders) {
+            let start = columns.len();
             columns.extend((0..=order).map(|degree| BasisColumn { row, degree }));
+            groups.push(StrainGroup { row, cols: start..columns.len() });
         }
         let max_degree = orders.iter().copied().max().unwrap_or(0);
-        LegendreBasis { columns, length, max_degree }
+        LegendreBasis { columns, groups, length, max_degree }
     }
 
     /// Number of columns (rope degrees of freedom).

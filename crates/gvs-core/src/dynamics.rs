@@ -15,15 +15,15 @@
 //!   `M_rr q̈_r = F_r − M_rj q̈_j` and return the torques `u = M_jj q̈_j + M_jr q̈_r − F_j`;
 //! - joint torques ([`torque_accelerations`]): `M q̈ = F + B u`, `B = [I; 0]`.
 
-use crate::kinematics::{walk, Grid, Site};
-use crate::lie::{coadj, lin, V6};
+use crate::kinematics::{walk, Grid, Jacobian, Site};
+use crate::lie::{coadj, lin};
 use crate::model::WhipModel;
 use crate::scalar::Real;
 
 /// Scratch buffers for one evaluation (pinocchio's `Data`); one per thread.
 #[derive(Debug, Clone)]
 pub struct Workspace<T: Real> {
-    jac: Vec<V6<T>>,
+    jac: Jacobian<T>,
     /// `√M_p J` of every mass site stacked: (6 · sites, n), row-major.
     rows: Vec<T>,
     /// Mass matrix `M(q)` (n × n, row-major, symmetric, full storage).
@@ -40,7 +40,7 @@ impl<T: Real> Workspace<T> {
         let n = model.ndof();
         let sites = model.n_joints() + model.description.rope.points;
         Workspace {
-            jac: vec![V6::zeros(); n],
+            jac: Jacobian::zeros(n),
             rows: vec![T::zero(); 6 * sites * n],
             mass: vec![T::zero(); n * n],
             force: vec![T::zero(); n],
@@ -84,8 +84,8 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
         let block = &mut rows[6 * site_index * n..6 * (site_index + 1) * n];
         for (k, row) in block.chunks_exact_mut(n).enumerate() {
             let sqrt_m = T::cst(sqrt_inertia[k]);
-            for (r, col) in row.iter_mut().zip(j) {
-                *r = col[k] * sqrt_m;
+            for (r, &x) in row.iter_mut().zip(j.row(k)) {
+                *r = x * sqrt_m;
             }
         }
         site_index += 1;
@@ -101,8 +101,12 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
             m_eta[k] *= T::cst(inertia[k]);
         }
         let w = acc - coadj(&frame.eta, &m_eta);
-        for (f, col) in force.iter_mut().zip(j) {
-            *f += col.dot(&w);
+        // F += Jᵀ w, row by row of J.
+        for k in 0..6 {
+            let wk = w[k];
+            for (f, &x) in force.iter_mut().zip(j.row(k)) {
+                *f += x * wk;
+            }
         }
     });
     mass.fill(T::zero());
@@ -114,12 +118,13 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
     }
     let r = model.n_rope();
     let (k_mat, d_mat) = (&model.rope.stiffness, &model.rope.damping);
-    for a in 0..r {
+    let (qr, qdr) = (&q[m..], &qd[m..]);
+    for ((f, k_row), d_row) in force[m..].iter_mut().zip(k_mat.chunks_exact(r)).zip(d_mat.chunks_exact(r)) {
         let mut s = T::zero();
-        for b in 0..r {
-            s += q[m + b] * k_mat[a * r + b] + qd[m + b] * d_mat[a * r + b];
+        for (((&x, &xd), &k), &d) in qr.iter().zip(qdr).zip(k_row).zip(d_row) {
+            s += x * k + xd * d;
         }
-        force[m + a] -= s;
+        *f -= s;
     }
 }
 

@@ -23,9 +23,11 @@
 //! S  = T(Ω) Z,     Ṡ q̇ = Ṫ(Ω, Ω̇) Ω̇ + T(Ω) (2 c H² ad(ξ̇₁) ξ̇₂)
 //! ```
 
+use std::ops::Range;
+
 use nalgebra::Vector3;
 
-use crate::lie::{ad, ad_col, dexp_dot_apply, exp_se3, exp_so3, Dexp, Se3, V6};
+use crate::lie::{ad, ad_col, dexp_dot_apply, exp_and_dexp, exp_so3, Se3, V6};
 use crate::model::{MagnusStep, WhipModel};
 use crate::scalar::Real;
 
@@ -86,25 +88,97 @@ pub enum Site {
     },
 }
 
+/// The body Jacobian carried by the walk: 6 × n, stored row by row (`row(i)[c]` is component `i`
+/// of column `c`), so that the updates of all columns are contiguous, vectorisable loops.
+#[derive(Debug, Clone)]
+pub struct Jacobian<T: Real> {
+    n: usize,
+    data: Vec<T>,
+}
+
+impl<T: Real> Jacobian<T> {
+    /// The zero Jacobian with `n` columns.
+    pub fn zeros(n: usize) -> Self {
+        Jacobian { n, data: vec![T::zero(); 6 * n] }
+    }
+
+    /// Number of columns `n`.
+    pub fn ncols(&self) -> usize {
+        self.n
+    }
+
+    /// Row `i` (component `i` of every column), length `n`.
+    #[inline]
+    pub fn row(&self, i: usize) -> &[T] {
+        &self.data[i * self.n..(i + 1) * self.n]
+    }
+
+    /// Column `c` as a twist.
+    pub fn column(&self, c: usize) -> V6<T> {
+        V6::from_fn(|i, _| self.data[i * self.n + c])
+    }
+
+    /// The six rows restricted to the columns `cols`.
+    #[inline]
+    fn rows_mut(&mut self, cols: Range<usize>) -> [&mut [T]; 6] {
+        let mut rows = self.data.chunks_exact_mut(self.n).map(|r| &mut r[cols.clone()]);
+        std::array::from_fn(|_| rows.next().expect("a Jacobian has six rows"))
+    }
+
+    /// `J[:, c] += x`.
+    #[inline]
+    fn add_to_column(&mut self, c: usize, x: &V6<T>) {
+        for i in 0..6 {
+            self.data[i * self.n + c] += x[i];
+        }
+    }
+
+    /// `J[:, ..k] ← Ad_{g⁻¹} J[:, ..k]`: `[ω; v] ← [Rᵀω; Rᵀ(v − p × ω)]` for every column.
+    #[inline]
+    fn adj_inv_in_place(&mut self, g: &Se3<T>, k: usize) {
+        if k == 0 {
+            return;
+        }
+        let r = |i: usize, j: usize| g.r[(i, j)];
+        let (r00, r01, r02, r10, r11, r12, r20, r21, r22) = (r(0, 0), r(0, 1), r(0, 2), r(1, 0), r(1, 1), r(1, 2), r(2, 0), r(2, 1), r(2, 2));
+        let (p0, p1, p2) = (g.p[0], g.p[1], g.p[2]);
+        let [w0, w1, w2, v0, v1, v2] = self.rows_mut(0..k);
+        // Equal lengths, stated once, so the loop below runs without bounds checks.
+        let (w0, w1, w2, v0, v1, v2) = (&mut w0[..k], &mut w1[..k], &mut w2[..k], &mut v0[..k], &mut v1[..k], &mut v2[..k]);
+        for c in 0..k {
+            let (a0, a1, a2) = (w0[c], w1[c], w2[c]);
+            let y0 = v0[c] - (p1 * a2 - p2 * a1);
+            let y1 = v1[c] - (p2 * a0 - p0 * a2);
+            let y2 = v2[c] - (p0 * a1 - p1 * a0);
+            w0[c] = r00 * a0 + r10 * a1 + r20 * a2;
+            w1[c] = r01 * a0 + r11 * a1 + r21 * a2;
+            w2[c] = r02 * a0 + r12 * a1 + r22 * a2;
+            v0[c] = r00 * y0 + r10 * y1 + r20 * y2;
+            v1[c] = r01 * y0 + r11 * y1 + r21 * y2;
+            v2[c] = r02 * y0 + r12 * y1 + r22 * y2;
+        }
+    }
+}
+
 /// Converts a constant pose to scalar type `T`.
 fn pose_cst<T: Real>(g: &Se3<f64>) -> Se3<T> {
     Se3 { r: g.r.map(T::cst), p: g.p.map(T::cst) }
 }
 
 /// Moves every quantity across a fixed offset `g_off` (no coordinates of its own).
-fn advance_fixed<T: Real>(frame: &mut Frame<T>, jac: &mut [V6<T>], n_active: usize, g_off: &Se3<T>) {
+fn advance_fixed<T: Real>(frame: &mut Frame<T>, jac: &mut Jacobian<T>, n_active: usize, g_off: &Se3<T>) {
     frame.psi = g_off.adj_inv(&frame.psi);
     frame.eta = g_off.adj_inv(&frame.eta);
-    g_off.adj_inv_in_place(&mut jac[..n_active]);
+    jac.adj_inv_in_place(g_off, n_active);
     frame.g = frame.g.compose(g_off);
 }
 
 /// A virtual joint: step pose `gs`, `S q̇` = `s_qd`, `Ṡ q̇` = `sd_qd`; its motion-subspace
-/// columns are added to `jac` by `add_s` before the common `Ad_{gs⁻¹}` transport.
+/// columns have already been added to `jac`, and the first `n_active` columns are transported.
 #[inline]
 fn advance_joint_common<T: Real>(
     frame: &mut Frame<T>,
-    jac: &mut [V6<T>],
+    jac: &mut Jacobian<T>,
     n_active: usize,
     gs: &Se3<T>,
     s_qd: &V6<T>,
@@ -112,26 +186,39 @@ fn advance_joint_common<T: Real>(
 ) {
     frame.psi = gs.adj_inv(&(frame.psi + sd_qd + ad(&frame.eta, s_qd)));
     frame.eta = gs.adj_inv(&(frame.eta + s_qd));
-    gs.adj_inv_in_place(&mut jac[..n_active]);
+    jac.adj_inv_in_place(gs, n_active);
     frame.g = frame.g.compose(gs);
 }
 
-/// Strain `ξ* + Φ q` at one point, given `Φ` as one value per basis column.
+/// `Σ_c a_c b_c`.
 #[inline]
-fn strain<T: Real>(model: &WhipModel, phi: &[f64], q: &[T], with_reference: bool) -> V6<T> {
-    let mut xi = if with_reference { model.rope.xi_star.map(T::cst).into() } else { V6::zeros() };
-    for ((c, &p), &qc) in model.rope.basis.columns.iter().zip(phi).zip(q) {
-        xi[c.row] += qc * p;
-    }
-    xi
+fn dot<T: Real>(a: &[f64], b: &[T]) -> T {
+    a.iter().zip(b).fold(T::zero(), |acc, (&x, &y)| acc + y * x)
 }
 
-/// One 4th-order Magnus step of the rope. `jac_rope` are the rope columns of `J` (all of them are
-/// active along the rope).
+/// Strains `Φ₁ q + ξ*`, `Φ₂ q + ξ*` at the two Zanna points of `step` and their rates `Φ₁ q̇`,
+/// `Φ₂ q̇`, one dot product per strain group.
+#[inline]
+fn strains<T: Real>(model: &WhipModel, step: &MagnusStep, q: &[T], qd: &[T]) -> [V6<T>; 4] {
+    let reference: V6<T> = model.rope.xi_star.map(T::cst).into();
+    let mut out = [reference, reference, V6::zeros(), V6::zeros()];
+    for g in &model.rope.basis.groups {
+        let (p1, p2) = (&step.phi1[g.cols.clone()], &step.phi2[g.cols.clone()]);
+        let (qg, qdg) = (&q[g.cols.clone()], &qd[g.cols.clone()]);
+        out[0][g.row] += dot(p1, qg);
+        out[1][g.row] += dot(p2, qg);
+        out[2][g.row] += dot(p1, qdg);
+        out[3][g.row] += dot(p2, qdg);
+    }
+    out
+}
+
+/// One 4th-order Magnus step of the rope; the rope columns of `J` start at `rope_col0` (all of
+/// them are active along the rope).
 fn advance_rope<T: Real>(
     model: &WhipModel,
     frame: &mut Frame<T>,
-    jac: &mut [V6<T>],
+    jac: &mut Jacobian<T>,
     rope_col0: usize,
     step: &MagnusStep,
     q: &[T],
@@ -140,53 +227,55 @@ fn advance_rope<T: Real>(
 ) {
     let h = step.h;
     let ch2 = MAGNUS_C * h * h;
-    let xi1 = strain(model, &step.phi1, q, true);
-    let xi2 = strain(model, &step.phi2, q, true);
-    let xid1 = strain(model, &step.phi1, qd, false);
-    let xid2 = strain(model, &step.phi2, qd, false);
+    let [xi1, xi2, xid1, xid2] = strains(model, step, q, qd);
     let omega = (xi1 + xi2) * T::cst(0.5 * h) + ad(&xi1, &xi2) * T::cst(ch2);
     let omega_dot = (xid1 + xid2) * T::cst(0.5 * h) + (ad(&xid1, &xi2) + ad(&xi1, &xid2)) * T::cst(ch2);
     let zd_qd = ad(&xid1, &xid2) * T::cst(2.0 * ch2);
-    let gs = exp_se3(&omega);
-    let dexp = Dexp::new(&omega);
+    let (gs, dexp) = exp_and_dexp(&omega);
     let s_qd = dexp.apply(&omega_dot);
     let sd_qd = dexp_dot_apply(&omega, &omega_dot, &dexp.coeffs, &omega_dot) + dexp.apply(&zd_qd);
     if with_jacobian {
         // J ← J + S, S[:, c] = T(Ω) Z[:, c]. Column c of Φ is φ_c e_r (one strain row r), so
         // Z[:, c] = φ₂ c H² ad(ξ₁) e_r − φ₁ c H² ad(ξ₂) e_r + (φ₁ + φ₂) H/2 e_r and, T being
-        // linear, S[:, c] combines three vectors per strain row computed once per step.
-        let mut per_row: [Option<[V6<T>; 3]>; 6] = [None; 6];
-        for (k, col) in model.rope.basis.columns.iter().enumerate() {
-            let [u1, u2, e] = *per_row[col.row].get_or_insert_with(|| {
-                let mut er = V6::zeros();
-                er[col.row] = T::cst(0.5 * h);
-                [dexp.apply(&(ad_col(&xi1, col.row) * T::cst(ch2))), dexp.apply(&(ad_col(&xi2, col.row) * T::cst(ch2))), dexp.apply(&er)]
-            });
-            let (p1, p2) = (step.phi1[k], step.phi2[k]);
-            jac[rope_col0 + k] += u1 * T::cst(p2) - u2 * T::cst(p1) + e * T::cst(p1 + p2);
+        // linear, S[:, c] = a φ₁ + b φ₂ with a = T(H/2 e_r − c H² ad(ξ₂) e_r) and
+        // b = T(H/2 e_r + c H² ad(ξ₁) e_r), two vectors per strain group.
+        for g in &model.rope.basis.groups {
+            let mut half_e = V6::zeros();
+            half_e[g.row] = T::cst(0.5 * h);
+            let a = dexp.apply(&(half_e - ad_col(&xi2, g.row) * T::cst(ch2)));
+            let b = dexp.apply(&(half_e + ad_col(&xi1, g.row) * T::cst(ch2)));
+            let (p1, p2) = (&step.phi1[g.cols.clone()], &step.phi2[g.cols.clone()]);
+            let cols = rope_col0 + g.cols.start..rope_col0 + g.cols.end;
+            for (i, row) in jac.rows_mut(cols).into_iter().enumerate() {
+                let (ai, bi) = (a[i], b[i]);
+                for ((x, &f1), &f2) in row.iter_mut().zip(p1).zip(p2) {
+                    *x += ai * f1 + bi * f2;
+                }
+            }
         }
     }
-    let n_active = if with_jacobian { jac.len() } else { 0 };
+    let n_active = if with_jacobian { jac.ncols() } else { 0 };
     advance_joint_common(frame, jac, n_active, &gs, &s_qd, &sd_qd);
 }
 
 /// Walks the chain base → tip at configuration `q` (dim n) with rates `qd` (dim n), calling
-/// `visit(site, frame, jac)` at each site of `grid`. With `jac = Some(buffer)` (len n) the
-/// Jacobian is accumulated and passed to `visit`; the buffer is overwritten.
+/// `visit(site, frame, jac)` at each site of `grid`. With `jac = Some(buffer)` (n columns) the
+/// Jacobian is accumulated and passed to `visit`; the buffer is overwritten. Without it `visit`
+/// gets an empty Jacobian.
 pub fn walk<T: Real>(
     model: &WhipModel,
     grid: Grid,
     q: &[T],
     qd: &[T],
-    jac: Option<&mut [V6<T>]>,
-    mut visit: impl FnMut(Site, &Frame<T>, &[V6<T>]),
+    jac: Option<&mut Jacobian<T>>,
+    mut visit: impl FnMut(Site, &Frame<T>, &Jacobian<T>),
 ) {
     let m = model.n_joints();
-    let mut empty: [V6<T>; 0] = [];
+    let mut empty = Jacobian::zeros(0);
     let with_jacobian = jac.is_some();
-    let jac: &mut [V6<T>] = match jac {
+    let jac: &mut Jacobian<T> = match jac {
         Some(j) => {
-            j.fill(V6::zeros());
+            j.data.fill(T::zero());
             j
         }
         None => &mut empty,
@@ -197,7 +286,7 @@ pub fn walk<T: Real>(
         let s = V6::from([axis[0], axis[1], axis[2], T::zero(), T::zero(), T::zero()]);
         let gs = Se3 { r: exp_so3(&(axis * q[i])), p: Vector3::zeros() };
         let n_active = if with_jacobian {
-            jac[i] += s;
+            jac.add_to_column(i, &s);
             i + 1
         } else {
             0
@@ -278,12 +367,16 @@ pub fn tip_jacobian<T: Real>(model: &WhipModel, q: &[T], jac: &mut [V6<T>]) -> S
     let qd = vec![T::zero(); q.len()];
     let mut tip = Se3::identity();
     let last = model.n_points() - 1;
+    let mut carried = Jacobian::zeros(q.len());
     // The tip is the last site, so the buffer holds the tip Jacobian when the walk returns.
-    walk(model, Grid::Output, q, &qd, Some(jac), |site, frame, _| {
+    walk(model, Grid::Output, q, &qd, Some(&mut carried), |site, frame, _| {
         if site == (Site::Output { index: last }) {
             tip = frame.g;
         }
     });
+    for (c, col) in jac.iter_mut().enumerate() {
+        *col = carried.column(c);
+    }
     tip
 }
 
@@ -366,12 +459,12 @@ mod tests {
         let n = model.ndof();
         let q = random_q(n, 7, 2.0);
         let qd = random_q(n, 8, 5.0);
-        let mut jac = vec![V6::zeros(); n];
+        let mut jac = Jacobian::zeros(n);
         let mut checked = 0;
         walk(&model, Grid::Dynamics, &q, &qd, Some(&mut jac), |_, frame, j| {
             let mut eta = V6::zeros();
-            for (c, &r) in j.iter().zip(&qd) {
-                eta += c * r;
+            for (c, &r) in qd.iter().enumerate() {
+                eta += j.column(c) * r;
             }
             assert_relative_eq!(frame.eta, eta, epsilon = 1e-10);
             checked += 1;
@@ -388,8 +481,8 @@ mod tests {
         let qd = random_q(n, 12, 3.0);
         let collect = |q: &[f64]| {
             let mut out = Vec::new();
-            let mut jac = vec![V6::zeros(); n];
-            walk(&model, Grid::Dynamics, q, &qd, Some(&mut jac), |_, frame, j| out.push((frame.psi, j.to_vec())));
+            let mut jac = Jacobian::zeros(n);
+            walk(&model, Grid::Dynamics, q, &qd, Some(&mut jac), |_, frame, j| out.push((frame.psi, (0..n).map(|c| j.column(c)).collect::<Vec<_>>())));
             out
         };
         let h = 1e-6;

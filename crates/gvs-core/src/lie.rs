@@ -199,24 +199,51 @@ fn dpoly<T: Real>(c: &[f64], s: T) -> T {
     acc
 }
 
-/// Below this `s = θ²` the coefficients use their power series (11 terms: truncation below
-/// 1e-24 relative), above it the closed forms (cancellation there is below 1e-13 relative).
+/// `a · b` for 3-vectors, written out (see [`cross`]).
+#[inline(always)]
+pub fn dot3<T: Real>(a: &Vector3<T>, b: &Vector3<T>) -> T {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// A 3 × 3 matrix from its entries `e(i, j)`, unrolled.
+#[inline(always)]
+fn mat3<T: Real>(e: impl Fn(usize, usize) -> T) -> Matrix3<T> {
+    Matrix3::new(e(0, 0), e(0, 1), e(0, 2), e(1, 0), e(1, 1), e(1, 2), e(2, 0), e(2, 1), e(2, 2))
+}
+
+/// `ω^² y = ω (ω·y) − s y` with `s = ω·ω`.
+#[inline(always)]
+fn hat2_apply<T: Real>(w: &Vector3<T>, s: T, y: &Vector3<T>) -> Vector3<T> {
+    w * dot3(w, y) - y * s
+}
+
+/// Below this `s = θ²` the coefficients come from power series in `s`, above it from closed
+/// forms in θ (whose cancellation there is below 1e-13 relative).
 pub const SERIES_BELOW: f64 = 1.0;
 
-// Taylor coefficients in s = θ² (sympy, checked against the ad⁵ = −2s ad³ − s² ad reduction).
-const C1: [f64; 11] = [1.0, -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0, -1.0 / 39916800.0, 1.0 / 6227020800.0, -1.0 / 1307674368000.0, 1.0 / 355687428096000.0, -1.0 / 121645100408832000.0, 1.0 / 51090942171709440000.0];
-const G2: [f64; 11] = [0.5, -1.0 / 24.0, 1.0 / 720.0, -1.0 / 40320.0, 1.0 / 3628800.0, -1.0 / 479001600.0, 1.0 / 87178291200.0, -1.0 / 20922789888000.0, 1.0 / 6402373705728000.0, -1.0 / 2432902008176640000.0, 1.0 / 1124000727777607680000.0];
-const G3: [f64; 11] = [1.0 / 6.0, -1.0 / 120.0, 1.0 / 5040.0, -1.0 / 362880.0, 1.0 / 39916800.0, -1.0 / 6227020800.0, 1.0 / 1307674368000.0, -1.0 / 355687428096000.0, 1.0 / 121645100408832000.0, -1.0 / 51090942171709440000.0, 1.0 / 25852016738884976640000.0];
-const F1: [f64; 11] = [0.5, 0.0, -1.0 / 720.0, 1.0 / 20160.0, -1.0 / 1209600.0, 1.0 / 119750400.0, -1.0 / 17435658240.0, 1.0 / 3487131648000.0, -1.0 / 914624815104000.0, 1.0 / 304112751022080000.0, -1.0 / 124888969753067520000.0];
-const F2: [f64; 11] = [1.0 / 6.0, 0.0, -1.0 / 5040.0, 1.0 / 181440.0, -1.0 / 13305600.0, 1.0 / 1556755200.0, -1.0 / 261534873600.0, 1.0 / 59281238016000.0, -1.0 / 17377871486976000.0, 1.0 / 6386367771463680000.0, -1.0 / 2872446304320552960000.0];
-const F3: [f64; 11] = [1.0 / 24.0, -1.0 / 360.0, 1.0 / 13440.0, -1.0 / 907200.0, 1.0 / 95800320.0, -1.0 / 14529715200.0, 1.0 / 2988969984000.0, -1.0 / 800296713216000.0, 1.0 / 270322445352960000.0, -1.0 / 112400072777760768000.0, 1.0 / 56404400157567221760000.0];
-const F4: [f64; 11] = [1.0 / 120.0, -1.0 / 2520.0, 1.0 / 120960.0, -1.0 / 9979200.0, 1.0 / 1245404160.0, -1.0 / 217945728000.0, 1.0 / 50812489728000.0, -1.0 / 15205637551104000.0, 1.0 / 5676771352412160000.0, -1.0 / 2585201673888497664000.0, 1.0 / 1410110003939180544000000.0];
+// The two deepest functions of s = θ² as Taylor series (9 terms: for s < 1 the first omitted
+// term is below 1e-20 relative):
+//   h₄(s) = (cos θ − 1 + θ²/2)/θ⁴ = Σ_k (−1)^k s^k/(2k+4)!,
+//   h₅(s) = (sin θ − θ + θ³/6)/θ⁵ = Σ_k (−1)^k s^k/(2k+5)!.
+// Every other coefficient follows from them by products and sums only, so with no cancellation
+// near s = 0 and exact duals there (see `ExpCoeffs::new`).
+const H4: [f64; 9] = [1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0, 1.0 / 479001600.0, -1.0 / 87178291200.0, 1.0 / 20922789888000.0, -1.0 / 6402373705728000.0, 1.0 / 2432902008176640000.0];
+const H5: [f64; 9] = [1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0, -1.0 / 39916800.0, 1.0 / 6227020800.0, -1.0 / 1307674368000.0, 1.0 / 355687428096000.0, -1.0 / 121645100408832000.0, 1.0 / 51090942171709440000.0];
 
-/// `(sin θ/θ, (1 − cos θ)/θ², (θ − sin θ)/θ³)` as functions of `s = θ²`.
+/// The exponential's coefficients from `(h₄, h₅)`: `g₃ = 1/6 − s h₅`, `g₂ = 1/2 − s h₄`,
+/// `c₁ = 1 − s g₃`.
+#[inline]
+fn exp_from_h<T: Real>(s: T, h4: T, h5: T) -> [T; 3] {
+    let g3 = T::cst(1.0 / 6.0) - s * h5;
+    let g2 = T::cst(0.5) - s * h4;
+    [T::one() - s * g3, g2, g3]
+}
+
+/// `(c₁, g₂, g₃) = (sin θ/θ, (1 − cos θ)/θ², (θ − sin θ)/θ³)` as functions of `s = θ²`.
 #[inline]
 pub fn exp_coeffs<T: Real>(s: T) -> [T; 3] {
     if s.re() < SERIES_BELOW {
-        [poly(&C1, s), poly(&G2, s), poly(&G3, s)]
+        exp_from_h(s, poly(&H4, s), poly(&H5, s))
     } else {
         let t = s.sqrt();
         let (sn, cs) = t.sin_cos();
@@ -224,99 +251,137 @@ pub fn exp_coeffs<T: Real>(s: T) -> [T; 3] {
     }
 }
 
-/// Rotation `exp(w^)` (Rodrigues).
-pub fn exp_so3<T: Real>(w: &Vector3<T>) -> Matrix3<T> {
-    let [c1, g2, _] = exp_coeffs(w.dot(w));
-    let wh = hat3(w);
-    Matrix3::identity() + wh * c1 + mul_mm(&wh, &wh) * g2
-}
-
-/// `exp(hat(Ω))` for `Ω = [ω; v]`:
-/// `R = I + c₁ ω^ + g₂ ω^²`, `p = (I + g₂ ω^ + g₃ ω^²) v`.
-pub fn exp_se3<T: Real>(x: &V6<T>) -> Se3<T> {
-    let (w, v) = (ang(x), lin(x));
-    let [c1, g2, g3] = exp_coeffs(w.dot(&w));
-    let wh = hat3(&w);
-    let wh2 = mul_mm(&wh, &wh);
-    let r = Matrix3::identity() + wh * c1 + wh2 * g2;
-    let p = v + mul_mv(&wh, &v) * g2 + mul_mv(&wh2, &v) * g3;
-    Se3 { r, p }
-}
-
-/// The coefficients `f_k(s)` of `T(Ω)` and their derivatives `df_k/ds`.
+/// Every scalar function of `s = θ²` (θ = |ω|) that `exp(Ω)`, `T(Ω)` and `Ṫ(Ω, Ω̇)` need.
 #[derive(Debug, Clone, Copy)]
-pub struct DexpCoeffs<T: Real> {
-    /// `f₁ … f₄`.
+pub struct ExpCoeffs<T: Real> {
+    /// `s = ω·ω`.
+    pub s: T,
+    /// `(c₁, g₂, g₃)` of [`exp_coeffs`].
+    pub exp: [T; 3],
+    /// `f₁ … f₄` of `T(Ω) = I + Σ f_k ad(Ω)^k`.
     pub f: [T; 4],
     /// `df₁/ds … df₄/ds`.
     pub df: [T; 4],
 }
 
-/// `f_k(s)` and `df_k/ds` (closed forms from SoRoSim's `variable_expmap_gTgTgd.m`).
-pub fn dexp_coeffs<T: Real>(s: T) -> DexpCoeffs<T> {
-    if s.re() < SERIES_BELOW {
-        DexpCoeffs {
-            f: [poly(&F1, s), poly(&F2, s), poly(&F3, s), poly(&F4, s)],
-            df: [dpoly(&F1, s), dpoly(&F2, s), dpoly(&F3, s), dpoly(&F4, s)],
-        }
-    } else {
-        let t = s.sqrt();
-        let (sn, cs) = t.sin_cos();
-        let t2 = s;
-        let t3 = s * t;
-        let t4 = s * s;
-        let t5 = t4 * t;
-        let t6 = t4 * s;
-        let f1 = (T::cst(4.0) - cs * 4.0 - t * sn) / (t2 * 2.0);
-        let f2 = (t * 4.0 - sn * 5.0 + t * cs) / (t3 * 2.0);
-        let f3 = (T::cst(2.0) - cs * 2.0 - t * sn) / (t4 * 2.0);
-        let f4 = (t * 2.0 - sn * 3.0 + t * cs) / (t5 * 2.0);
-        // df_k/dθ from the closed forms; df/ds = (df/dθ) / (2θ).
-        let u3 = (T::cst(8.0) - t2) * cs + t * sn * 5.0 - 8.0;
-        let u4 = (T::cst(15.0) - t2) * sn - t * cs * 7.0 - t * 8.0;
-        let inv2t = T::one() / (t * 2.0);
-        DexpCoeffs {
-            f: [f1, f2, f3, f4],
-            df: [
-                u3 / (t3 * 2.0) * inv2t,
-                u4 / (t4 * 2.0) * inv2t,
-                u3 / (t5 * 2.0) * inv2t,
-                u4 / (t6 * 2.0) * inv2t,
-            ],
+impl<T: Real> ExpCoeffs<T> {
+    /// The coefficients at `s`. Series branch: `f₁ = (4g₂ − c₁)/2`, `f₂ = (5g₃ − g₂)/2`,
+    /// `f₃ = (g₃ − 2h₄)/2`, `f₄ = (h₄ − 3h₅)/2` and their `s`-derivatives by the chain rule;
+    /// closed branch: SoRoSim's `variable_expmap_gTgTgd.m`.
+    pub fn new(s: T) -> Self {
+        if s.re() < SERIES_BELOW {
+            let (h4, h5) = (poly(&H4, s), poly(&H5, s));
+            let (dh4, dh5) = (dpoly(&H4, s), dpoly(&H5, s));
+            let exp = exp_from_h(s, h4, h5);
+            let [c1, g2, g3] = exp;
+            let dg3 = -(h5 + s * dh5);
+            let dg2 = -(h4 + s * dh4);
+            let dc1 = -(g3 + s * dg3);
+            ExpCoeffs {
+                s,
+                exp,
+                f: [(g2 * 4.0 - c1) * 0.5, (g3 * 5.0 - g2) * 0.5, (g3 - h4 * 2.0) * 0.5, (h4 - h5 * 3.0) * 0.5],
+                df: [(dg2 * 4.0 - dc1) * 0.5, (dg3 * 5.0 - dg2) * 0.5, (dg3 - dh4 * 2.0) * 0.5, (dh4 - dh5 * 3.0) * 0.5],
+            }
+        } else {
+            let t = s.sqrt();
+            let (sn, cs) = t.sin_cos();
+            let t2 = s;
+            let t3 = s * t;
+            let t4 = s * s;
+            let t5 = t4 * t;
+            let t6 = t4 * s;
+            let f1 = (T::cst(4.0) - cs * 4.0 - t * sn) / (t2 * 2.0);
+            let f2 = (t * 4.0 - sn * 5.0 + t * cs) / (t3 * 2.0);
+            let f3 = (T::cst(2.0) - cs * 2.0 - t * sn) / (t4 * 2.0);
+            let f4 = (t * 2.0 - sn * 3.0 + t * cs) / (t5 * 2.0);
+            // df_k/dθ from the closed forms; df/ds = (df/dθ) / (2θ).
+            let u3 = (T::cst(8.0) - t2) * cs + t * sn * 5.0 - 8.0;
+            let u4 = (T::cst(15.0) - t2) * sn - t * cs * 7.0 - t * 8.0;
+            let inv2t = T::one() / (t * 2.0);
+            ExpCoeffs {
+                s,
+                exp: [sn / t, (T::one() - cs) / s, (t - sn) / t3],
+                f: [f1, f2, f3, f4],
+                df: [u3 / (t3 * 2.0) * inv2t, u4 / (t4 * 2.0) * inv2t, u3 / (t5 * 2.0) * inv2t, u4 / (t6 * 2.0) * inv2t],
+            }
         }
     }
 }
 
+/// Rodrigues: `exp(ω^) = I + c₁ ω^ + g₂ ω^²`, with `ω^² = ωωᵀ − sI`.
+#[inline]
+fn rodrigues<T: Real>(w: &Vector3<T>, s: T, c1: T, g2: T) -> Matrix3<T> {
+    let wh = hat3(w);
+    let diag = T::one() - g2 * s;
+    mat3(|i, j| wh[(i, j)] * c1 + w[i] * w[j] * g2 + if i == j { diag } else { T::zero() })
+}
+
+/// Rotation `exp(w^)` (Rodrigues).
+pub fn exp_so3<T: Real>(w: &Vector3<T>) -> Matrix3<T> {
+    let s = dot3(w, w);
+    let [c1, g2, _] = exp_coeffs(s);
+    rodrigues(w, s, c1, g2)
+}
+
+/// `exp(hat(Ω))` from its coefficients: `R = I + c₁ ω^ + g₂ ω^²`, `p = (I + g₂ ω^ + g₃ ω^²) v`.
+#[inline]
+fn exp_se3_with<T: Real>(x: &V6<T>, s: T, [c1, g2, g3]: [T; 3]) -> Se3<T> {
+    let (w, v) = (ang(x), lin(x));
+    let p = v + cross(&w, &v) * g2 + hat2_apply(&w, s, &v) * g3;
+    Se3 { r: rodrigues(&w, s, c1, g2), p }
+}
+
+/// `exp(hat(Ω))` for `Ω = [ω; v]`.
+pub fn exp_se3<T: Real>(x: &V6<T>) -> Se3<T> {
+    let s = dot3(&ang(x), &ang(x));
+    exp_se3_with(x, s, exp_coeffs(s))
+}
+
+/// `exp(hat(Ω))` and `T(Ω)`, sharing their coefficients (one Magnus step needs both).
+pub fn exp_and_dexp<T: Real>(x: &V6<T>) -> (Se3<T>, Dexp<T>) {
+    let coeffs = ExpCoeffs::new(dot3(&ang(x), &ang(x)));
+    (exp_se3_with(x, coeffs.s, coeffs.exp), Dexp::with_coeffs(x, coeffs))
+}
+
 /// `T(Ω)` in block form `[[A, 0], [B, A]]` (every power of `ad(Ω)` has this shape).
+///
+/// With `W = ω^`, `V = v^`, `s = ω·ω`, `c = ω·v`, the lower blocks of `ad(Ω)^k` reduce to
+/// `V₂ = VW + WV = ωvᵀ + vωᵀ − 2cI`, `V₃ = −sV − 2cW`, `V₄ = −sV₂ − 2cW²`, and `W³ = −sW`,
+/// `W⁴ = −sW²`, so with `α = f₁ − s f₃`, `β = f₂ − s f₄`:
+/// ```text
+/// A = I + α W + β W²,     B = α V + β V₂ − 2c (f₃ W + f₄ W²).
+/// ```
 #[derive(Debug, Clone, Copy)]
 pub struct Dexp<T: Real> {
-    /// Diagonal block `I + Σ f_k (ω^)^k`.
+    /// Diagonal block `A`.
     pub a: Matrix3<T>,
-    /// Lower-left block `Σ f_k V_k`, with `ad(Ω)^k = [[(ω^)^k, 0], [V_k, (ω^)^k]]`.
+    /// Lower-left block `B`.
     pub b: Matrix3<T>,
     /// The coefficients it was built from.
-    pub coeffs: DexpCoeffs<T>,
+    pub coeffs: ExpCoeffs<T>,
 }
 
 impl<T: Real> Dexp<T> {
     /// `T(Ω)` for `Ω = [ω; v]`.
     pub fn new(x: &V6<T>) -> Self {
+        Self::with_coeffs(x, ExpCoeffs::new(dot3(&ang(x), &ang(x))))
+    }
+
+    fn with_coeffs(x: &V6<T>, coeffs: ExpCoeffs<T>) -> Self {
         let (w, v) = (ang(x), lin(x));
-        let coeffs = dexp_coeffs(w.dot(&w));
-        let s = w.dot(&w);
-        let wh = hat3(&w);
-        let vh = hat3(&v);
-        // Powers of ω^: W² = ωωᵀ − s I, W³ = −s W, W⁴ = −s W². Lower blocks of ad^k:
-        // V₁ = V, V_{k+1} = V W^k + W V_k (from ad^{k+1} = ad · ad^k).
-        let w2 = Matrix3::new(w[0] * w[0], w[0] * w[1], w[0] * w[2], w[1] * w[0], w[1] * w[1], w[1] * w[2], w[2] * w[0], w[2] * w[1], w[2] * w[2])
-            - Matrix3::identity() * s;
-        let vw = mul_mm(&vh, &wh);
-        let v2 = vw + mul_mm(&wh, &vh);
-        let v3 = mul_mm(&vh, &w2) + mul_mm(&wh, &v2);
-        let v4 = -vw * s + mul_mm(&wh, &v3);
+        let (wh, vh) = (hat3(&w), hat3(&v));
+        let s = coeffs.s;
+        let c = dot3(&w, &v);
         let [f1, f2, f3, f4] = coeffs.f;
-        let a = Matrix3::identity() + wh * (f1 - s * f3) + w2 * (f2 - s * f4);
-        let b = vh * f1 + v2 * f2 + v3 * f3 + v4 * f4;
+        let (alpha, beta) = (f1 - s * f3, f2 - s * f4);
+        let (k3, k4) = (c * f3 * 2.0, c * f4 * 2.0);
+        let (a_diag, b_diag) = (T::one() - beta * s, k4 * s - beta * c * 2.0);
+        let delta = |i: usize, j: usize, d: T| if i == j { d } else { T::zero() };
+        let a = mat3(|i, j| wh[(i, j)] * alpha + w[i] * w[j] * beta + delta(i, j, a_diag));
+        let b = mat3(|i, j| {
+            vh[(i, j)] * alpha + (w[i] * v[j] + v[i] * w[j]) * beta - wh[(i, j)] * k3 - w[i] * w[j] * k4 + delta(i, j, b_diag)
+        });
         Dexp { a, b, coeffs }
     }
 
@@ -339,21 +404,46 @@ impl<T: Real> Dexp<T> {
 
 /// `Ṫ(Ω, Ω̇) y`: the time derivative of the tangent operator along `Ω̇`, applied to `y`.
 ///
-/// `Ṫ = Σ_k ḟ_k a^k + f_k d(a^k)/dt` with `ḟ_k = (df_k/ds)·2(ω·ω̇)` and
-/// `d(a^k)/dt = Σ_{i<k} a^i b a^{k−1−i}`, `b = ad(Ω̇)`. Everything is applied to vectors, so no
-/// 6 × 6 products and no division by θ.
-pub fn dexp_dot_apply<T: Real>(x: &V6<T>, xd: &V6<T>, coeffs: &DexpCoeffs<T>, y: &V6<T>) -> V6<T> {
-    let sdot = ang(x).dot(&ang(xd)) * 2.0;
-    // p_k = a^k y and d_k = d(a^k)/dt y by d_{k+1} = a d_k + b p_k (from a^{k+1} = a · a^k).
-    let mut out = V6::zeros();
-    let mut p = *y;
-    let mut d = V6::zeros();
-    for k in 0..4 {
-        d = ad(x, &d) + ad(xd, &p);
-        p = ad(x, &p);
-        out += p * (coeffs.df[k] * sdot) + d * coeffs.f[k];
-    }
-    out
+/// The time derivative of the block form of [`Dexp`], applied to vectors: with `ṡ = 2ω·ω̇`,
+/// `ċ = ω̇·v + ω·v̇`, `ḟ_k = f_k'(s) ṡ`, `α̇ = ḟ₁ − ṡf₃ − sḟ₃`, `β̇ = ḟ₂ − ṡf₄ − sḟ₄`,
+/// `κ₃ = 2cf₃`, `κ₄ = 2cf₄`:
+/// ```text
+/// Ȧ y = α̇ ω×y + α ω̇×y + β̇ W²y + β (W²)˙y,        W²y = ω(ω·y) − sy
+/// Ḃ y = α̇ v×y + α v̇×y + β̇ V₂y + β V̇₂y − κ̇₃ ω×y − κ₃ ω̇×y − κ̇₄ W²y − κ₄ (W²)˙y
+/// Ṫ y = [Ȧ y_ω; Ḃ y_ω + Ȧ y_v]
+/// ```
+/// Products and sums only: no division by θ.
+pub fn dexp_dot_apply<T: Real>(x: &V6<T>, xd: &V6<T>, coeffs: &ExpCoeffs<T>, y: &V6<T>) -> V6<T> {
+    let (w, v, wd, vd) = (ang(x), lin(x), ang(xd), lin(xd));
+    let s = coeffs.s;
+    let [_, _, f3, f4] = coeffs.f;
+    let sd = dot3(&w, &wd) * 2.0;
+    let c = dot3(&w, &v);
+    let cd = dot3(&wd, &v) + dot3(&w, &vd);
+    let fd = coeffs.df.map(|d| d * sd);
+    let (alpha, beta) = (coeffs.f[0] - s * f3, coeffs.f[1] - s * f4);
+    let alpha_d = fd[0] - sd * f3 - s * fd[2];
+    let beta_d = fd[1] - sd * f4 - s * fd[3];
+    let (k3, k4) = (c * f3 * 2.0, c * f4 * 2.0);
+    let k3_d = (cd * f3 + c * fd[2]) * 2.0;
+    let k4_d = (cd * f4 + c * fd[3]) * 2.0;
+    let a_dot = |z: &Vector3<T>| {
+        let w2z_dot = wd * dot3(&w, z) + w * dot3(&wd, z) - z * sd;
+        cross(&w, z) * alpha_d + cross(&wd, z) * alpha + hat2_apply(&w, s, z) * beta_d + w2z_dot * beta
+    };
+    let (yw, yv) = (ang(y), lin(y));
+    let wy = dot3(&w, &yw);
+    let wdy = dot3(&wd, &yw);
+    let w2y = w * wy - yw * s;
+    let w2y_dot = wd * wy + w * wdy - yw * sd;
+    let v2y = w * dot3(&v, &yw) + v * wy - yw * (c * 2.0);
+    let v2y_dot = wd * dot3(&v, &yw) + w * dot3(&vd, &yw) + vd * wy + v * wdy - yw * (cd * 2.0);
+    let b_dot_y = cross(&v, &yw) * alpha_d + cross(&vd, &yw) * alpha + v2y * beta_d + v2y_dot * beta
+        - cross(&w, &yw) * k3_d
+        - cross(&wd, &yw) * k3
+        - w2y * k4_d
+        - w2y_dot * k4;
+    v6(&a_dot(&yw), &(b_dot_y + a_dot(&yv)))
 }
 
 /// `log` of a pose: the twist `[ω; v]` with `exp_se3(log_se3(g)) = g`, for rotation angles
@@ -493,25 +583,40 @@ mod tests {
 
     #[test]
     fn series_and_closed_forms_agree_at_the_switch() {
-        for s in [SERIES_BELOW * (1.0 - 1e-12), SERIES_BELOW * (1.0 + 1e-12)] {
-            let lo = {
-                let c = dexp_coeffs::<f64>(SERIES_BELOW * (1.0 - 1e-12));
-                (c, exp_coeffs::<f64>(SERIES_BELOW * (1.0 - 1e-12)))
-            };
-            let hi = (dexp_coeffs::<f64>(s), exp_coeffs::<f64>(s));
-            for k in 0..4 {
-                assert_relative_eq!(lo.0.f[k], hi.0.f[k], max_relative = 1e-12);
-                assert_relative_eq!(lo.0.df[k], hi.0.df[k], max_relative = 1e-9);
-            }
-            for k in 0..3 {
-                assert_relative_eq!(lo.1[k], hi.1[k], max_relative = 1e-12);
-            }
+        let lo = ExpCoeffs::<f64>::new(SERIES_BELOW * (1.0 - 1e-12));
+        let hi = ExpCoeffs::<f64>::new(SERIES_BELOW * (1.0 + 1e-12));
+        for k in 0..4 {
+            assert_relative_eq!(lo.f[k], hi.f[k], max_relative = 1e-12);
+            assert_relative_eq!(lo.df[k], hi.df[k], max_relative = 1e-9);
         }
-        // And far from the switch on both sides the two forms describe the same functions.
-        for s in [0.3, 0.7, 1.5, 4.0] {
+        for k in 0..3 {
+            assert_relative_eq!(lo.exp[k], hi.exp[k], max_relative = 1e-12);
+            assert_relative_eq!(exp_coeffs::<f64>(SERIES_BELOW * (1.0 - 1e-12))[k], hi.exp[k], max_relative = 1e-12);
+        }
+        // Far from the switch on both sides the two forms describe the same functions: compare
+        // with the closed forms in θ and with centred differences for the derivatives.
+        for s in [0.05, 0.3, 0.7, 1.5, 4.0] {
             let t: f64 = f64::sqrt(s);
-            let closed_f1 = (4.0 - 4.0 * t.cos() - t * t.sin()) / (2.0 * s);
-            assert_relative_eq!(dexp_coeffs::<f64>(s).f[0], closed_f1, max_relative = 1e-12);
+            let c = ExpCoeffs::<f64>::new(s);
+            let closed = [
+                (4.0 - 4.0 * t.cos() - t * t.sin()) / (2.0 * s),
+                (4.0 * t - 5.0 * t.sin() + t * t.cos()) / (2.0 * s * t),
+                (2.0 - 2.0 * t.cos() - t * t.sin()) / (2.0 * s * s),
+                (2.0 * t - 3.0 * t.sin() + t * t.cos()) / (2.0 * s * s * t),
+            ];
+            // The closed forms lose digits as s → 0 (f₄'s numerator cancels to ~θ⁵/60 from
+            // terms ~θ): the tolerance follows that rounding error, not the series.
+            let tol = f64::max(1e-12, 1e-13 / (s * s));
+            for k in 0..4 {
+                assert_relative_eq!(c.f[k], closed[k], max_relative = tol);
+                // The centred difference is good to ~1e-10 absolute (rounding of f ≈ 0.5 over h).
+                let h = 1e-6;
+                let fd = (ExpCoeffs::<f64>::new(s + h).f[k] - ExpCoeffs::<f64>::new(s - h).f[k]) / (2.0 * h);
+                assert_relative_eq!(c.df[k], fd, max_relative = 1e-6, epsilon = 1e-9);
+            }
+            assert_relative_eq!(c.exp[0], t.sin() / t, max_relative = 1e-12);
+            assert_relative_eq!(c.exp[1], (1.0 - t.cos()) / s, max_relative = tol);
+            assert_relative_eq!(c.exp[2], (t - t.sin()) / (s * t), max_relative = tol);
         }
     }
 
