@@ -136,27 +136,34 @@ impl<T: Real> Jacobian<T> {
     /// `J[:, ..k] ← Ad_{g⁻¹} J[:, ..k]`: `[ω; v] ← [Rᵀω; Rᵀ(v − p × ω)]` for every column.
     #[inline]
     fn adj_inv_in_place(&mut self, g: &Se3<T>, k: usize) {
-        if k == 0 {
-            return;
+        if k > 0 {
+            let [w0, w1, w2, v0, v1, v2] = self.rows_mut(0..k);
+            adj_inv_rows(g, w0, w1, w2, v0, v1, v2);
         }
-        let r = |i: usize, j: usize| g.r[(i, j)];
-        let (r00, r01, r02, r10, r11, r12, r20, r21, r22) = (r(0, 0), r(0, 1), r(0, 2), r(1, 0), r(1, 1), r(1, 2), r(2, 0), r(2, 1), r(2, 2));
-        let (p0, p1, p2) = (g.p[0], g.p[1], g.p[2]);
-        let [w0, w1, w2, v0, v1, v2] = self.rows_mut(0..k);
-        // Equal lengths, stated once, so the loop below runs without bounds checks.
-        let (w0, w1, w2, v0, v1, v2) = (&mut w0[..k], &mut w1[..k], &mut w2[..k], &mut v0[..k], &mut v1[..k], &mut v2[..k]);
-        for c in 0..k {
-            let (a0, a1, a2) = (w0[c], w1[c], w2[c]);
-            let y0 = v0[c] - (p1 * a2 - p2 * a1);
-            let y1 = v1[c] - (p2 * a0 - p0 * a2);
-            let y2 = v2[c] - (p0 * a1 - p1 * a0);
-            w0[c] = r00 * a0 + r10 * a1 + r20 * a2;
-            w1[c] = r01 * a0 + r11 * a1 + r21 * a2;
-            w2[c] = r02 * a0 + r12 * a1 + r22 * a2;
-            v0[c] = r00 * y0 + r10 * y1 + r20 * y2;
-            v1[c] = r01 * y0 + r11 * y1 + r21 * y2;
-            v2[c] = r02 * y0 + r12 * y1 + r22 * y2;
-        }
+    }
+}
+
+/// [`Jacobian::adj_inv_in_place`] on row slices of equal length. The rows are separate
+/// arguments so the compiler knows they do not alias and can vectorise across columns.
+#[inline(never)]
+fn adj_inv_rows<T: Real>(g: &Se3<T>, w0: &mut [T], w1: &mut [T], w2: &mut [T], v0: &mut [T], v1: &mut [T], v2: &mut [T]) {
+    let k = w0.len();
+    let r = |i: usize, j: usize| g.r[(i, j)];
+    let (r00, r01, r02, r10, r11, r12, r20, r21, r22) = (r(0, 0), r(0, 1), r(0, 2), r(1, 0), r(1, 1), r(1, 2), r(2, 0), r(2, 1), r(2, 2));
+    let (p0, p1, p2) = (g.p[0], g.p[1], g.p[2]);
+    // Equal lengths, stated once, so the loop below runs without bounds checks.
+    let (w1, w2, v0, v1, v2) = (&mut w1[..k], &mut w2[..k], &mut v0[..k], &mut v1[..k], &mut v2[..k]);
+    for c in 0..k {
+        let (a0, a1, a2) = (w0[c], w1[c], w2[c]);
+        let y0 = v0[c] - (p1 * a2 - p2 * a1);
+        let y1 = v1[c] - (p2 * a0 - p0 * a2);
+        let y2 = v2[c] - (p0 * a1 - p1 * a0);
+        w0[c] = r00 * a0 + r10 * a1 + r20 * a2;
+        w1[c] = r01 * a0 + r11 * a1 + r21 * a2;
+        w2[c] = r02 * a0 + r12 * a1 + r22 * a2;
+        v0[c] = r00 * y0 + r10 * y1 + r20 * y2;
+        v1[c] = r01 * y0 + r11 * y1 + r21 * y2;
+        v2[c] = r02 * y0 + r12 * y1 + r22 * y2;
     }
 }
 
