@@ -5,7 +5,7 @@
 //! - `g`: the world pose,
 //! - `η = J q̇`: the body twist,
 //! - `ψ = J̇ q̇`: the velocity-product acceleration,
-//! - optionally `J` (6 × n, one [`V6`] column per generalised coordinate): `d g = g · hat(J dq)`.
+//! - optionally `J` (6 × n, a [`Jacobian`] stored by rows): `d g = g · hat(J dq)`.
 //!
 //! A virtual joint with step pose `gₛ`, motion subspace `S` (its columns of `J`) and `Ṡ q̇`
 //! updates them with `Aᵢ = Ad_{gₛ⁻¹}`:

@@ -156,15 +156,6 @@ impl<T: Real> Se3<T> {
         v6(&mul_mtv(&self.r, &w), &mul_mtv(&self.r, &(lin(x) - cross(&self.p, &w))))
     }
 
-    /// `Ad_{g⁻¹}` applied in place to many twists.
-    #[inline]
-    pub fn adj_inv_in_place(&self, xs: &mut [V6<T>]) {
-        for x in xs {
-            let w = ang(x);
-            *x = v6(&mul_mtv(&self.r, &w), &mul_mtv(&self.r, &(lin(x) - cross(&self.p, &w))));
-        }
-    }
-
     /// The 4 × 4 homogeneous matrix.
     pub fn to_matrix(&self) -> Matrix4<T> {
         let mut m = Matrix4::identity();
