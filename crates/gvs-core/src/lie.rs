@@ -17,8 +17,8 @@
 //! The tangent operator `T(Ω) = Σ_k ad(Ω)^k / (k+1)!` (SoRoSim's `Texp`, the left Jacobian of
 //! `exp`) satisfies `d/dt exp(Ω) = hat(T(Ω) Ω̇) exp(Ω)`. With `a = ad(Ω)` and `θ = |ω|`,
 //! `T = I + f₁ a + f₂ a² + f₃ a³ + f₄ a⁴`, and every coefficient is a function of `s = θ²`.
-//! Near `s = 0` they are evaluated as power series in `s` (never in θ), so duals carried through
-//! them stay exact at the straight rope, where `θ = √s` has no derivative.
+//! Near `s = 0` they all follow from two power series in `s` (never in θ; see [`ExpCoeffs`]), so
+//! duals carried through them stay exact at the straight rope, where `θ = √s` has no derivative.
 
 use nalgebra::{Matrix3, Matrix4, SVector, Vector3};
 
