@@ -327,10 +327,7 @@ mod tests {
         };
         for i in 0..n {
             let h = 1e-6;
-            let mut qp = q.clone();
-            let mut qm = q.clone();
-            qp[i] += h;
-            qm[i] -= h;
+            let (qp, qm) = crate::testing::perturbed(&q, i, h);
             let grad = (elastic_free(&qp) - elastic_free(&qm)) / (2.0 * h);
             let mut kq = 0.0;
             if i >= 2 {

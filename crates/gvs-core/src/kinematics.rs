@@ -445,10 +445,7 @@ mod tests {
             let ginv = g.inverse();
             for i in 0..n {
                 let h = 1e-6;
-                let mut qp = q.clone();
-                let mut qm = q.clone();
-                qp[i] += h;
-                qm[i] -= h;
+                let (qp, qm) = crate::testing::perturbed(&q, i, h);
                 let (gp, gm) = (tip_pose(&model, &qp), tip_pose(&model, &qm));
                 // g⁻¹ dg = hat(J_i): rotation part R⁻¹ dR = ω^, translation R⁻¹ dp = v.
                 let dr = ginv.r * (gp.r - gm.r) / (2.0 * h);

@@ -47,4 +47,12 @@ pub(crate) mod testing {
             })
             .collect()
     }
+
+    /// `(q + h eᵢ, q − h eᵢ)`, the two points of a centred difference along coordinate `i`.
+    pub(crate) fn perturbed(q: &[f64], i: usize, h: f64) -> (Vec<f64>, Vec<f64>) {
+        let (mut qp, mut qm) = (q.to_vec(), q.to_vec());
+        qp[i] += h;
+        qm[i] -= h;
+        (qp, qm)
+    }
 }
