@@ -18,7 +18,7 @@
 use crate::kinematics::{walk, Grid, Jacobian, Site};
 use crate::lie::{coadj, lin};
 use crate::model::WhipModel;
-use crate::scalar::Real;
+use crate::scalar::{cholesky_in_place, cholesky_solve, Real};
 
 /// Scratch buffers for one evaluation (pinocchio's `Data`); one per thread.
 #[derive(Debug, Clone)]
@@ -30,6 +30,7 @@ pub struct Workspace<T: Real> {
     pub mass: Vec<T>,
     /// Generalised forces `F(q, q̇) − K q − D q̇` (n), without the actuation `B u`.
     pub force: Vec<T>,
+    /// Left-hand side of the last solve, then its Cholesky factor (lower triangle).
     a: Vec<T>,
     b: Vec<T>,
 }
@@ -48,11 +49,18 @@ impl<T: Real> Workspace<T> {
             b: vec![T::zero(); n],
         }
     }
+
+    /// The Cholesky factor `L` of `M_rr = L Lᵀ` ((n − m) × (n − m), row-major, lower triangle)
+    /// left by the last [`prescribed_accelerations`] that succeeded.
+    pub fn rope_factor(&self, model: &WhipModel) -> &[T] {
+        let r = model.n_rope();
+        &self.a[..r * r]
+    }
 }
 
 /// Diagonal spatial inertia of a mass site.
 #[inline]
-fn site_inertia(model: &WhipModel, site: Site) -> [f64; 6] {
+pub(crate) fn site_inertia(model: &WhipModel, site: Site) -> [f64; 6] {
     match site {
         Site::LinkCom { joint } => model.joints[joint].link.inertia,
         Site::RopeMass { weight, .. } => model.rope.mass_density.map(|m| m * weight),
@@ -158,9 +166,10 @@ pub fn prescribed_accelerations<T: Real>(
         b[i] = s;
         a[i * r..(i + 1) * r].copy_from_slice(&row[m..]);
     }
-    if !T::solve_spd(&mut a[..r * r], r, &mut b[..r]) {
+    if !cholesky_in_place(&mut a[..r * r], r) {
         return Err(NotPositiveDefinite);
     }
+    cholesky_solve(&a[..r * r], r, &mut b[..r]);
     qdd_rope.copy_from_slice(&b[..r]);
     for j in 0..m {
         let row = &mass[j * n..(j + 1) * n];
@@ -193,11 +202,11 @@ pub fn torque_accelerations<T: Real>(
     for (j, &uj) in u.iter().enumerate() {
         qdd[j] += uj;
     }
-    if T::solve_spd(a, n, qdd) {
-        Ok(())
-    } else {
-        Err(NotPositiveDefinite)
+    if !cholesky_in_place(a, n) {
+        return Err(NotPositiveDefinite);
     }
+    cholesky_solve(a, n, qdd);
+    Ok(())
 }
 
 /// Total energy: kinetic `½ q̇ᵀ M q̇` + gravitational `−Σ m_p g·p_p` + elastic `½ q_rᵀ K q_r`

@@ -23,26 +23,41 @@ pub trait System<T: Real> {
     fn rope_ranges(&self) -> (std::ops::Range<usize>, std::ops::Range<usize>);
 }
 
+/// The algorithm behind [`Prescribed`]: from the full `q`, `q̇` (dim n) and the joint
+/// accelerations `qdd_joints` (dim m) to the rope accelerations `qdd_rope` (dim n − m) and the
+/// joint torques `torque` (dim m). A [`Workspace`] runs [`prescribed_accelerations`];
+/// [`crate::tangent::TangentWorkspace`] adds exact tangents through the inverse dynamics.
+pub trait PrescribedDynamics<T: Real> {
+    /// Writes `qdd_rope` and `torque`.
+    fn accelerations(&mut self, model: &WhipModel, q: &[T], qd: &[T], qdd_joints: &[T], qdd_rope: &mut [T], torque: &mut [T]) -> Result<(), NotPositiveDefinite>;
+}
+
+impl<T: Real> PrescribedDynamics<T> for Workspace<T> {
+    fn accelerations(&mut self, model: &WhipModel, q: &[T], qd: &[T], qdd_joints: &[T], qdd_rope: &mut [T], torque: &mut [T]) -> Result<(), NotPositiveDefinite> {
+        prescribed_accelerations(model, self, q, qd, qdd_joints, qdd_rope, torque)
+    }
+}
+
 /// Prescribed joints, passive rope: `x = [q_r; q̇_r]`.
 #[derive(Debug)]
-pub struct Prescribed<'a, T: Real, P: JointPath<T>> {
+pub struct Prescribed<'a, T: Real, P: JointPath<T>, W: PrescribedDynamics<T> = Workspace<T>> {
     model: &'a WhipModel,
-    ws: &'a mut Workspace<T>,
+    ws: &'a mut W,
     path: &'a P,
     q: Vec<T>,
     qd: Vec<T>,
     qdd_j: Vec<T>,
 }
 
-impl<'a, T: Real, P: JointPath<T>> Prescribed<'a, T, P> {
+impl<'a, T: Real, P: JointPath<T>, W: PrescribedDynamics<T>> Prescribed<'a, T, P, W> {
     /// A system for `model` whose joints follow `path`.
-    pub fn new(model: &'a WhipModel, ws: &'a mut Workspace<T>, path: &'a P) -> Self {
+    pub fn new(model: &'a WhipModel, ws: &'a mut W, path: &'a P) -> Self {
         let n = model.ndof();
         Prescribed { model, ws, path, q: vec![T::zero(); n], qd: vec![T::zero(); n], qdd_j: vec![T::zero(); model.n_joints()] }
     }
 }
 
-impl<T: Real, P: JointPath<T>> System<T> for Prescribed<'_, T, P> {
+impl<T: Real, P: JointPath<T>, W: PrescribedDynamics<T>> System<T> for Prescribed<'_, T, P, W> {
     fn dim(&self) -> usize {
         2 * self.model.n_rope()
     }
@@ -54,7 +69,7 @@ impl<T: Real, P: JointPath<T>> System<T> for Prescribed<'_, T, P> {
         self.q[m..].copy_from_slice(&x[..r]);
         self.qd[m..].copy_from_slice(&x[r..]);
         xdot[..r].copy_from_slice(&x[r..]);
-        prescribed_accelerations(self.model, self.ws, &self.q, &self.qd, &self.qdd_j, &mut xdot[r..], torque)
+        self.ws.accelerations(self.model, &self.q, &self.qd, &self.qdd_j, &mut xdot[r..], torque)
     }
 
     fn full_state(&self, t: f64, x: &[T], q: &mut [T], qd: &mut [T]) {

@@ -4,13 +4,14 @@
 //! At every site the recursion carries, in the body frame of that site:
 //! - `g`: the world pose,
 //! - `η = J q̇`: the body twist,
-//! - `ψ = J̇ q̇`: the velocity-product acceleration,
+//! - `ψ = J̇ q̇ + J q̈`: the body acceleration (`J̇ q̇`, the velocity-product part, when no `q̈` is
+//!   given),
 //! - optionally `J` (6 × n, a [`Jacobian`] stored by rows): `d g = g · hat(J dq)`.
 //!
 //! A virtual joint with step pose `gₛ`, motion subspace `S` (its columns of `J`) and `Ṡ q̇`
 //! updates them with `Aᵢ = Ad_{gₛ⁻¹}`:
 //! ```text
-//! ψ ← Aᵢ (ψ + Ṡ q̇ + ad(η) S q̇)      (uses the old η)
+//! ψ ← Aᵢ (ψ + S q̈ + Ṡ q̇ + ad(η) S q̇)      (uses the old η)
 //! η ← Aᵢ (η + S q̇)
 //! J ← Aᵢ (J + S)
 //! g ← g · gₛ
@@ -22,6 +23,8 @@
 //! Z  = ∂Ω/∂q = H/2 (Φ₁ + Φ₂) + c H² (ad(ξ₁) Φ₂ − ad(ξ₂) Φ₁)
 //! S  = T(Ω) Z,     Ṡ q̇ = Ṫ(Ω, Ω̇) Ω̇ + T(Ω) (2 c H² ad(ξ̇₁) ξ̇₂)
 //! ```
+//! Besides the sites, the walk tells its [`Visitor`] every motion subspace and every frame move,
+//! in order, so that a backward pass can run the chain in reverse ([`crate::rnea`]).
 
 use std::ops::Range;
 
@@ -41,7 +44,8 @@ pub struct Frame<T: Real> {
     pub g: Se3<T>,
     /// Body twist `η = J q̇` [rad/s; m/s].
     pub eta: V6<T>,
-    /// Velocity-product acceleration `ψ = J̇ q̇`.
+    /// Body acceleration `ψ = J̇ q̇ + J q̈` (only the velocity-product part `J̇ q̇` when the walk
+    /// is given no `q̈`).
     pub psi: V6<T>,
 }
 
@@ -86,6 +90,37 @@ pub enum Site {
         /// Output point index.
         index: usize,
     },
+}
+
+/// What a [`walk`] reports, in chain order. Only [`Visitor::site`] is required; a closure
+/// `|site, frame, jac| …` is a visitor that sees the sites alone.
+///
+/// The other events describe the chain itself: every virtual joint first reports its motion
+/// subspace `S` (the columns it adds to `J`, in the frame before the move), then every joint,
+/// fixed offset and rope step reports the move `g` of the frame. Replayed backwards they give
+/// `Σ_sites Jᵀ f` without forming `J` ([`crate::rnea`]).
+pub trait Visitor<T: Real> {
+    /// A site of the grid with its frame and (if requested) the Jacobian.
+    fn site(&mut self, site: Site, frame: &Frame<T>, jac: &Jacobian<T>);
+    /// Whether the walk must compute the rope subspaces for [`Visitor::rope_subspace`] even
+    /// without a Jacobian (they cost two `T(Ω)` products per strain group and step).
+    fn wants_subspaces(&self) -> bool {
+        false
+    }
+    /// Revolute joint `col`: `S = [axis; 0]` in column `col`.
+    fn joint_subspace(&mut self, _col: usize, _axis: &Vector3<T>) {}
+    /// Strain group `group` of rope step `step` (an index into the grid's step list):
+    /// `S[:, c] = a φ₁[c] + b φ₂[c]` over the group's columns (rope-local indices). Reported only
+    /// with a Jacobian or when [`Visitor::wants_subspaces`].
+    fn rope_subspace(&mut self, _step: usize, _group: usize, _a: &V6<T>, _b: &V6<T>) {}
+    /// The frame moves by `g`: twists transform by `Ad_{g⁻¹}`.
+    fn moved(&mut self, _g: &Se3<T>) {}
+}
+
+impl<T: Real, F: FnMut(Site, &Frame<T>, &Jacobian<T>)> Visitor<T> for F {
+    fn site(&mut self, site: Site, frame: &Frame<T>, jac: &Jacobian<T>) {
+        self(site, frame, jac)
+    }
 }
 
 /// The body Jacobian carried by the walk: 6 × n, stored row by row (`row(i)[c]` is component `i`
@@ -173,14 +208,15 @@ fn pose_cst<T: Real>(g: &Se3<f64>) -> Se3<T> {
 }
 
 /// Moves every quantity across a fixed offset `g_off` (no coordinates of its own).
-fn advance_fixed<T: Real>(frame: &mut Frame<T>, jac: &mut Jacobian<T>, n_active: usize, g_off: &Se3<T>) {
+fn advance_fixed<T: Real>(frame: &mut Frame<T>, jac: &mut Jacobian<T>, n_active: usize, g_off: &Se3<T>, visitor: &mut impl Visitor<T>) {
     frame.psi = g_off.adj_inv(&frame.psi);
     frame.eta = g_off.adj_inv(&frame.eta);
     jac.adj_inv_in_place(g_off, n_active);
     frame.g = frame.g.compose(g_off);
+    visitor.moved(g_off);
 }
 
-/// A virtual joint: step pose `gs`, `S q̇` = `s_qd`, `Ṡ q̇` = `sd_qd`; its motion-subspace
+/// A virtual joint: step pose `gs`, `S q̇` = `s_qd`, `S q̈ + Ṡ q̇` = `sd_qd`; its motion-subspace
 /// columns have already been added to `jac`, and the first `n_active` columns are transported.
 #[inline]
 fn advance_joint_common<T: Real>(
@@ -190,11 +226,13 @@ fn advance_joint_common<T: Real>(
     gs: &Se3<T>,
     s_qd: &V6<T>,
     sd_qd: &V6<T>,
+    visitor: &mut impl Visitor<T>,
 ) {
     frame.psi = gs.adj_inv(&(frame.psi + sd_qd + ad(&frame.eta, s_qd)));
     frame.eta = gs.adj_inv(&(frame.eta + s_qd));
     jac.adj_inv_in_place(gs, n_active);
     frame.g = frame.g.compose(gs);
+    visitor.moved(gs);
 }
 
 /// `Σ_c a_c b_c`.
@@ -203,66 +241,83 @@ fn dot<T: Real>(a: &[f64], b: &[T]) -> T {
     a.iter().zip(b).fold(T::zero(), |acc, (&x, &y)| acc + y * x)
 }
 
-/// Strains `Φ₁ q + ξ*`, `Φ₂ q + ξ*` at the two Zanna points of `step` and their rates `Φ₁ q̇`,
-/// `Φ₂ q̇`, one dot product per strain group.
+/// `Φ₁ x`, `Φ₂ x` at the two Zanna points of `step` for rope coordinates (or rates) `x`, one dot
+/// product per strain group.
 #[inline]
-fn strains<T: Real>(model: &WhipModel, step: &MagnusStep, q: &[T], qd: &[T]) -> [V6<T>; 4] {
-    let reference: V6<T> = model.rope.xi_star.map(T::cst).into();
-    let mut out = [reference, reference, V6::zeros(), V6::zeros()];
+fn zanna_strains<T: Real>(model: &WhipModel, step: &MagnusStep, x: &[T]) -> [V6<T>; 2] {
+    let mut out = [V6::zeros(), V6::zeros()];
     for g in &model.rope.basis.groups {
-        let (p1, p2) = (&step.phi1[g.cols.clone()], &step.phi2[g.cols.clone()]);
-        let (qg, qdg) = (&q[g.cols.clone()], &qd[g.cols.clone()]);
-        out[0][g.row] += dot(p1, qg);
-        out[1][g.row] += dot(p2, qg);
-        out[2][g.row] += dot(p1, qdg);
-        out[3][g.row] += dot(p2, qdg);
+        let xg = &x[g.cols.clone()];
+        out[0][g.row] += dot(&step.phi1[g.cols.clone()], xg);
+        out[1][g.row] += dot(&step.phi2[g.cols.clone()], xg);
     }
     out
 }
 
-/// One 4th-order Magnus step of the rope; the rope columns of `J` start at `rope_col0` (all of
-/// them are active along the rope).
+/// Rope coordinates, rates and (optionally) accelerations for one walk.
+#[derive(Clone, Copy)]
+struct RopeState<'a, T> {
+    q: &'a [T],
+    qd: &'a [T],
+    qdd: Option<&'a [T]>,
+}
+
+/// One 4th-order Magnus step of the rope (number `index` of its grid); the rope columns of `J`
+/// start at `rope_col0` (all of them are active along the rope).
+#[allow(clippy::too_many_arguments)]
 fn advance_rope<T: Real>(
     model: &WhipModel,
     frame: &mut Frame<T>,
     jac: &mut Jacobian<T>,
     rope_col0: usize,
+    index: usize,
     step: &MagnusStep,
-    q: &[T],
-    qd: &[T],
+    rope: RopeState<'_, T>,
     with_jacobian: bool,
+    visitor: &mut impl Visitor<T>,
 ) {
     let h = step.h;
     let ch2 = MAGNUS_C * h * h;
-    let [xi1, xi2, xid1, xid2] = strains(model, step, q, qd);
+    let reference: V6<T> = model.rope.xi_star.map(T::cst).into();
+    let [phi1_q, phi2_q] = zanna_strains(model, step, rope.q);
+    let (xi1, xi2) = (phi1_q + reference, phi2_q + reference);
+    let [xid1, xid2] = zanna_strains(model, step, rope.qd);
     let omega = (xi1 + xi2) * T::cst(0.5 * h) + ad(&xi1, &xi2) * T::cst(ch2);
     let omega_dot = (xid1 + xid2) * T::cst(0.5 * h) + (ad(&xid1, &xi2) + ad(&xi1, &xid2)) * T::cst(ch2);
-    let zd_qd = ad(&xid1, &xid2) * T::cst(2.0 * ch2);
+    // Ż q̇ (the part of Ω̈ quadratic in q̇), plus Z q̈ when accelerations are given.
+    let mut z_acc = ad(&xid1, &xid2) * T::cst(2.0 * ch2);
+    if let Some(qdd) = rope.qdd {
+        let [xidd1, xidd2] = zanna_strains(model, step, qdd);
+        z_acc += (xidd1 + xidd2) * T::cst(0.5 * h) + (ad(&xidd1, &xi2) + ad(&xi1, &xidd2)) * T::cst(ch2);
+    }
     let (gs, dexp) = exp_and_dexp(&omega);
     let s_qd = dexp.apply(&omega_dot);
-    let sd_qd = dexp_dot_apply(&omega, &omega_dot, &dexp.coeffs, &omega_dot) + dexp.apply(&zd_qd);
-    if with_jacobian {
-        // J ← J + S, S[:, c] = T(Ω) Z[:, c]. Column c of Φ is φ_c e_r (one strain row r), so
+    let sd_qd = dexp_dot_apply(&omega, &omega_dot, &dexp.coeffs, &omega_dot) + dexp.apply(&z_acc);
+    if with_jacobian || visitor.wants_subspaces() {
+        // S[:, c] = T(Ω) Z[:, c]. Column c of Φ is φ_c e_r (one strain row r), so
         // Z[:, c] = φ₂ c H² ad(ξ₁) e_r − φ₁ c H² ad(ξ₂) e_r + (φ₁ + φ₂) H/2 e_r and, T being
         // linear, S[:, c] = a φ₁ + b φ₂ with a = T(H/2 e_r − c H² ad(ξ₂) e_r) and
         // b = T(H/2 e_r + c H² ad(ξ₁) e_r), two vectors per strain group.
-        for g in &model.rope.basis.groups {
+        for (gi, g) in model.rope.basis.groups.iter().enumerate() {
             let mut half_e = V6::zeros();
             half_e[g.row] = T::cst(0.5 * h);
             let a = dexp.apply(&(half_e - ad_col(&xi2, g.row) * T::cst(ch2)));
             let b = dexp.apply(&(half_e + ad_col(&xi1, g.row) * T::cst(ch2)));
-            let (p1, p2) = (&step.phi1[g.cols.clone()], &step.phi2[g.cols.clone()]);
-            let cols = rope_col0 + g.cols.start..rope_col0 + g.cols.end;
-            for (i, row) in jac.rows_mut(cols).into_iter().enumerate() {
-                let (ai, bi) = (a[i], b[i]);
-                for ((x, &f1), &f2) in row.iter_mut().zip(p1).zip(p2) {
-                    *x += ai * f1 + bi * f2;
+            if with_jacobian {
+                let (p1, p2) = (&step.phi1[g.cols.clone()], &step.phi2[g.cols.clone()]);
+                let cols = rope_col0 + g.cols.start..rope_col0 + g.cols.end;
+                for (i, row) in jac.rows_mut(cols).into_iter().enumerate() {
+                    let (ai, bi) = (a[i], b[i]);
+                    for ((x, &f1), &f2) in row.iter_mut().zip(p1).zip(p2) {
+                        *x += ai * f1 + bi * f2;
+                    }
                 }
             }
+            visitor.rope_subspace(index, gi, &a, &b);
         }
     }
     let n_active = if with_jacobian { jac.ncols() } else { 0 };
-    advance_joint_common(frame, jac, n_active, &gs, &s_qd, &sd_qd);
+    advance_joint_common(frame, jac, n_active, &gs, &s_qd, &sd_qd, visitor);
 }
 
 /// Walks the chain base → tip at configuration `q` (dim n) with rates `qd` (dim n), calling
@@ -276,6 +331,20 @@ pub fn walk<T: Real>(
     qd: &[T],
     jac: Option<&mut Jacobian<T>>,
     mut visit: impl FnMut(Site, &Frame<T>, &Jacobian<T>),
+) {
+    walk_with(model, grid, q, qd, None, jac, &mut visit);
+}
+
+/// [`walk`] with accelerations and a full [`Visitor`]: with `qdd = Some(q̈)` (dim n),
+/// [`Frame::psi`] is the body acceleration `J̇ q̇ + J q̈`.
+pub fn walk_with<T: Real>(
+    model: &WhipModel,
+    grid: Grid,
+    q: &[T],
+    qd: &[T],
+    qdd: Option<&[T]>,
+    jac: Option<&mut Jacobian<T>>,
+    visitor: &mut impl Visitor<T>,
 ) {
     let m = model.n_joints();
     let mut empty = Jacobian::zeros(0);
@@ -298,35 +367,37 @@ pub fn walk<T: Real>(
         } else {
             0
         };
-        advance_joint_common(&mut frame, jac, n_active, &gs, &(s * qd[i]), &V6::zeros());
+        visitor.joint_subspace(i, &axis);
+        let s_qdd = qdd.map_or_else(V6::zeros, |a| s * a[i]);
+        advance_joint_common(&mut frame, jac, n_active, &gs, &(s * qd[i]), &s_qdd, visitor);
         let half = Se3::translation(Vector3::new(T::cst(0.5 * joint.link.length), T::zero(), T::zero()));
-        advance_fixed(&mut frame, jac, n_active, &half);
+        advance_fixed(&mut frame, jac, n_active, &half, visitor);
         if grid == Grid::Dynamics {
-            visit(Site::LinkCom { joint: i }, &frame, jac);
+            visitor.site(Site::LinkCom { joint: i }, &frame, jac);
         }
-        advance_fixed(&mut frame, jac, n_active, &half);
+        advance_fixed(&mut frame, jac, n_active, &half, visitor);
         if grid == Grid::Output {
-            visit(Site::LinkTip { joint: i }, &frame, jac);
+            visitor.site(Site::LinkTip { joint: i }, &frame, jac);
         }
     }
     let n_active = if with_jacobian { m } else { 0 };
-    advance_fixed(&mut frame, jac, n_active, &pose_cst(&model.rope_attachment));
-    let (qr, qdr) = (&q[m..], &qd[m..]);
+    advance_fixed(&mut frame, jac, n_active, &pose_cst(&model.rope_attachment), visitor);
+    let rope = RopeState { q: &q[m..], qd: &qd[m..], qdd: qdd.map(|a| &a[m..]) };
     match grid {
         Grid::Dynamics => {
             // The last step (to the massless tip) is never visited: skip it.
             for (k, step) in model.rope.steps.iter().enumerate().filter(|(_, s)| s.weight > 0.0) {
-                advance_rope(model, &mut frame, jac, m, step, qr, qdr, with_jacobian);
-                visit(Site::RopeMass { step: k, weight: step.weight }, &frame, jac);
+                advance_rope(model, &mut frame, jac, m, k, step, rope, with_jacobian, visitor);
+                visitor.site(Site::RopeMass { step: k, weight: step.weight }, &frame, jac);
             }
         }
         Grid::Output => {
-            visit(Site::Output { index: 0 }, &frame, jac);
+            visitor.site(Site::Output { index: 0 }, &frame, jac);
             let sub = model.description.rope.output_substeps;
             for (k, step) in model.rope.output_steps.iter().enumerate() {
-                advance_rope(model, &mut frame, jac, m, step, qr, qdr, with_jacobian);
+                advance_rope(model, &mut frame, jac, m, k, step, rope, with_jacobian, visitor);
                 if (k + 1) % sub == 0 {
-                    visit(Site::Output { index: (k + 1) / sub }, &frame, jac);
+                    visitor.site(Site::Output { index: (k + 1) / sub }, &frame, jac);
                 }
             }
         }

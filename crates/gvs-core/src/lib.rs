@@ -12,6 +12,7 @@
 //! - [`model`]: the serialisable description and the precomputed [`WhipModel`].
 //! - [`kinematics`]: the forward recursion (poses, twists, Jacobians).
 //! - [`dynamics`]: mass matrix, generalised forces, forward dynamics, energy.
+//! - [`rnea`]: inverse dynamics without the Jacobian (the backbone of the tangents).
 //! - [`actuation`]: joint paths: θ filter and C² cubic splines.
 //! - [`integrate`]: RK4 rollouts with divergence detection.
 //! - [`tangent`]: derivatives of poses and rollouts.
@@ -27,6 +28,7 @@ pub mod integrate;
 pub mod kinematics;
 pub mod lie;
 pub mod model;
+pub mod rnea;
 pub mod scalar;
 pub mod tangent;
 

@@ -2,11 +2,9 @@
 //! forward-mode derivatives.
 //!
 //! Every kernel in this crate is generic over [`Real`], so the tangent path is the f64 path run on
-//! another number type, never a second copy of the physics. Two operations are hooks that each
-//! scalar implements its own way because the generic version would be slow:
-//! [`Real::gram_accumulate`] (the `Jᵀ M J` sums of the mass matrix) and [`Real::solve_spd`] (the
-//! symmetric positive definite solve; for duals it factors the real part once and reuses it for
-//! every tangent).
+//! another number type, never a second copy of the physics. One operation is a hook that f64
+//! implements its own way: [`Real::gram_accumulate`] (the `Jᵀ M J` sums of the mass matrix, one
+//! GEMM). The tangents never form a dual mass matrix ([`crate::tangent`]).
 
 use std::fmt::Debug;
 use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssign};
@@ -67,17 +65,6 @@ pub trait Real:
                 }
             }
         }
-    }
-
-    /// Solves `A x = b` in place for symmetric positive definite `A` (`n × n`, row-major, full
-    /// storage; destroyed) and `b` (length `n`; replaced by `x`). Returns `false` when `A` is not
-    /// positive definite (for duals: when its real part is not).
-    fn solve_spd(a: &mut [Self], n: usize, b: &mut [Self]) -> bool {
-        if !cholesky_in_place(a, n) {
-            return false;
-        }
-        cholesky_solve(a, n, b);
-        true
     }
 }
 
@@ -380,59 +367,6 @@ impl<const N: usize> Real for Dual<N> {
     fn is_finite(self) -> bool {
         self.re.is_finite() && self.eps.iter().all(|e| e.is_finite())
     }
-
-    /// `d(AᵀA) = dAᵀ A + Aᵀ dA`: one f64 GEMM for the value and one per tangent, instead of
-    /// dual arithmetic in the triple loop.
-    fn gram_accumulate(rows: &[Self], m: usize, n: usize, out: &mut [Self]) {
-        let re: Vec<f64> = rows[..m * n].iter().map(|x| x.re).collect();
-        let mut c = vec![0.0; n * n];
-        gemm_tn(&re, &re, m, n, &mut c);
-        for (o, v) in out.iter_mut().zip(&c) {
-            o.re += v;
-        }
-        let mut plane = vec![0.0; m * n];
-        for t in 0..N {
-            for (p, x) in plane.iter_mut().zip(rows) {
-                *p = x.eps[t];
-            }
-            c.fill(0.0);
-            gemm_tn(&plane, &re, m, n, &mut c);
-            for i in 0..n {
-                for j in 0..n {
-                    out[i * n + j].eps[t] += c[i * n + j] + c[j * n + i];
-                }
-            }
-        }
-    }
-
-    /// Factors the real part once; each tangent then costs two triangular solves:
-    /// `A.re x.eps = b.eps − A.eps x.re`.
-    fn solve_spd(a: &mut [Self], n: usize, b: &mut [Self]) -> bool {
-        let mut l: Vec<f64> = a.iter().map(|x| x.re).collect();
-        if !cholesky_in_place(&mut l, n) {
-            return false;
-        }
-        let mut x: Vec<f64> = b.iter().map(|x| x.re).collect();
-        cholesky_solve(&l, n, &mut x);
-        let mut rhs = vec![0.0; n];
-        for t in 0..N {
-            for i in 0..n {
-                let mut s = b[i].eps[t];
-                for j in 0..n {
-                    s -= a[i * n + j].eps[t] * x[j];
-                }
-                rhs[i] = s;
-            }
-            cholesky_solve(&l, n, &mut rhs);
-            for i in 0..n {
-                b[i].eps[t] = rhs[i];
-            }
-        }
-        for i in 0..n {
-            b[i].re = x[i];
-        }
-        true
-    }
 }
 
 #[cfg(test)]
@@ -456,28 +390,6 @@ mod tests {
     }
 
     #[test]
-    fn dual_gram_equals_dual_arithmetic() {
-        let (m, n) = (9, 5);
-        let rows: Vec<Dual<2>> = (0..m * n)
-            .map(|i| Dual { re: ((i * 7 % 5) as f64 - 2.0) * 0.5, eps: [((i * 3 % 4) as f64) * 0.1, -(i as f64) * 0.01] })
-            .collect();
-        let mut fast = vec![Dual::constant(0.0); n * n];
-        Dual::gram_accumulate(&rows, m, n, &mut fast);
-        for i in 0..n {
-            for j in i..n {
-                let mut s = Dual::<2>::constant(0.0);
-                for k in 0..m {
-                    s += rows[k * n + i] * rows[k * n + j];
-                }
-                assert!((fast[i * n + j].re - s.re).abs() < 1e-12);
-                for t in 0..2 {
-                    assert!((fast[i * n + j].eps[t] - s.eps[t]).abs() < 1e-12);
-                }
-            }
-        }
-    }
-
-    #[test]
     fn f64_gram_equals_the_triple_loop() {
         let (m, n) = (13, 7);
         let rows: Vec<f64> = (0..m * n).map(|i| ((i * 37 % 11) as f64 - 5.0) * 0.3).collect();
@@ -488,29 +400,6 @@ mod tests {
                 let slow: f64 = (0..m).map(|k| rows[k * n + i] * rows[k * n + j]).sum();
                 assert!((fast[i * n + j] - slow).abs() < 1e-12);
             }
-        }
-    }
-
-    #[test]
-    fn spd_solve_dual_equals_generic_dual_cholesky() {
-        // A(s) = A0 + s A1 and b(s) = b0 + s b1: d x / d s from the specialised solve must equal
-        // the fully dual Cholesky.
-        let n = 3;
-        let a0 = [4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0];
-        let a1 = [0.3, 0.1, 0.0, 0.1, -0.2, 0.4, 0.0, 0.4, 0.1];
-        let b0 = [1.0, -2.0, 0.5];
-        let b1 = [0.2, 0.0, -1.0];
-        let mk = |v0: &[f64], v1: &[f64]| -> Vec<Dual<1>> {
-            v0.iter().zip(v1).map(|(&r, &e)| Dual { re: r, eps: [e] }).collect()
-        };
-        let (mut a, mut b) = (mk(&a0, &a1), mk(&b0, &b1));
-        assert!(Dual::solve_spd(&mut a, n, &mut b));
-        let (mut a2, mut b2) = (mk(&a0, &a1), mk(&b0, &b1));
-        assert!(cholesky_in_place(&mut a2, n));
-        cholesky_solve(&a2, n, &mut b2);
-        for i in 0..n {
-            assert!((b[i].re - b2[i].re).abs() < 1e-14);
-            assert!((b[i].eps[0] - b2[i].eps[0]).abs() < 1e-13);
         }
     }
 }

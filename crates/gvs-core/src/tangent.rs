@@ -7,17 +7,27 @@
 //!   tangents and integrate the same RK4 rollout in dual arithmetic: the rope state picks the
 //!   tangents up through the dynamics, so `d tip(T) / d params` is exact (no finite differences).
 //!   Parameters are processed in chunks of [`CHUNK`] tangents to bound memory and cost.
+//! - The dynamics inside that rollout ([`TangentWorkspace`]) never forms a dual mass matrix. The
+//!   rope accelerations solve `ID_r(q, q̇, q̈) = 0` and the torques are `τ = ID_j(q, q̇, q̈)`
+//!   ([`crate::rnea`]), so along any tangent direction, with `q̈` held at its value,
+//!   ```text
+//!   M_rr dq̈_r = −dID_r,        dτ = dID_j + M_jr dq̈_r.
+//!   ```
+//!   The values come from the f64 forward dynamics (whose `M` and Cholesky factor give the
+//!   solves); `dID` is one inverse-dynamics pass on duals, O(sites · (6 + n)) per tangent instead
+//!   of the O(sites · 6n) dual Jacobian and the dual `JᵀMJ`.
 
 use nalgebra::{Matrix6, Vector3};
 
 use crate::actuation::{CubicSpline, FilteredSteps, JointPath};
 use crate::batch::{RolloutOptions, Status};
-use crate::dynamics::Workspace;
-use crate::integrate::{rollout, Prescribed};
+use crate::dynamics::{NotPositiveDefinite, Workspace};
+use crate::integrate::{rollout, Prescribed, PrescribedDynamics};
 use crate::kinematics::{tip_jacobian, tip_pose};
 use crate::lie::{log_se3, Dexp, Se3, V6};
 use crate::model::WhipModel;
-use crate::scalar::{Dual, Real};
+use crate::rnea::{rnea, RneaWorkspace};
+use crate::scalar::{cholesky_solve, Dual, Real};
 
 /// Number of tangent directions carried per pass.
 pub const CHUNK: usize = 8;
@@ -39,6 +49,90 @@ pub fn tip_log_error(model: &WhipModel, q: &[f64], goal: &Se3<f64>) -> (V6<f64>,
         }
     }
     (delta, out)
+}
+
+/// Prescribed-joint dynamics with `N` exact tangents (see the module documentation): the f64
+/// forward dynamics for the values, one dual inverse-dynamics pass for the tangents.
+#[derive(Debug, Clone)]
+pub struct TangentWorkspace<const N: usize> {
+    values: Workspace<f64>,
+    rnea: RneaWorkspace<Dual<N>>,
+    /// Real parts of `q`, `q̇` (n) and `q̈_j` (m); the f64 `q̈_r` (n − m) and torques (m).
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    qdd_j: Vec<f64>,
+    qdd_r: Vec<f64>,
+    torque: Vec<f64>,
+    /// `q̈` with the tangents of `q̈_j` and the value of `q̈_r` (n); `ID` there (n).
+    qdd: Vec<Dual<N>>,
+    tau: Vec<Dual<N>>,
+    rhs: Vec<f64>,
+}
+
+impl<const N: usize> TangentWorkspace<N> {
+    /// Buffers sized for `model`.
+    pub fn new(model: &WhipModel) -> Self {
+        let (n, m) = (model.ndof(), model.n_joints());
+        TangentWorkspace {
+            values: Workspace::new(model),
+            rnea: RneaWorkspace::new(),
+            q: vec![0.0; n],
+            qd: vec![0.0; n],
+            qdd_j: vec![0.0; m],
+            qdd_r: vec![0.0; n - m],
+            torque: vec![0.0; m],
+            qdd: vec![Dual::constant(0.0); n],
+            tau: vec![Dual::constant(0.0); n],
+            rhs: vec![0.0; n - m],
+        }
+    }
+}
+
+impl<const N: usize> PrescribedDynamics<Dual<N>> for TangentWorkspace<N> {
+    fn accelerations(
+        &mut self,
+        model: &WhipModel,
+        q: &[Dual<N>],
+        qd: &[Dual<N>],
+        qdd_joints: &[Dual<N>],
+        qdd_rope: &mut [Dual<N>],
+        torque: &mut [Dual<N>],
+    ) -> Result<(), NotPositiveDefinite> {
+        let (n, m) = (model.ndof(), model.n_joints());
+        let r = n - m;
+        let values = |dst: &mut [f64], src: &[Dual<N>]| dst.iter_mut().zip(src).for_each(|(d, s)| *d = s.re);
+        values(&mut self.q, q);
+        values(&mut self.qd, qd);
+        values(&mut self.qdd_j, qdd_joints);
+        crate::dynamics::prescribed_accelerations(model, &mut self.values, &self.q, &self.qd, &self.qdd_j, &mut self.qdd_r, &mut self.torque)?;
+        self.qdd[..m].copy_from_slice(qdd_joints);
+        for (a, &v) in self.qdd[m..].iter_mut().zip(&self.qdd_r) {
+            *a = Dual::constant(v);
+        }
+        rnea(model, &mut self.rnea, q, qd, &self.qdd, &mut self.tau);
+        let factor = self.values.rope_factor(model);
+        let mass = &self.values.mass;
+        for (a, &v) in qdd_rope.iter_mut().zip(&self.qdd_r) {
+            *a = Dual::constant(v);
+        }
+        for (j, t) in torque.iter_mut().enumerate() {
+            *t = Dual { re: self.torque[j], eps: self.tau[j].eps };
+        }
+        for e in 0..N {
+            for (b, t) in self.rhs.iter_mut().zip(&self.tau[m..]) {
+                *b = -t.eps[e];
+            }
+            cholesky_solve(factor, r, &mut self.rhs);
+            for (a, &d) in qdd_rope.iter_mut().zip(&self.rhs) {
+                a.eps[e] = d;
+            }
+            for (j, t) in torque.iter_mut().enumerate() {
+                let row = &mass[j * n + m..(j + 1) * n];
+                t.eps[e] += row.iter().zip(&self.rhs).map(|(a, b)| a * b).sum::<f64>();
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Which parameters a rollout derivative is taken with respect to.
@@ -72,7 +166,7 @@ impl PathParams<'_> {
 /// Runs one rollout with the parameters `first .. first + CHUNK` seeded; returns the final tip
 /// position as duals.
 fn tip_with_tangents<P: JointPath<Dual<CHUNK>>>(model: &WhipModel, path: &P, opts: &RolloutOptions) -> (Status, Vector3<Dual<CHUNK>>) {
-    let mut ws = Workspace::<Dual<CHUNK>>::new(model);
+    let mut ws = TangentWorkspace::<CHUNK>::new(model);
     let mut sys = Prescribed::new(model, &mut ws, path);
     let x0 = vec![Dual::constant(0.0); 2 * model.n_rope()];
     let mut q_end = Vec::new();
@@ -127,4 +221,44 @@ pub fn rollout_tip_jacobian(model: &WhipModel, params: PathParams<'_>, opts: &Ro
         }
     }
     (status, tip, jac)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::prescribed_accelerations;
+    use crate::testing::uniform;
+
+    /// Duals with values `re` and tangents drawn from `seed`.
+    fn seeded<const N: usize>(re: &[f64], seed: u64, scale: f64) -> Vec<Dual<N>> {
+        let eps = uniform(re.len() * N, seed, scale);
+        re.iter().enumerate().map(|(i, &v)| Dual { re: v, eps: std::array::from_fn(|e| eps[i * N + e]) }).collect()
+    }
+
+    #[test]
+    fn tangents_through_the_inverse_dynamics_equal_the_fully_dual_forward_dynamics() {
+        // Two different algorithms for the same exact derivative: the dual inverse dynamics with
+        // the f64 factor, and dual arithmetic through M, F and the Cholesky solve.
+        const N: usize = 3;
+        let model = WhipModel::whip20();
+        let (n, m) = (model.ndof(), model.n_joints());
+        let mut fast = TangentWorkspace::<N>::new(&model);
+        let mut slow = Workspace::<Dual<N>>::new(&model);
+        for (seed, scale) in [(1, 0.0), (2, 1.0), (3, 2.0)] {
+            let q = seeded::<N>(&uniform(n, seed, scale), seed + 10, 1.0);
+            let qd = seeded::<N>(&uniform(n, seed + 1, 2.0 * scale), seed + 11, 1.0);
+            let qdd_j = seeded::<N>(&uniform(m, seed + 2, 5.0), seed + 12, 1.0);
+            let (mut a_fast, mut t_fast) = (vec![Dual::constant(0.0); n - m], vec![Dual::constant(0.0); m]);
+            let (mut a_slow, mut t_slow) = (a_fast.clone(), t_fast.clone());
+            fast.accelerations(&model, &q, &qd, &qdd_j, &mut a_fast, &mut t_fast).unwrap();
+            prescribed_accelerations(&model, &mut slow, &q, &qd, &qdd_j, &mut a_slow, &mut t_slow).unwrap();
+            for (x, y) in a_fast.iter().chain(&t_fast).zip(a_slow.iter().chain(&t_slow)) {
+                let tol = 1e-9 * (1.0 + y.re.abs() + y.eps.iter().fold(0.0f64, |a, e| a.max(e.abs())));
+                assert!((x.re - y.re).abs() <= tol, "value {} vs {}", x.re, y.re);
+                for e in 0..N {
+                    assert!((x.eps[e] - y.eps[e]).abs() <= tol, "tangent {e}: {} vs {}", x.eps[e], y.eps[e]);
+                }
+            }
+        }
+    }
 }

@@ -1,0 +1,197 @@
+//! Inverse dynamics by the recursive Newton–Euler algorithm (pinocchio's `rnea`):
+//! ```text
+//! τ = ID(q, q̇, q̈) = M(q) q̈ − F(q, q̇) + K q + D q̇      (the generalised force that realises q̈)
+//! ```
+//! in the notation of [`crate::dynamics`], in two passes and without the Jacobian:
+//! - forward ([`walk_with`] with `q̈`): at every mass site the body acceleration
+//!   `ψ = J q̈ + J̇ q̇` and the site wrench `f_p = M_p (ψ − Ad_{g⁻¹} G) + coadj(η) M_p η`;
+//! - backward: the composite wrench `W` of all sites beyond a point, carried to the parent frame
+//!   by `(Ad_{g⁻¹})ᵀ` across every move and projected on every motion subspace, `τ_S += Sᵀ W`.
+//!
+//! `Σ_p J_pᵀ f_p` is the same sum the one-pass assembly forms with `J`, regrouped per virtual
+//! joint, so it costs O(sites · (6 + n)) instead of O(sites · 6n). Run on [`crate::scalar::Dual`]
+//! numbers, it gives the tangents of the forward dynamics cheaply: differentiating
+//! `ID(q, q̇, q̈(q, q̇)) = B u` gives `M dq̈ = −dID|_{q̈ fixed}` ([`crate::tangent`]).
+
+use nalgebra::Vector3;
+
+use crate::dynamics::site_inertia;
+use crate::kinematics::{walk_with, Frame, Grid, Jacobian, Site, Visitor};
+use crate::lie::{coadj, dot3, mul_mtv, Se3, V6};
+use crate::model::WhipModel;
+use crate::scalar::Real;
+
+/// One event of the forward pass, replayed backwards.
+#[derive(Debug, Clone, Copy)]
+enum Event<T: Real> {
+    /// A mass site with its wrench `f_p` (body frame).
+    Site(V6<T>),
+    /// The frame moved by this pose.
+    Moved(Se3<T>),
+    /// Revolute joint: `S = [axis; 0]` in column `col`.
+    Joint { col: usize, axis: Vector3<T> },
+    /// Strain group `group` of rope step `step` (dynamics grid): `S[:, c] = a φ₁[c] + b φ₂[c]`.
+    Rope { step: usize, group: usize, a: V6<T>, b: V6<T> },
+}
+
+/// Scratch buffers of [`rnea`]; reuse one per thread.
+#[derive(Debug, Clone)]
+pub struct RneaWorkspace<T: Real> {
+    events: Vec<Event<T>>,
+}
+
+impl<T: Real> RneaWorkspace<T> {
+    /// Empty buffers (they grow to the model's size on first use).
+    pub fn new() -> Self {
+        RneaWorkspace { events: Vec::new() }
+    }
+}
+
+impl<T: Real> Default for RneaWorkspace<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The forward pass: records the chain and the site wrenches.
+struct Recorder<'a, T: Real> {
+    model: &'a WhipModel,
+    gravity: Vector3<T>,
+    ws: &'a mut RneaWorkspace<T>,
+}
+
+impl<T: Real> Visitor<T> for Recorder<'_, T> {
+    fn site(&mut self, site: Site, frame: &Frame<T>, _: &Jacobian<T>) {
+        let inertia = site_inertia(self.model, site);
+        // f = M_p (ψ − a_g) + coadj(η) M_p η with a_g = [0; Rᵀ g].
+        let a_g = mul_mtv(&frame.g.r, &self.gravity);
+        let mut acc = frame.psi;
+        let mut m_eta = frame.eta;
+        for k in 0..3 {
+            acc[3 + k] -= a_g[k];
+        }
+        for k in 0..6 {
+            acc[k] *= T::cst(inertia[k]);
+            m_eta[k] *= T::cst(inertia[k]);
+        }
+        self.ws.events.push(Event::Site(acc + coadj(&frame.eta, &m_eta)));
+    }
+
+    fn wants_subspaces(&self) -> bool {
+        true
+    }
+
+    fn joint_subspace(&mut self, col: usize, axis: &Vector3<T>) {
+        self.ws.events.push(Event::Joint { col, axis: *axis });
+    }
+
+    fn rope_subspace(&mut self, step: usize, group: usize, a: &V6<T>, b: &V6<T>) {
+        self.ws.events.push(Event::Rope { step, group, a: *a, b: *b });
+    }
+
+    fn moved(&mut self, g: &Se3<T>) {
+        self.ws.events.push(Event::Moved(*g));
+    }
+}
+
+/// `(Ad_{g⁻¹})ᵀ w = [R m + p × R f; R f]` for `w = [m; f]`: a wrench at the child frame of `g`
+/// expressed at its parent.
+#[inline]
+fn wrench_to_parent<T: Real>(g: &Se3<T>, w: &V6<T>) -> V6<T> {
+    let rm = crate::lie::mul_mv(&g.r, &crate::lie::ang(w));
+    let rf = crate::lie::mul_mv(&g.r, &crate::lie::lin(w));
+    crate::lie::v6(&(rm + crate::lie::cross(&g.p, &rf)), &rf)
+}
+
+/// Writes `τ = M(q) q̈ − F(q, q̇) + K q + D q̇` (dim n) for `q`, `q̇`, `q̈` (dim n each): the
+/// joint torques and rope forces that produce the accelerations `q̈` (zero rope entries for an
+/// acceleration the rope follows freely).
+pub fn rnea<T: Real>(model: &WhipModel, ws: &mut RneaWorkspace<T>, q: &[T], qd: &[T], qdd: &[T], tau: &mut [T]) {
+    let m = model.n_joints();
+    ws.events.clear();
+    let mut recorder = Recorder { model, gravity: model.gravity.map(T::cst), ws };
+    walk_with(model, Grid::Dynamics, q, qd, Some(qdd), None, &mut recorder);
+    tau.fill(T::zero());
+    let groups = &model.rope.basis.groups;
+    let mut w = V6::zeros();
+    for event in ws.events.iter().rev() {
+        match event {
+            Event::Site(f) => w += f,
+            Event::Moved(g) => w = wrench_to_parent(g, &w),
+            Event::Joint { col, axis } => tau[*col] += dot3(axis, &crate::lie::ang(&w)),
+            Event::Rope { step, group, a, b } => {
+                let step = &model.rope.steps[*step];
+                let cols = groups[*group].cols.clone();
+                let (alpha, beta) = (a.dot(&w), b.dot(&w));
+                for ((t, &f1), &f2) in tau[m + cols.start..m + cols.end].iter_mut().zip(&step.phi1[cols.clone()]).zip(&step.phi2[cols]) {
+                    *t += alpha * f1 + beta * f2;
+                }
+            }
+        }
+    }
+    let r = model.n_rope();
+    let (k_mat, d_mat) = (&model.rope.stiffness, &model.rope.damping);
+    for ((t, k_row), d_row) in tau[m..].iter_mut().zip(k_mat.chunks_exact(r)).zip(d_mat.chunks_exact(r)) {
+        for (((&x, &xd), &k), &d) in q[m..].iter().zip(&qd[m..]).zip(k_row).zip(d_row) {
+            *t += x * k + xd * d;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::{assemble, Workspace};
+    use crate::scalar::Dual;
+    use crate::testing::uniform;
+
+    #[test]
+    fn rnea_equals_mass_matrix_times_acceleration_minus_forces() {
+        let model = WhipModel::whip20();
+        let n = model.ndof();
+        let mut ws = Workspace::new(&model);
+        let mut id = RneaWorkspace::new();
+        for (seed, scale) in [(1, 0.0), (2, 1.0), (3, 2.5)] {
+            let q = uniform(n, seed, scale);
+            let qd = uniform(n, seed + 10, 2.0 * scale);
+            let qdd = uniform(n, seed + 20, 5.0);
+            assemble(&model, &mut ws, &q, &qd);
+            let mut tau = vec![0.0; n];
+            rnea(&model, &mut id, &q, &qd, &qdd, &mut tau);
+            let expected: Vec<f64> = (0..n).map(|i| (0..n).map(|j| ws.mass[i * n + j] * qdd[j]).sum::<f64>() - ws.force[i]).collect();
+            let scale = expected.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+            for i in 0..n {
+                assert!((tau[i] - expected[i]).abs() <= 1e-12 * scale, "τ[{i}] = {} vs {} (scale {scale})", tau[i], expected[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn dual_rnea_agrees_with_finite_differences() {
+        // d τ along one direction in (q, q̇, q̈) at once, at a bent state and at the straight rope.
+        let model = WhipModel::whip20();
+        let n = model.ndof();
+        let mut id64 = RneaWorkspace::new();
+        let mut id = RneaWorkspace::<Dual<1>>::new();
+        for (seed, scale) in [(4, 0.0), (5, 1.5)] {
+            let (q, qd, qdd) = (uniform(n, seed, scale), uniform(n, seed + 1, 2.0), uniform(n, seed + 2, 4.0));
+            let dir: Vec<f64> = uniform(3 * n, seed + 3, 1.0);
+            let seeded = |x: &[f64], d: &[f64]| -> Vec<Dual<1>> { x.iter().zip(d).map(|(&v, &e)| Dual { re: v, eps: [e] }).collect() };
+            let mut tau = vec![Dual::constant(0.0); n];
+            rnea(&model, &mut id, &seeded(&q, &dir[..n]), &seeded(&qd, &dir[n..2 * n]), &seeded(&qdd, &dir[2 * n..]), &mut tau);
+            let at = |h: f64, id64: &mut RneaWorkspace<f64>| {
+                let shift = |x: &[f64], d: &[f64]| -> Vec<f64> { x.iter().zip(d).map(|(v, e)| v + h * e).collect() };
+                let mut out = vec![0.0; n];
+                rnea(&model, id64, &shift(&q, &dir[..n]), &shift(&qd, &dir[n..2 * n]), &shift(&qdd, &dir[2 * n..]), &mut out);
+                out
+            };
+            let h = 1e-6;
+            let (tp, tm) = (at(h, &mut id64), at(-h, &mut id64));
+            let scale = tau.iter().fold(1.0f64, |a, t| a.max(t.eps[0].abs()));
+            for i in 0..n {
+                let fd = (tp[i] - tm[i]) / (2.0 * h);
+                assert!((tau[i].eps[0] - fd).abs() <= 1e-6 * scale, "dτ[{i}] = {} vs {fd}", tau[i].eps[0]);
+            }
+        }
+    }
+}
