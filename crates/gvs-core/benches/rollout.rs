@@ -45,9 +45,10 @@ fn bench(c: &mut Criterion) {
     let mut ws = Workspace::<f64>::new(&model);
     c.bench_function("generalized_forces/n=20", |b| b.iter(|| assemble(&model, &mut ws, black_box(&q), black_box(&qd))));
 
-    let rows: Vec<f64> = (0..156 * n).map(|i| (i % 7) as f64 * 0.1).collect();
+    let ld = gvs_core::gram::padded_width(n);
+    let rows: Vec<f64> = (0..156 * ld).map(|i| if i % ld < n { (i % 7) as f64 * 0.1 } else { 0.0 }).collect();
     let mut gram = vec![0.0; n * n];
-    c.bench_function("gram_gemm/156x20", |b| b.iter(|| gvs_core::scalar::gemm_tn(black_box(&rows), &rows, 156, n, &mut gram)));
+    c.bench_function("gram/156x20", |b| b.iter(|| gvs_core::gram::gram_upper(black_box(&rows), 156, n, &mut gram)));
 
     let mut jac = vec![V6::zeros(); n];
     c.bench_function("tip_fk_jacobian/n=20", |b| b.iter(|| tip_jacobian(&model, black_box(&q), &mut jac)));

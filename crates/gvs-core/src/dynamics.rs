@@ -15,6 +15,7 @@
 //!   `M_rr q̈_r = F_r − M_rj q̈_j` and return the torques `u = M_jj q̈_j + M_jr q̈_r − F_j`;
 //! - joint torques ([`torque_accelerations`]): `M q̈ = F + B u`, `B = [I; 0]`.
 
+use crate::gram::padded_width;
 use crate::kinematics::{walk, Grid, Jacobian, Site};
 use crate::lie::{coadj, lin};
 use crate::model::WhipModel;
@@ -24,7 +25,8 @@ use crate::scalar::{cholesky_in_place, cholesky_solve, Real};
 #[derive(Debug, Clone)]
 pub struct Workspace<T: Real> {
     jac: Jacobian<T>,
-    /// `√M_p J` of every mass site stacked: (6 · sites, n), row-major.
+    /// `√M_p J` of every mass site stacked: (6 · sites, n), row-major with row stride
+    /// [`padded_width`]`(n)` (the padding stays zero).
     rows: Vec<T>,
     /// Mass matrix `M(q)` (n × n, row-major, symmetric, full storage).
     pub mass: Vec<T>,
@@ -42,7 +44,7 @@ impl<T: Real> Workspace<T> {
         let sites = model.n_joints() + model.description.rope.points;
         Workspace {
             jac: Jacobian::zeros(n),
-            rows: vec![T::zero(); 6 * sites * n],
+            rows: vec![T::zero(); 6 * sites * padded_width(n)],
             mass: vec![T::zero(); n * n],
             force: vec![T::zero(); n],
             a: vec![T::zero(); n * n],
@@ -81,6 +83,7 @@ fn site_sqrt_inertia(model: &WhipModel, site: Site) -> &[f64; 6] {
 /// Fills `ws.mass` with `M(q)` and `ws.force` with `F(q, q̇) − K q − D q̇`.
 pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: &[T]) {
     let n = model.ndof();
+    let ld = padded_width(n);
     let m = model.n_joints();
     let gravity = model.gravity.map(T::cst);
     let Workspace { jac, rows, mass, force, .. } = ws;
@@ -89,8 +92,8 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
     walk(model, Grid::Dynamics, q, qd, Some(jac), |site, frame, j| {
         let inertia = site_inertia(model, site);
         let sqrt_inertia = site_sqrt_inertia(model, site);
-        let block = &mut rows[6 * site_index * n..6 * (site_index + 1) * n];
-        for (k, row) in block.chunks_exact_mut(n).enumerate() {
+        let block = &mut rows[6 * site_index * ld..6 * (site_index + 1) * ld];
+        for (k, row) in block.chunks_exact_mut(ld).enumerate() {
             let sqrt_m = T::cst(sqrt_inertia[k]);
             for (r, &x) in row.iter_mut().zip(j.row(k)) {
                 *r = x * sqrt_m;
@@ -118,7 +121,7 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
         }
     });
     mass.fill(T::zero());
-    T::gram_accumulate(&rows[..6 * site_index * n], 6 * site_index, n, mass);
+    T::gram_accumulate(&rows[..6 * site_index * ld], 6 * site_index, n, mass);
     for i in 0..n {
         for j in 0..i {
             mass[i * n + j] = mass[j * n + i];

@@ -30,12 +30,12 @@ use std::ops::Range;
 
 use nalgebra::Vector3;
 
-use crate::lie::{ad, ad_col, dexp_dot_apply, exp_and_dexp, exp_so3, Se3, V6};
+use crate::lie::{ad, ad_col, dexp_dot_apply, exp_and_dexp, exp_so3, Dexp, Se3, V6};
 use crate::model::{MagnusStep, WhipModel};
 use crate::scalar::Real;
 
 /// `√3 / 12`, the Lie-bracket weight of the 4th-order Magnus expansion.
-const MAGNUS_C: f64 = 0.144_337_567_297_406_4;
+pub const MAGNUS_C: f64 = 0.144_337_567_297_406_4;
 
 /// Pose and velocities of one site, in its body frame.
 #[derive(Debug, Clone, Copy)]
@@ -102,17 +102,11 @@ pub enum Site {
 pub trait Visitor<T: Real> {
     /// A site of the grid with its frame and (if requested) the Jacobian.
     fn site(&mut self, site: Site, frame: &Frame<T>, jac: &Jacobian<T>);
-    /// Whether the walk must compute the rope subspaces for [`Visitor::rope_subspace`] even
-    /// without a Jacobian (they cost two `T(Ω)` products per strain group and step).
-    fn wants_subspaces(&self) -> bool {
-        false
-    }
     /// Revolute joint `col`: `S = [axis; 0]` in column `col`.
     fn joint_subspace(&mut self, _col: usize, _axis: &Vector3<T>) {}
-    /// Strain group `group` of rope step `step` (an index into the grid's step list):
-    /// `S[:, c] = a φ₁[c] + b φ₂[c]` over the group's columns (rope-local indices). Reported only
-    /// with a Jacobian or when [`Visitor::wants_subspaces`].
-    fn rope_subspace(&mut self, _step: usize, _group: usize, _a: &V6<T>, _b: &V6<T>) {}
+    /// Rope step `step` (an index into the grid's step list) with its tangent operator `T(Ω)`
+    /// and Zanna strains `ξ₁`, `ξ₂`: `S = T(Ω) Z` as in the module documentation.
+    fn rope_subspace(&mut self, _step: usize, _dexp: &Dexp<T>, _xi1: &V6<T>, _xi2: &V6<T>) {}
     /// The frame moves by `g`: twists transform by `Ad_{g⁻¹}`.
     fn moved(&mut self, _g: &Se3<T>) {}
 }
@@ -293,27 +287,25 @@ fn advance_rope<T: Real>(
     let (gs, dexp) = exp_and_dexp(&omega);
     let s_qd = dexp.apply(&omega_dot);
     let sd_qd = dexp_dot_apply(&omega, &omega_dot, &dexp.coeffs, &omega_dot) + dexp.apply(&z_acc);
-    if with_jacobian || visitor.wants_subspaces() {
+    visitor.rope_subspace(index, &dexp, &xi1, &xi2);
+    if with_jacobian {
         // S[:, c] = T(Ω) Z[:, c]. Column c of Φ is φ_c e_r (one strain row r), so
         // Z[:, c] = φ₂ c H² ad(ξ₁) e_r − φ₁ c H² ad(ξ₂) e_r + (φ₁ + φ₂) H/2 e_r and, T being
         // linear, S[:, c] = a φ₁ + b φ₂ with a = T(H/2 e_r − c H² ad(ξ₂) e_r) and
         // b = T(H/2 e_r + c H² ad(ξ₁) e_r), two vectors per strain group.
-        for (gi, g) in model.rope.basis.groups.iter().enumerate() {
+        for g in &model.rope.basis.groups {
             let mut half_e = V6::zeros();
             half_e[g.row] = T::cst(0.5 * h);
             let a = dexp.apply(&(half_e - ad_col(&xi2, g.row) * T::cst(ch2)));
             let b = dexp.apply(&(half_e + ad_col(&xi1, g.row) * T::cst(ch2)));
-            if with_jacobian {
-                let (p1, p2) = (&step.phi1[g.cols.clone()], &step.phi2[g.cols.clone()]);
-                let cols = rope_col0 + g.cols.start..rope_col0 + g.cols.end;
-                for (i, row) in jac.rows_mut(cols).into_iter().enumerate() {
-                    let (ai, bi) = (a[i], b[i]);
-                    for ((x, &f1), &f2) in row.iter_mut().zip(p1).zip(p2) {
-                        *x += ai * f1 + bi * f2;
-                    }
+            let (p1, p2) = (&step.phi1[g.cols.clone()], &step.phi2[g.cols.clone()]);
+            let cols = rope_col0 + g.cols.start..rope_col0 + g.cols.end;
+            for (i, row) in jac.rows_mut(cols).into_iter().enumerate() {
+                let (ai, bi) = (a[i], b[i]);
+                for ((x, &f1), &f2) in row.iter_mut().zip(p1).zip(p2) {
+                    *x += ai * f1 + bi * f2;
                 }
             }
-            visitor.rope_subspace(index, gi, &a, &b);
         }
     }
     let n_active = if with_jacobian { jac.ncols() } else { 0 };

@@ -9,6 +9,7 @@
 //! - [`lie`]: SE(3)/se(3), exp, tangent operator. Conventions are stated there.
 //! - [`scalar`]: `f64` and the multi-tangent [`scalar::Dual`].
 //! - [`basis`]: Legendre strain bases and Gauss–Legendre quadrature.
+//! - [`gram`]: the `AᵀA` kernel of the mass matrix (run-time SIMD dispatch).
 //! - [`model`]: the serialisable description and the precomputed [`WhipModel`].
 //! - [`kinematics`]: the forward recursion (poses, twists, Jacobians).
 //! - [`dynamics`]: mass matrix, generalised forces, forward dynamics, energy.
@@ -24,6 +25,7 @@ pub mod basis;
 pub mod batch;
 pub mod dynamics;
 pub mod error;
+pub mod gram;
 pub mod integrate;
 pub mod kinematics;
 pub mod lie;

@@ -22,7 +22,7 @@
 
 use nalgebra::{Matrix3, Matrix4, SVector, Vector3};
 
-use crate::scalar::Real;
+use crate::scalar::{Dual, Real};
 
 /// A 6-vector `[ω; v]` (twist, strain, wrench).
 pub type V6<T> = SVector<T, 6>;
@@ -259,44 +259,62 @@ impl<T: Real> ExpCoeffs<T> {
     /// The coefficients at `s`. Series branch: `f₁ = (4g₂ − c₁)/2`, `f₂ = (5g₃ − g₂)/2`,
     /// `f₃ = (g₃ − 2h₄)/2`, `f₄ = (h₄ − 3h₅)/2` and their `s`-derivatives by the chain rule;
     /// closed branch: SoRoSim's `variable_expmap_gTgTgd.m`.
+    ///
+    /// They are scalar functions of `s`, so a dual `s` goes through [`Real::lift`]: one f64 pass
+    /// with a single tangent, then the chain rule for every tangent of `s`.
     pub fn new(s: T) -> Self {
-        if s.re() < SERIES_BELOW {
-            let (h4, h5) = (poly(&H4, s), poly(&H5, s));
-            let (dh4, dh5) = (dpoly(&H4, s), dpoly(&H5, s));
-            let exp = exp_from_h(s, h4, h5);
-            let [c1, g2, g3] = exp;
-            let dg3 = -(h5 + s * dh5);
-            let dg2 = -(h4 + s * dh4);
-            let dc1 = -(g3 + s * dg3);
-            ExpCoeffs {
-                s,
-                exp,
-                f: [(g2 * 4.0 - c1) * 0.5, (g3 * 5.0 - g2) * 0.5, (g3 - h4 * 2.0) * 0.5, (h4 - h5 * 3.0) * 0.5],
-                df: [(dg2 * 4.0 - dc1) * 0.5, (dg3 * 5.0 - dg2) * 0.5, (dg3 - dh4 * 2.0) * 0.5, (dh4 - dh5 * 3.0) * 0.5],
-            }
-        } else {
-            let t = s.sqrt();
-            let (sn, cs) = t.sin_cos();
-            let t2 = s;
-            let t3 = s * t;
-            let t4 = s * s;
-            let t5 = t4 * t;
-            let t6 = t4 * s;
-            let f1 = (T::cst(4.0) - cs * 4.0 - t * sn) / (t2 * 2.0);
-            let f2 = (t * 4.0 - sn * 5.0 + t * cs) / (t3 * 2.0);
-            let f3 = (T::cst(2.0) - cs * 2.0 - t * sn) / (t4 * 2.0);
-            let f4 = (t * 2.0 - sn * 3.0 + t * cs) / (t5 * 2.0);
-            // df_k/dθ from the closed forms; df/ds = (df/dθ) / (2θ).
-            let u3 = (T::cst(8.0) - t2) * cs + t * sn * 5.0 - 8.0;
-            let u4 = (T::cst(15.0) - t2) * sn - t * cs * 7.0 - t * 8.0;
-            let inv2t = T::one() / (t * 2.0);
-            ExpCoeffs {
-                s,
-                exp: [sn / t, (T::one() - cs) / s, (t - sn) / t3],
-                f: [f1, f2, f3, f4],
-                df: [u3 / (t3 * 2.0) * inv2t, u4 / (t4 * 2.0) * inv2t, u3 / (t5 * 2.0) * inv2t, u4 / (t6 * 2.0) * inv2t],
-            }
-        }
+        let [c1, g2, g3, f1, f2, f3, f4, d1, d2, d3, d4] = T::lift(s, coefficients::<f64>, coefficients::<Dual<1>>);
+        ExpCoeffs { s, exp: [c1, g2, g3], f: [f1, f2, f3, f4], df: [d1, d2, d3, d4] }
+    }
+}
+
+/// `[c₁, g₂, g₃, f₁, f₂, f₃, f₄, f₁', f₂', f₃', f₄']` at `s` (see [`ExpCoeffs::new`]).
+fn coefficients<T: Real>(s: T) -> [T; 11] {
+    if s.re() < SERIES_BELOW {
+        let (h4, h5) = (poly(&H4, s), poly(&H5, s));
+        let (dh4, dh5) = (dpoly(&H4, s), dpoly(&H5, s));
+        let [c1, g2, g3] = exp_from_h(s, h4, h5);
+        let dg3 = -(h5 + s * dh5);
+        let dg2 = -(h4 + s * dh4);
+        let dc1 = -(g3 + s * dg3);
+        [
+            c1,
+            g2,
+            g3,
+            (g2 * 4.0 - c1) * 0.5,
+            (g3 * 5.0 - g2) * 0.5,
+            (g3 - h4 * 2.0) * 0.5,
+            (h4 - h5 * 3.0) * 0.5,
+            (dg2 * 4.0 - dc1) * 0.5,
+            (dg3 * 5.0 - dg2) * 0.5,
+            (dg3 - dh4 * 2.0) * 0.5,
+            (dh4 - dh5 * 3.0) * 0.5,
+        ]
+    } else {
+        let t = s.sqrt();
+        let (sn, cs) = t.sin_cos();
+        let t2 = s;
+        let t3 = s * t;
+        let t4 = s * s;
+        let t5 = t4 * t;
+        let t6 = t4 * s;
+        // df_k/dθ from the closed forms; df/ds = (df/dθ) / (2θ).
+        let u3 = (T::cst(8.0) - t2) * cs + t * sn * 5.0 - 8.0;
+        let u4 = (T::cst(15.0) - t2) * sn - t * cs * 7.0 - t * 8.0;
+        let inv2t = T::one() / (t * 2.0);
+        [
+            sn / t,
+            (T::one() - cs) / s,
+            (t - sn) / t3,
+            (T::cst(4.0) - cs * 4.0 - t * sn) / (t2 * 2.0),
+            (t * 4.0 - sn * 5.0 + t * cs) / (t3 * 2.0),
+            (T::cst(2.0) - cs * 2.0 - t * sn) / (t4 * 2.0),
+            (t * 2.0 - sn * 3.0 + t * cs) / (t5 * 2.0),
+            u3 / (t3 * 2.0) * inv2t,
+            u4 / (t4 * 2.0) * inv2t,
+            u3 / (t5 * 2.0) * inv2t,
+            u4 / (t6 * 2.0) * inv2t,
+        ]
     }
 }
 
@@ -381,6 +399,13 @@ impl<T: Real> Dexp<T> {
     pub fn apply(&self, z: &V6<T>) -> V6<T> {
         let zw = ang(z);
         v6(&mul_mv(&self.a, &zw), &(mul_mv(&self.b, &zw) + mul_mv(&self.a, &lin(z))))
+    }
+
+    /// `T(Ω)ᵀ w = [Aᵀ w_ω + Bᵀ w_v; Aᵀ w_v]` (a wrench pulled back through `T`).
+    #[inline]
+    pub fn apply_transpose(&self, w: &V6<T>) -> V6<T> {
+        let wv = lin(w);
+        v6(&(mul_mtv(&self.a, &ang(w)) + mul_mtv(&self.b, &wv)), &mul_mtv(&self.a, &wv))
     }
 
     /// The full 6 × 6 matrix (tests and diagnostics).
@@ -552,6 +577,7 @@ mod tests {
             let g_inv = exp_se3(&x).inverse().to_matrix();
             let fd = vee4(&((gp - gm) * g_inv / (2.0 * h)));
             assert_relative_eq!(Dexp::new(&x).apply(&d), fd, epsilon = 1e-7, max_relative = 1e-7);
+            assert_relative_eq!(Dexp::new(&x).apply_transpose(&d), Dexp::new(&x).matrix().transpose() * d, epsilon = 1e-14, max_relative = 1e-14);
             // Matrix form equals the series Σ ad^k/(k+1)!.
             let a = ad_matrix(&x);
             let mut t = nalgebra::SMatrix::<f64, 6, 6>::identity();

@@ -16,8 +16,8 @@
 use nalgebra::Vector3;
 
 use crate::dynamics::site_inertia;
-use crate::kinematics::{walk_with, Frame, Grid, Jacobian, Site, Visitor};
-use crate::lie::{coadj, dot3, mul_mtv, Se3, V6};
+use crate::kinematics::{walk_with, Frame, Grid, Jacobian, Site, Visitor, MAGNUS_C};
+use crate::lie::{coadj, dot3, mul_mtv, Dexp, Se3, V6};
 use crate::model::WhipModel;
 use crate::scalar::Real;
 
@@ -30,8 +30,8 @@ enum Event<T: Real> {
     Moved(Se3<T>),
     /// Revolute joint: `S = [axis; 0]` in column `col`.
     Joint { col: usize, axis: Vector3<T> },
-    /// Strain group `group` of rope step `step` (dynamics grid): `S[:, c] = a φ₁[c] + b φ₂[c]`.
-    Rope { step: usize, group: usize, a: V6<T>, b: V6<T> },
+    /// Rope step `step` (dynamics grid) with `T(Ω)` and the Zanna strains.
+    Rope { step: usize, dexp: Dexp<T>, xi1: V6<T>, xi2: V6<T> },
 }
 
 /// Scratch buffers of [`rnea`]; reuse one per thread.
@@ -77,16 +77,12 @@ impl<T: Real> Visitor<T> for Recorder<'_, T> {
         self.ws.events.push(Event::Site(acc + coadj(&frame.eta, &m_eta)));
     }
 
-    fn wants_subspaces(&self) -> bool {
-        true
-    }
-
     fn joint_subspace(&mut self, col: usize, axis: &Vector3<T>) {
         self.ws.events.push(Event::Joint { col, axis: *axis });
     }
 
-    fn rope_subspace(&mut self, step: usize, group: usize, a: &V6<T>, b: &V6<T>) {
-        self.ws.events.push(Event::Rope { step, group, a: *a, b: *b });
+    fn rope_subspace(&mut self, step: usize, dexp: &Dexp<T>, xi1: &V6<T>, xi2: &V6<T>) {
+        self.ws.events.push(Event::Rope { step, dexp: *dexp, xi1: *xi1, xi2: *xi2 });
     }
 
     fn moved(&mut self, g: &Se3<T>) {
@@ -119,12 +115,21 @@ pub fn rnea<T: Real>(model: &WhipModel, ws: &mut RneaWorkspace<T>, q: &[T], qd: 
             Event::Site(f) => w += f,
             Event::Moved(g) => w = wrench_to_parent(g, &w),
             Event::Joint { col, axis } => tau[*col] += dot3(axis, &crate::lie::ang(&w)),
-            Event::Rope { step, group, a, b } => {
+            Event::Rope { step, dexp, xi1, xi2 } => {
+                // Sᵀ W = Zᵀ y with y = T(Ω)ᵀ W. Column c of Z (strain row r) is
+                // φ₁ (H/2 e_r − cH² ad(ξ₂) e_r) + φ₂ (H/2 e_r + cH² ad(ξ₁) e_r), and
+                // (ad(ξ) e_r)·y = (ad(ξ)ᵀ y)_r = −coadj(ξ, y)_r.
                 let step = &model.rope.steps[*step];
-                let cols = groups[*group].cols.clone();
-                let (alpha, beta) = (a.dot(&w), b.dot(&w));
-                for ((t, &f1), &f2) in tau[m + cols.start..m + cols.end].iter_mut().zip(&step.phi1[cols.clone()]).zip(&step.phi2[cols]) {
-                    *t += alpha * f1 + beta * f2;
+                let y = dexp.apply_transpose(&w);
+                let ch2 = T::cst(MAGNUS_C * step.h * step.h);
+                let (c1, c2) = (coadj(xi1, &y), coadj(xi2, &y));
+                for g in groups {
+                    let half = y[g.row] * (0.5 * step.h);
+                    let (alpha, beta) = (half + c2[g.row] * ch2, half - c1[g.row] * ch2);
+                    let cols = g.cols.clone();
+                    for ((t, &f1), &f2) in tau[m + cols.start..m + cols.end].iter_mut().zip(&step.phi1[cols.clone()]).zip(&step.phi2[cols]) {
+                        *t += alpha * f1 + beta * f2;
+                    }
                 }
             }
         }

@@ -51,12 +51,19 @@ pub trait Real:
     fn exp(self) -> Self;
     /// True when the value and every derivative are finite.
     fn is_finite(self) -> bool;
+    /// `f(self)` for a scalar function `f` written once as generic code and passed twice: on f64
+    /// (`value`) and on a one-tangent dual (`with_derivative`). f64 calls `value`; a dual runs
+    /// `with_derivative` at its real part and carries each tangent by the chain rule, which is
+    /// far cheaper than running `f` on all its tangents.
+    fn lift<const K: usize>(self, value: fn(f64) -> [f64; K], with_derivative: fn(Dual<1>) -> [Dual<1>; K]) -> [Self; K];
 
-    /// `out += rowsᵀ · rows` for `rows` of shape `(m, n)` row-major and `out` of shape `(n, n)`
+    /// `out += rowsᵀ · rows` for `rows` of shape `(m, n)` row-major with row stride
+    /// [`crate::gram::padded_width`]`(n)` (zeros past column `n`) and `out` of shape `(n, n)`
     /// row-major. At least the upper triangle (`j ≥ i`) of `out` is updated; callers mirror it.
     fn gram_accumulate(rows: &[Self], m: usize, n: usize, out: &mut [Self]) {
+        let ld = crate::gram::padded_width(n);
         for k in 0..m {
-            let row = &rows[k * n..(k + 1) * n];
+            let row = &rows[k * ld..k * ld + n];
             for i in 0..n {
                 let a = row[i];
                 let out_row = &mut out[i * n..(i + 1) * n];
@@ -150,23 +157,15 @@ impl Real for f64 {
     fn is_finite(self) -> bool {
         f64::is_finite(self)
     }
-
-    /// One GEMM (see [`gemm_tn`]): this is the single largest cost of an evaluation.
-    fn gram_accumulate(rows: &[f64], m: usize, n: usize, out: &mut [f64]) {
-        gemm_tn(rows, rows, m, n, out);
+    #[inline]
+    fn lift<const K: usize>(self, value: fn(f64) -> [f64; K], _: fn(Dual<1>) -> [Dual<1>; K]) -> [Self; K] {
+        value(self)
     }
-}
 
-/// `out += aᵀ b` for row-major `a`, `b` of shape `(m, n)` and `out` of shape `(n, n)`, through
-/// nalgebra, which hands f64 products of this size to `matrixmultiply` (run-time AVX/FMA
-/// dispatch).
-pub fn gemm_tn(a: &[f64], b: &[f64], m: usize, n: usize, out: &mut [f64]) {
-    // Column-major views of the row-major buffers: Bᵀ (n × m) and A (m × n); the column-major
-    // (j, i) entry of Bᵀ A is the row-major (i, j) entry of Aᵀ B.
-    let bt = nalgebra::DMatrixView::from_slice_with_strides(&b[..m * n], n, m, 1, n);
-    let a = nalgebra::DMatrixView::from_slice_with_strides(&a[..m * n], m, n, n, 1);
-    let mut c = nalgebra::DMatrixViewMut::from_slice(&mut out[..n * n], n, n);
-    c.gemm(1.0, &bt, &a, 1.0);
+    /// The register-blocked kernel of [`crate::gram`]: the single largest cost of an evaluation.
+    fn gram_accumulate(rows: &[f64], m: usize, n: usize, out: &mut [f64]) {
+        crate::gram::gram_upper(rows, m, n, out);
+    }
 }
 
 /// A number with `N` forward-mode tangents: `re + Σ eps[i] εᵢ` with `εᵢ εⱼ = 0`.
@@ -367,6 +366,10 @@ impl<const N: usize> Real for Dual<N> {
     fn is_finite(self) -> bool {
         self.re.is_finite() && self.eps.iter().all(|e| e.is_finite())
     }
+    #[inline]
+    fn lift<const K: usize>(self, _: fn(f64) -> [f64; K], with_derivative: fn(Dual<1>) -> [Dual<1>; K]) -> [Self; K] {
+        with_derivative(Dual::variable(self.re, 0)).map(|f| self.chain(f.re, f.eps[0]))
+    }
 }
 
 #[cfg(test)]
@@ -390,14 +393,35 @@ mod tests {
     }
 
     #[test]
+    fn lifted_functions_equal_dual_arithmetic() {
+        fn g<T: Real>(x: T) -> [T; 2] {
+            [x.sin() * x, (x * x + 1.0).sqrt()]
+        }
+        let x = Dual::<3> { re: 0.7, eps: [1.0, -2.0, 0.5] };
+        let (lifted, direct) = (x.lift(g::<f64>, g::<Dual<1>>), g(x));
+        for k in 0..2 {
+            assert!((lifted[k].re - direct[k].re).abs() < 1e-15);
+            for e in 0..3 {
+                assert!((lifted[k].eps[e] - direct[k].eps[e]).abs() < 1e-14);
+            }
+        }
+        assert_eq!(0.7f64.lift(g::<f64>, g::<Dual<1>>), g(0.7));
+    }
+
+    #[test]
     fn f64_gram_equals_the_triple_loop() {
+        // The f64 kernel and the generic default (run on a dual with no tangents) agree.
         let (m, n) = (13, 7);
-        let rows: Vec<f64> = (0..m * n).map(|i| ((i * 37 % 11) as f64 - 5.0) * 0.3).collect();
+        let ld = crate::gram::padded_width(n);
+        let rows: Vec<f64> = (0..m * ld).map(|i| if i % ld < n { ((i * 37 % 11) as f64 - 5.0) * 0.3 } else { 0.0 }).collect();
         let mut fast = vec![0.0; n * n];
         f64::gram_accumulate(&rows, m, n, &mut fast);
+        let duals: Vec<Dual<1>> = rows.iter().map(|&x| Dual::constant(x)).collect();
+        let mut generic = vec![Dual::constant(0.0); n * n];
+        Dual::gram_accumulate(&duals, m, n, &mut generic);
         for i in 0..n {
             for j in i..n {
-                let slow: f64 = (0..m).map(|k| rows[k * n + i] * rows[k * n + j]).sum();
+                let slow = generic[i * n + j].re;
                 assert!((fast[i * n + j] - slow).abs() < 1e-12);
             }
         }
