@@ -92,14 +92,6 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
     walk(model, Grid::Dynamics, q, qd, Some(jac), |site, frame, j| {
         let inertia = site_inertia(model, site);
         let sqrt_inertia = site_sqrt_inertia(model, site);
-        let block = &mut rows[6 * site_index * ld..6 * (site_index + 1) * ld];
-        for (k, row) in block.chunks_exact_mut(ld).enumerate() {
-            let sqrt_m = T::cst(sqrt_inertia[k]);
-            for (r, &x) in row.iter_mut().zip(j.row(k)) {
-                *r = x * sqrt_m;
-            }
-        }
-        site_index += 1;
         // Wrench w = M_p (a_g − ψ) − coadj(η) M_p η, with a_g = [0; Rᵀ g].
         let a_g = crate::lie::mul_mtv(&frame.g.r, &gravity);
         let mut acc = -frame.psi;
@@ -112,13 +104,16 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
             m_eta[k] *= T::cst(inertia[k]);
         }
         let w = acc - coadj(&frame.eta, &m_eta);
-        // F += Jᵀ w, row by row of J.
-        for k in 0..6 {
-            let wk = w[k];
-            for (f, &x) in force.iter_mut().zip(j.row(k)) {
+        // Row k of √M_p J into the Gram rows, and F += Jᵀ w, in one pass over J's rows.
+        let block = &mut rows[6 * site_index * ld..6 * (site_index + 1) * ld];
+        for (k, row) in block.chunks_exact_mut(ld).enumerate() {
+            let (sqrt_m, wk) = (T::cst(sqrt_inertia[k]), w[k]);
+            for ((r, f), &x) in row[..n].iter_mut().zip(force.iter_mut()).zip(j.row(k)) {
+                *r = x * sqrt_m;
                 *f += x * wk;
             }
         }
+        site_index += 1;
     });
     mass.fill(T::zero());
     T::gram_accumulate(&rows[..6 * site_index * ld], 6 * site_index, n, mass);

@@ -229,21 +229,20 @@ fn advance_joint_common<T: Real>(
     visitor.moved(gs);
 }
 
-/// `Σ_c a_c b_c`.
-#[inline]
-fn dot<T: Real>(a: &[f64], b: &[T]) -> T {
-    a.iter().zip(b).fold(T::zero(), |acc, (&x, &y)| acc + y * x)
-}
-
 /// `Φ₁ x`, `Φ₂ x` at the two Zanna points of `step` for rope coordinates (or rates) `x`, one dot
 /// product per strain group.
 #[inline]
 fn zanna_strains<T: Real>(model: &WhipModel, step: &MagnusStep, x: &[T]) -> [V6<T>; 2] {
     let mut out = [V6::zeros(), V6::zeros()];
     for g in &model.rope.basis.groups {
-        let xg = &x[g.cols.clone()];
-        out[0][g.row] += dot(&step.phi1[g.cols.clone()], xg);
-        out[1][g.row] += dot(&step.phi2[g.cols.clone()], xg);
+        let cols = g.cols.clone();
+        let (mut a, mut b) = (T::zero(), T::zero());
+        for ((&p1, &p2), &xc) in step.phi1[cols.clone()].iter().zip(&step.phi2[cols.clone()]).zip(&x[cols]) {
+            a += xc * p1;
+            b += xc * p2;
+        }
+        out[0][g.row] += a;
+        out[1][g.row] += b;
     }
     out
 }
