@@ -53,7 +53,7 @@ impl<T: Real> Workspace<T> {
     }
 
     /// The Cholesky factor `L` of `M_rr = L Lᵀ` ((n − m) × (n − m), row-major, lower triangle)
-    /// left by the last [`prescribed_accelerations`] that succeeded.
+    /// right after a successful [`prescribed_accelerations`] (the next solve overwrites it).
     pub fn rope_factor(&self, model: &WhipModel) -> &[T] {
         let r = model.n_rope();
         &self.a[..r * r]

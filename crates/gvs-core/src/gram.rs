@@ -134,6 +134,26 @@ mod tests {
     }
 
     #[test]
+    fn the_avx512_and_avx2_bandings_give_identical_bits() {
+        // Both FMA paths sum every entry over the rows in order, whatever their banding. (Run
+        // here outside the SIMD region, `mul_add` is the correctly rounded libm fma: same bits.)
+        let (m, n) = (156, 20);
+        let ld = padded_width(n);
+        let a = padded(m, n, 11);
+        let (mut wide, mut narrow) = (vec![0.0; n * n], vec![0.0; n * n]);
+        bands::<4, 3, true>(&a, n, ld, &mut wide);
+        bands::<4, 1, true>(&a, n, ld, &mut narrow);
+        assert_eq!(wide, narrow);
+        // And the dispatched kernel is one of them on a CPU with AVX2 or AVX-512.
+        let mut dispatched = vec![0.0; n * n];
+        gram_upper(&a, m, n, &mut dispatched);
+        #[cfg(target_arch = "x86_64")]
+        if pulp::x86::V3::try_new().is_some() {
+            assert_eq!(dispatched, wide);
+        }
+    }
+
+    #[test]
     fn every_entry_is_summed_in_row_order() {
         // The baseline kernel is exactly the sequential sum Σ_r (multiply, then add).
         let (m, n) = (156, 20);

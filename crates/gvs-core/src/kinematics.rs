@@ -35,7 +35,7 @@ use crate::model::{MagnusStep, WhipModel};
 use crate::scalar::Real;
 
 /// `√3 / 12`, the Lie-bracket weight of the 4th-order Magnus expansion.
-pub const MAGNUS_C: f64 = 0.144_337_567_297_406_4;
+pub(crate) const MAGNUS_C: f64 = 0.144_337_567_297_406_4;
 
 /// Pose and velocities of one site, in its body frame.
 #[derive(Debug, Clone, Copy)]
