@@ -10,6 +10,8 @@ use gvs_core::dynamics::{assemble, Workspace};
 use gvs_core::integrate::{rollout, Prescribed};
 use gvs_core::kinematics::tip_jacobian;
 use gvs_core::lie::V6;
+use gvs_core::rnea::{rnea, RneaWorkspace};
+use gvs_core::scalar::Dual;
 use gvs_core::WhipModel;
 
 /// θ samples from SPEC §3.1 by a fixed LCG (no RNG crate needed).
@@ -49,6 +51,17 @@ fn bench(c: &mut Criterion) {
     let rows: Vec<f64> = (0..156 * ld).map(|i| if i % ld < n { (i % 7) as f64 * 0.1 } else { 0.0 }).collect();
     let mut gram = vec![0.0; n * n];
     c.bench_function("gram/156x20", |b| b.iter(|| gvs_core::gram::gram_upper(black_box(&rows), 156, n, &mut gram)));
+
+    // The inverse dynamics behind the tangents: f64, and with 8 dual tangents.
+    let qdd: Vec<f64> = (0..n).map(|i| 0.5 * ((i % 5) as f64 - 2.0)).collect();
+    let mut id64 = RneaWorkspace::new();
+    let mut tau = vec![0.0; n];
+    c.bench_function("rnea/n=20", |b| b.iter(|| rnea(&model, &mut id64, black_box(&q), &qd, &qdd, &mut tau)));
+    let dual = |x: &[f64], k: usize| -> Vec<Dual<8>> { x.iter().enumerate().map(|(i, &v)| Dual { re: v, eps: std::array::from_fn(|e| 0.1 * ((i + e * k) % 3) as f64) }).collect() };
+    let (qx, qdx, qddx) = (dual(&q, 1), dual(&qd, 2), dual(&qdd, 3));
+    let mut id8 = RneaWorkspace::new();
+    let mut tau8 = vec![Dual::constant(0.0); n];
+    c.bench_function("rnea/n=20/tangents=8", |b| b.iter(|| rnea(&model, &mut id8, black_box(&qx), &qdx, &qddx, &mut tau8)));
 
     let mut jac = vec![V6::zeros(); n];
     c.bench_function("tip_fk_jacobian/n=20", |b| b.iter(|| tip_jacobian(&model, black_box(&q), &mut jac)));
