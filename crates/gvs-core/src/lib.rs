@@ -52,6 +52,17 @@ pub(crate) mod testing {
             .collect()
     }
 
+    /// A non-default model with all six kinds of strain rows but one (torsion, both bendings,
+    /// stretch and one shear), unequal orders and few points: generic code must not assume
+    /// the benchmark's two bending strains.
+    pub(crate) fn many_strains_model() -> crate::WhipModel {
+        let d = crate::ModelDescription::from_json(
+            r#"{"rope": {"points": 10, "strains": ["torsion", "bend_y", "bend_z", "stretch", "shear_y"], "order": [2, 3, 3, 1, 1]}}"#,
+        )
+        .expect("a valid description");
+        crate::WhipModel::new(d).expect("a valid model")
+    }
+
     /// `(q + h eᵢ, q − h eᵢ)`, the two points of a centred difference along coordinate `i`.
     pub(crate) fn perturbed(q: &[f64], i: usize, h: f64) -> (Vec<f64>, Vec<f64>) {
         let (mut qp, mut qm) = (q.to_vec(), q.to_vec());

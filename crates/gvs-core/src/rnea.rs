@@ -152,17 +152,22 @@ mod tests {
 
     #[test]
     fn rnea_equals_mass_matrix_times_acceleration_minus_forces() {
-        let model = WhipModel::whip20();
+        for model in [WhipModel::whip20(), crate::testing::many_strains_model()] {
+            check_against_assembly(&model);
+        }
+    }
+
+    fn check_against_assembly(model: &WhipModel) {
         let n = model.ndof();
-        let mut ws = Workspace::new(&model);
+        let mut ws = Workspace::new(model);
         let mut id = RneaWorkspace::new();
         for (seed, scale) in [(1, 0.0), (2, 1.0), (3, 2.5)] {
             let q = uniform(n, seed, scale);
             let qd = uniform(n, seed + 10, 2.0 * scale);
             let qdd = uniform(n, seed + 20, 5.0);
-            assemble(&model, &mut ws, &q, &qd);
+            assemble(model, &mut ws, &q, &qd);
             let mut tau = vec![0.0; n];
-            rnea(&model, &mut id, &q, &qd, &qdd, &mut tau);
+            rnea(model, &mut id, &q, &qd, &qdd, &mut tau);
             let expected: Vec<f64> = (0..n).map(|i| (0..n).map(|j| ws.mass[i * n + j] * qdd[j]).sum::<f64>() - ws.force[i]).collect();
             let scale = expected.iter().fold(0.0f64, |a, x| a.max(x.abs()));
             for i in 0..n {

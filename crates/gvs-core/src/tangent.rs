@@ -239,19 +239,24 @@ mod tests {
     fn tangents_through_the_inverse_dynamics_equal_the_fully_dual_forward_dynamics() {
         // Two different algorithms for the same exact derivative: the dual inverse dynamics with
         // the f64 factor, and dual arithmetic through M, F and the Cholesky solve.
+        for model in [WhipModel::whip20(), crate::testing::many_strains_model()] {
+            compare_with_fully_dual(&model);
+        }
+    }
+
+    fn compare_with_fully_dual(model: &WhipModel) {
         const N: usize = 3;
-        let model = WhipModel::whip20();
         let (n, m) = (model.ndof(), model.n_joints());
-        let mut fast = TangentWorkspace::<N>::new(&model);
-        let mut slow = Workspace::<Dual<N>>::new(&model);
+        let mut fast = TangentWorkspace::<N>::new(model);
+        let mut slow = Workspace::<Dual<N>>::new(model);
         for (seed, scale) in [(1, 0.0), (2, 1.0), (3, 2.0)] {
             let q = seeded::<N>(&uniform(n, seed, scale), seed + 10, 1.0);
             let qd = seeded::<N>(&uniform(n, seed + 1, 2.0 * scale), seed + 11, 1.0);
             let qdd_j = seeded::<N>(&uniform(m, seed + 2, 5.0), seed + 12, 1.0);
             let (mut a_fast, mut t_fast) = (vec![Dual::constant(0.0); n - m], vec![Dual::constant(0.0); m]);
             let (mut a_slow, mut t_slow) = (a_fast.clone(), t_fast.clone());
-            fast.accelerations(&model, &q, &qd, &qdd_j, &mut a_fast, &mut t_fast).unwrap();
-            prescribed_accelerations(&model, &mut slow, &q, &qd, &qdd_j, &mut a_slow, &mut t_slow).unwrap();
+            fast.accelerations(model, &q, &qd, &qdd_j, &mut a_fast, &mut t_fast).unwrap();
+            prescribed_accelerations(model, &mut slow, &q, &qd, &qdd_j, &mut a_slow, &mut t_slow).unwrap();
             for (x, y) in a_fast.iter().chain(&t_fast).zip(a_slow.iter().chain(&t_slow)) {
                 let tol = 1e-9 * (1.0 + y.re.abs() + y.eps.iter().fold(0.0f64, |a, e| a.max(e.abs())));
                 assert!((x.re - y.re).abs() <= tol, "value {} vs {}", x.re, y.re);
