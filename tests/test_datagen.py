@@ -357,6 +357,28 @@ def test_different_dataset_is_refused(copy: Path, change: list[str], resume: boo
     assert snapshot_stat(copy) == before
 
 
+def test_simulator_fingerprint_is_recorded_and_stable(ref: Path) -> None:
+    meta = json.loads((ref / "meta.json").read_text())
+    fp = datagen.simulator_fingerprint(sim.WhipModel())
+    assert meta["simulator_fingerprint"] == fp and len(fp) == 16
+    # A different model simulates different bits.
+    assert datagen.simulator_fingerprint(sim.WhipModel(rope={"damping": 2e3})) != fp
+
+
+def test_resume_by_another_simulator_is_refused(copy: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # An interrupted run whose recorded fingerprint is not this build's: continuing it would mix
+    # shards computed by two simulators.
+    meta_path = copy / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta.update(status="in_progress", simulator_fingerprint="0123456789abcdef")
+    meta_path.write_text(json.dumps(meta))
+    before = snapshot_stat(copy)
+    assert main(["--out", str(copy), *REF_ARGS, "--resume", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "computes different bits" in err and "0123456789abcdef" in err and "nothing was changed" in err
+    assert snapshot_stat(copy) == before
+
+
 def test_complete_identical_dataset_is_left_alone(copy: Path, capsys: pytest.CaptureFixture[str]) -> None:
     before = snapshot_stat(copy)
     assert main(["--out", str(copy), *REF_ARGS, "--quiet"]) == 0

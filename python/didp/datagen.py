@@ -24,7 +24,9 @@ exactly as many as are still missing, until the shard holds K accepted trajector
 So every candidate drawn is either kept or counted as rejected, each shard depends only on (seed, k,
 K, model), a resumed run writes the very bytes an uninterrupted one does, and the simulator's
 thread count changes nothing (its results are bit-identical for any `threads`). The shard size does
-change the bytes; it is recorded in meta.json and ``--resume`` reuses it.
+change the bytes; it is recorded in meta.json and ``--resume`` reuses it. ``--resume`` also refuses
+to continue a run whose simulator fingerprint (the bits of two fixed rollouts) differs from this
+build's on this CPU, so a dataset never mixes shards from two simulators.
 
 Split. Ids 0 … n_train − 1 are the train split, the last n_test ids the test split. The θ are
 i.i.d., so this is a uniformly random split, and it is a function of (seed, n, n_test, K) only.
@@ -32,7 +34,8 @@ i.i.d., so this is a uniformly random split, and it is a function of (seed, n, n
 Directory layout (format version 1)::
 
     DIR/meta.json                        model description + hash, sampler, dt, T, stride, seed,
-                                         counts, acceptance rate, shard list with sha256, version
+                                         counts, acceptance rate, shard list with sha256, version,
+                                         simulator fingerprint (see `simulator_fingerprint`)
     DIR/index.parquet                    one row per trajectory (columns: INDEX_SCHEMA below)
     DIR/shards/shard-00000.safetensors   float64 arrays of rows k·K …: see ARRAYS below
     DIR/README.md                        the dataset card
@@ -389,6 +392,27 @@ def _array_doc(cfg: DatagenConfig) -> dict[str, Any]:
     return doc
 
 
+# Two fixed θ inside the SPEC §3.1 box, for `simulator_fingerprint`.
+FINGERPRINT_THETA = ((((0.9, -2.1, 2.8, 0.3), (-1.2, 0.5, 0.7, -0.4))),
+                     (((-2.5, 1.7, -0.6, 3.0), (0.6, -1.4, -0.2, 0.1))))
+
+
+def simulator_fingerprint(model: Any) -> str:
+    """The first 16 hex digits of the sha256 of two fixed rollouts' bits (Q, Q̇, torques, points).
+
+    Equal fingerprints mean this build, on this CPU, computes the very bits of the simulator that
+    wrote a dataset. A different didp build, or a CPU that takes another SIMD path in the mass
+    matrix kernel, can differ at rounding level, and a resumed run must not mix the two.
+    """
+    from didp import sim
+
+    r = sim.simulate(np.asarray(FINGERPRINT_THETA, dtype=float), model, record_every=10, threads=1)
+    h = hashlib.sha256()
+    for a in (r.q, r.qd, r.torque, r.points):
+        h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
+    return h.hexdigest()[:16]
+
+
 def base_meta(cfg: DatagenConfig, model: Any) -> dict[str, Any]:
     """meta.json of a run before any shard exists (status "in_progress")."""
     from didp import sim
@@ -398,6 +422,7 @@ def base_meta(cfg: DatagenConfig, model: Any) -> dict[str, Any]:
         "format_version": FORMAT_VERSION,
         "status": "in_progress",
         "didp_version": _version(),
+        "simulator_fingerprint": simulator_fingerprint(model),
         "config": cfg.identity(),
         "model_hash": str(model.hash),
         "model": model.to_dict(),
@@ -675,6 +700,13 @@ def _generate(out: Path, cfg: DatagenConfig, *, resume: bool, model: Any, progre
         if not resume:
             raise DatagenError(f"{out} holds an interrupted run of this dataset; pass --resume to "
                                "continue it (nothing was changed)")
+        on_disk, here = old.get("simulator_fingerprint"), new_meta["simulator_fingerprint"]
+        if on_disk is not None and on_disk != here:
+            raise DatagenError(
+                f"{out} was started by a simulator that computes different bits (fingerprint "
+                f"{on_disk} on disk, {here} here: another didp build, or a CPU without the SIMD "
+                "path it used); continuing would mix the two in one dataset. Finish the run where "
+                "it started, or remove the directory and generate it again (nothing was changed)")
     elif out.is_dir() and any(out.iterdir()):
         entries = sorted(p.name for p in out.iterdir())
         raise DatagenError(f"--out {out}: directory is not empty and holds no {META_FILE} "
