@@ -106,13 +106,18 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
         let w = acc - coadj(&frame.eta, &m_eta);
         // Row k of √M_p J into the Gram rows, and F += Jᵀ w, in one pass over J's rows.
         let block = &mut rows[6 * site_index * ld..6 * (site_index + 1) * ld];
-        for (k, row) in block.chunks_exact_mut(ld).enumerate() {
-            let (sqrt_m, wk) = (T::cst(sqrt_inertia[k]), w[k]);
-            for ((r, f), &x) in row[..n].iter_mut().zip(force.iter_mut()).zip(j.row(k)) {
-                *r = x * sqrt_m;
-                *f += x * wk;
-            }
-        }
+        T::vectorize(
+            #[inline(always)]
+            || {
+                for (k, row) in block.chunks_exact_mut(ld).enumerate() {
+                    let (sqrt_m, wk) = (T::cst(sqrt_inertia[k]), w[k]);
+                    for ((r, f), &x) in row[..n].iter_mut().zip(force.iter_mut()).zip(j.row(k)) {
+                        *r = x * sqrt_m;
+                        *f += x * wk;
+                    }
+                }
+            },
+        );
         site_index += 1;
     });
     mass.fill(T::zero());

@@ -299,12 +299,18 @@ fn advance_rope<T: Real>(
             let b = dexp.apply(&(half_e + ad_col(&xi1, g.row) * T::cst(ch2)));
             let (p1, p2) = (&step.phi1[g.cols.clone()], &step.phi2[g.cols.clone()]);
             let cols = rope_col0 + g.cols.start..rope_col0 + g.cols.end;
-            for (i, row) in jac.rows_mut(cols).into_iter().enumerate() {
-                let (ai, bi) = (a[i], b[i]);
-                for ((x, &f1), &f2) in row.iter_mut().zip(p1).zip(p2) {
-                    *x += ai * f1 + bi * f2;
-                }
-            }
+            let rows = jac.rows_mut(cols);
+            T::vectorize(
+                #[inline(always)]
+                || {
+                    for (i, row) in rows.into_iter().enumerate() {
+                        let (ai, bi) = (a[i], b[i]);
+                        for ((x, &f1), &f2) in row.iter_mut().zip(p1).zip(p2) {
+                            *x += ai * f1 + bi * f2;
+                        }
+                    }
+                },
+            );
         }
     }
     let n_active = if with_jacobian { jac.ncols() } else { 0 };

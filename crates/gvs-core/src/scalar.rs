@@ -58,6 +58,13 @@ pub trait Real:
     /// `with_derivative` at its real part and carries each tangent by the chain rule, which is
     /// far cheaper than running `f` on all its tangents.
     fn lift<const K: usize>(self, value: fn(f64) -> [f64; K], with_derivative: fn(Dual<1>) -> [Dual<1>; K]) -> [Self; K];
+    /// Runs `f`, a loop over the columns of a Jacobian, compiled for the widest SIMD instruction
+    /// set this CPU has where `Self` profits from it (f64). Only what `f` inlines is compiled
+    /// for it. There is no FMA contraction, so the results do not depend on the instruction set.
+    #[inline(always)]
+    fn vectorize<R>(f: impl FnOnce() -> R) -> R {
+        f()
+    }
 
     /// `out += rowsᵀ · rows` for `rows` of shape `(m, n)` row-major with row stride
     /// [`crate::gram::padded_width`]`(n)` (zeros past column `n`) and `out` of shape `(n, n)`
@@ -162,6 +169,19 @@ impl Real for f64 {
     #[inline]
     fn lift<const K: usize>(self, value: fn(f64) -> [f64; K], _: fn(Dual<1>) -> [Dual<1>; K]) -> [Self; K] {
         value(self)
+    }
+    #[inline(always)]
+    fn vectorize<R>(f: impl FnOnce() -> R) -> R {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if let Some(simd) = pulp::x86::V4::try_new() {
+                return simd.vectorize(f);
+            }
+            if let Some(simd) = pulp::x86::V3::try_new() {
+                return simd.vectorize(f);
+            }
+        }
+        f()
     }
 
     /// The register-blocked kernel of [`crate::gram`]: the single largest cost of an evaluation.
