@@ -2,11 +2,12 @@
 //! forward-mode derivatives.
 //!
 //! Every kernel in this crate is generic over [`Real`], so the tangent path is the f64 path run on
-//! another number type, never a second copy of the physics. Two operations are hooks that a
+//! another number type, never a second copy of the physics. Three operations are hooks that a
 //! scalar may implement its own way: [`Real::gram_accumulate`] (the `Jᵀ M J` sums of the mass
-//! matrix; f64 runs the SIMD kernel of [`crate::gram`]) and [`Real::lift`] (a scalar function of
-//! one scalar; duals evaluate it once with one tangent and chain the rest). The tangents never
-//! form a dual mass matrix ([`crate::tangent`]).
+//! matrix; f64 runs the SIMD kernel of [`crate::gram`]), [`Real::vectorize`] (f64 runs the
+//! Jacobian's column loops under the widest SIMD instruction set) and [`Real::lift`] (a scalar
+//! function of one scalar; duals evaluate it once with one tangent and chain the rest). The
+//! tangents never form a dual mass matrix ([`crate::tangent`]).
 
 use std::fmt::Debug;
 use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssign};
