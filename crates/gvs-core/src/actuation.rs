@@ -35,7 +35,7 @@ pub struct FilteredSteps<T: Real> {
 }
 
 impl<T: Real> FilteredSteps<T> {
-    /// `theta` is (m, S) row-major; the `S` segments split `horizon` [s] equally.
+    /// `theta` is (m, S) row-major; the `S` segments split `horizon` \[s\] equally.
     pub fn new(theta: &[T], m: usize, segments: usize, horizon: f64, bandwidth: f64) -> Self {
         debug_assert_eq!(theta.len(), m * segments);
         FilteredSteps { theta: theta.to_vec(), m, segments, segment_duration: horizon / segments as f64, bandwidth }

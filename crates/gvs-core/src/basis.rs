@@ -45,7 +45,7 @@ pub struct LegendreBasis {
     pub columns: Vec<BasisColumn>,
     /// The columns grouped by strain row, in the same order (one group per active strain).
     pub groups: Vec<StrainGroup>,
-    /// Rope length `L` [m], for the `1/L` scaling of the angular rows.
+    /// Rope length `L` \[m\], for the `1/L` scaling of the angular rows.
     pub length: f64,
     max_degree: usize,
 }

@@ -20,7 +20,7 @@ use crate::tangent::{self, PathParams};
 /// Time stepping of a rollout.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RolloutOptions {
-    /// RK4 step [s].
+    /// RK4 step \[s\].
     pub dt: f64,
     /// Number of steps (duration / dt, a whole number).
     pub steps: usize,
@@ -68,7 +68,7 @@ pub enum Status {
     Diverged {
         /// Index of the step that produced the bad state (1-based: the state after `step` steps).
         step: usize,
-        /// Its time [s].
+        /// Its time \[s\].
         time: f64,
         /// What was wrong.
         reason: String,
@@ -97,7 +97,7 @@ impl std::fmt::Display for Status {
 pub struct RolloutBatch {
     /// Batch size `B`.
     pub batch: usize,
-    /// Frame times (F,) [s].
+    /// Frame times (F,) \[s\].
     pub t: Vec<f64>,
     /// Generalised coordinates (B, F, n).
     pub q: Vec<f64>,
@@ -105,7 +105,7 @@ pub struct RolloutBatch {
     pub qd: Vec<f64>,
     /// Joint torques (B, F, m) [N·m].
     pub torque: Vec<f64>,
-    /// World positions of the output points (B, F, P, 3) [m].
+    /// World positions of the output points (B, F, P, 3) \[m\].
     pub points: Vec<f64>,
     /// Their world linear velocities (B, F, P, 3) [m/s].
     pub points_vel: Vec<f64>,
@@ -329,7 +329,7 @@ pub fn tip_pose(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<
     })
 }
 
-/// Arm points (B, m + 1, 3): the base and the tip of each link [m], at configurations `q` (B, n).
+/// Arm points (B, m + 1, 3): the base and the tip of each link \[m\], at configurations `q` (B, n).
 pub fn arm_points(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
     per_configuration(model, "q", q, threads, |q| kinematics::arm_points(model, q).iter().flat_map(|p| [p[0], p[1], p[2]]).collect())
 }
@@ -344,7 +344,7 @@ pub fn mass_matrix(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Resu
     })
 }
 
-/// Total energies (B,) [J] at `q`, `qd` (B, n).
+/// Total energies (B,) \[J\] at `q`, `qd` (B, n).
 pub fn energy(model: &WhipModel, q: &[f64], qd: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
     let n = model.ndof();
     let b = batch_of("q", q, n, &format!("(B, {n})"))?;
@@ -412,7 +412,7 @@ pub fn tip_log_error(model: &WhipModel, q: &[f64], goal: &[f64], threads: Option
 /// Final tip positions and their derivatives with respect to rollout parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TipJacobian {
-    /// tip(T) (B, 3) [m].
+    /// tip(T) (B, 3) \[m\].
     pub tip: Vec<f64>,
     /// d tip(T) / d params (B, 3, params…) row-major.
     pub jac: Vec<f64>,

@@ -213,7 +213,7 @@ pub fn torque_accelerations<T: Real>(
 }
 
 /// Total energy: kinetic `½ q̇ᵀ M q̇` + gravitational `−Σ m_p g·p_p` + elastic `½ q_rᵀ K q_r`
-/// [J], evaluated on the same quadrature as the dynamics.
+/// \[J\], evaluated on the same quadrature as the dynamics.
 pub fn energy(model: &WhipModel, q: &[f64], qd: &[f64]) -> f64 {
     let mut kinetic = 0.0;
     let mut potential = 0.0;

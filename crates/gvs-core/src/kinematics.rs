@@ -73,11 +73,11 @@ pub enum Site {
         /// Joint index.
         joint: usize,
     },
-    /// Rope mass point at the end of dynamics step `step`, with length weight `weight` [m].
+    /// Rope mass point at the end of dynamics step `step`, with length weight `weight` \[m\].
     RopeMass {
         /// Step index.
         step: usize,
-        /// Quadrature length weight `W L` [m].
+        /// Quadrature length weight `W L` \[m\].
         weight: f64,
     },
     /// Tip of the link driven by joint `joint` (output grid only; the last one carries the rope).

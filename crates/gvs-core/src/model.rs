@@ -27,9 +27,9 @@ use crate::lie::{exp_so3, Se3};
 pub struct JointDescription {
     /// Rotation axis in the joint's parent frame (normalised on load).
     pub axis: [f64; 3],
-    /// Link length along local x [m].
+    /// Link length along local x \[m\].
     pub link_length: f64,
-    /// Link radius [m].
+    /// Link radius \[m\].
     pub link_radius: f64,
     /// Link density [kg/m³].
     pub link_density: f64,
@@ -45,13 +45,13 @@ impl Default for JointDescription {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RopeDescription {
-    /// Length `L` [m].
+    /// Length `L` \[m\].
     pub length: f64,
-    /// Cross-section radius [m].
+    /// Cross-section radius \[m\].
     pub radius: f64,
     /// Density [kg/m³].
     pub density: f64,
-    /// Young's modulus `E` [Pa].
+    /// Young's modulus `E` \[Pa\].
     pub youngs_modulus: f64,
     /// Poisson ratio `ν`; shear modulus `G = E / (2 (1 + ν))`.
     pub poisson_ratio: f64,
@@ -189,9 +189,9 @@ impl ModelDescription {
 /// A rigid link, seen from its joint: the centre of mass sits `length / 2` along local x.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RigidLink {
-    /// Length [m].
+    /// Length \[m\].
     pub length: f64,
-    /// Mass [kg].
+    /// Mass \[kg\].
     pub mass: f64,
     /// Spatial inertia at the centre of mass, diagonal in [ω; v] order:
     /// `(Ixx, Iyy, Izz, m, m, m)` [kg·m², kg].
@@ -203,13 +203,13 @@ pub struct RigidLink {
 /// One Magnus step of the rope kinematics, from `X_a` to `X_b` (4th order, two Zanna points).
 #[derive(Debug, Clone, PartialEq)]
 pub struct MagnusStep {
-    /// Physical length `H = (X_b − X_a) L` [m].
+    /// Physical length `H = (X_b − X_a) L` \[m\].
     pub h: f64,
     /// `Φ` at the first Zanna point `X_a + (1/2 − √3/6)(X_b − X_a)`, one value per column.
     pub phi1: Vec<f64>,
     /// `Φ` at the second Zanna point `X_a + (1/2 + √3/6)(X_b − X_a)`.
     pub phi2: Vec<f64>,
-    /// Quadrature length weight `W L` [m] of the mass point at `X_b` (0: not a mass point).
+    /// Quadrature length weight `W L` \[m\] of the mass point at `X_b` (0: not a mass point).
     pub weight: f64,
     /// `Φ(X_b)` (used by the stiffness and damping sums; empty when `weight` is 0).
     pub phi_end: Vec<f64>,
@@ -220,7 +220,7 @@ pub struct MagnusStep {
 /// The rope, precomputed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RopeModel {
-    /// Length [m].
+    /// Length \[m\].
     pub length: f64,
     /// The strain basis.
     pub basis: LegendreBasis,
