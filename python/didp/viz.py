@@ -23,6 +23,8 @@ from didp.data import WhipDataset, frame_moments
 
 TRAIN_COLOR = "#1f77b4"
 TEST_COLOR = "#d62728"
+
+
 def arm_points(q: np.ndarray, model: dict[str, Any] | None = None) -> np.ndarray:
     """Base and link tips of the arm, (F, n_joints + 1, 3) [m], for configurations q (F, n).
 

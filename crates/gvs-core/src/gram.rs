@@ -12,6 +12,8 @@
 //! so the two FMA paths give identical results; the baseline path (separate multiply and add)
 //! differs from them at rounding level.
 
+use crate::scalar::{simd_level, SimdLevel};
+
 /// Columns per chunk: one AVX-512 register of f64.
 pub const CHUNK: usize = 8;
 
@@ -27,24 +29,21 @@ pub fn gram_upper(a: &[f64], m: usize, n: usize, c: &mut [f64]) {
     let ld = padded_width(n);
     assert!(a.len() >= m * ld && c.len() >= n * n, "gram_upper: buffers too small");
     let a = &a[..m * ld];
-    #[cfg(target_arch = "x86_64")]
-    {
-        if let Some(simd) = pulp::x86::V4::try_new() {
-            // 32 zmm registers: a band of 4 rows × 3 chunks keeps 12 accumulators.
-            return simd.vectorize(
-                #[inline(always)]
-                || bands::<4, 3, true>(a, n, ld, c),
-            );
-        }
-        if let Some(simd) = pulp::x86::V3::try_new() {
-            // 16 ymm registers: 4 rows × 1 chunk of 8 columns is 8 accumulators.
-            return simd.vectorize(
-                #[inline(always)]
-                || bands::<4, 1, true>(a, n, ld, c),
-            );
-        }
+    match simd_level() {
+        // 32 zmm registers: a band of 4 rows × 3 chunks keeps 12 accumulators.
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512(simd) => simd.vectorize(
+            #[inline(always)]
+            || bands::<4, 3, true>(a, n, ld, c),
+        ),
+        // 16 ymm registers: 4 rows × 1 chunk of 8 columns is 8 accumulators.
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2(simd) => simd.vectorize(
+            #[inline(always)]
+            || bands::<4, 1, true>(a, n, ld, c),
+        ),
+        SimdLevel::Baseline => bands::<2, 1, false>(a, n, ld, c),
     }
-    bands::<2, 1, false>(a, n, ld, c)
 }
 
 /// Every band of `ROWS` rows of `C`, in passes of up to `CHUNKS` (≤ 3) chunks of columns,
@@ -147,8 +146,7 @@ mod tests {
         // And the dispatched kernel is one of them on a CPU with AVX2 or AVX-512.
         let mut dispatched = vec![0.0; n * n];
         gram_upper(&a, m, n, &mut dispatched);
-        #[cfg(target_arch = "x86_64")]
-        if pulp::x86::V3::try_new().is_some() {
+        if !matches!(simd_level(), SimdLevel::Baseline) {
             assert_eq!(dispatched, wide);
         }
     }

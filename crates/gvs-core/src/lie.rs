@@ -156,6 +156,16 @@ impl<T: Real> Se3<T> {
         v6(&mul_mtv(&self.r, &w), &mul_mtv(&self.r, &(lin(x) - cross(&self.p, &w))))
     }
 
+    /// `(Ad_{g⁻¹})ᵀ w = [R m + p × R f; R f]` for a wrench `w = [m; f]`: a wrench at the child
+    /// frame of `g` expressed at its parent (the adjoint of [`Se3::adj_inv`] for the pairing of
+    /// wrenches with twists).
+    #[inline]
+    pub fn adj_inv_transpose(&self, w: &V6<T>) -> V6<T> {
+        let rm = mul_mv(&self.r, &ang(w));
+        let rf = mul_mv(&self.r, &lin(w));
+        v6(&(rm + cross(&self.p, &rf)), &rf)
+    }
+
     /// The 4 × 4 homogeneous matrix.
     pub fn to_matrix(&self) -> Matrix4<T> {
         let mut m = Matrix4::identity();
@@ -564,6 +574,8 @@ mod tests {
             assert_relative_eq!(ad(&x, &y), -ad(&y, &x), epsilon = 1e-12);
             // Ad_g ad(x) Ad_g⁻¹ = ad(Ad_g x).
             assert_relative_eq!(g.adj(&ad(&x, &g.adj_inv(&y))), ad(&g.adj(&x), &y), epsilon = 1e-11);
+            // (Ad_{g⁻¹})ᵀ is the transpose: ⟨w, Ad_{g⁻¹} x⟩ = ⟨(Ad_{g⁻¹})ᵀ w, x⟩ for a wrench w = y.
+            assert_relative_eq!(y.dot(&g.adj_inv(&x)), g.adj_inv_transpose(&y).dot(&x), epsilon = 1e-10, max_relative = 1e-12);
             // coadj(x) = −ad(x)ᵀ.
             assert_relative_eq!(coadj(&x, &y), -(ad_matrix(&x).transpose() * y), epsilon = 1e-12);
         }

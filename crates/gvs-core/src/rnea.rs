@@ -90,15 +90,6 @@ impl<T: Real> Visitor<T> for Recorder<'_, T> {
     }
 }
 
-/// `(Ad_{g⁻¹})ᵀ w = [R m + p × R f; R f]` for `w = [m; f]`: a wrench at the child frame of `g`
-/// expressed at its parent.
-#[inline]
-fn wrench_to_parent<T: Real>(g: &Se3<T>, w: &V6<T>) -> V6<T> {
-    let rm = crate::lie::mul_mv(&g.r, &crate::lie::ang(w));
-    let rf = crate::lie::mul_mv(&g.r, &crate::lie::lin(w));
-    crate::lie::v6(&(rm + crate::lie::cross(&g.p, &rf)), &rf)
-}
-
 /// Writes `τ = M(q) q̈ − F(q, q̇) + K q + D q̇` (dim n) for `q`, `q̇`, `q̈` (dim n each): the
 /// joint torques and rope forces that produce the accelerations `q̈` (zero rope entries for an
 /// acceleration the rope follows freely).
@@ -113,7 +104,7 @@ pub fn rnea<T: Real>(model: &WhipModel, ws: &mut RneaWorkspace<T>, q: &[T], qd: 
     for event in ws.events.iter().rev() {
         match event {
             Event::Site(f) => w += f,
-            Event::Moved(g) => w = wrench_to_parent(g, &w),
+            Event::Moved(g) => w = g.adj_inv_transpose(&w),
             Event::Joint { col, axis } => tau[*col] += dot3(axis, &crate::lie::ang(&w)),
             Event::Rope { step, dexp, xi1, xi2 } => {
                 // Sᵀ W = Zᵀ y with y = T(Ω)ᵀ W. Column c of Z (strain row r) is

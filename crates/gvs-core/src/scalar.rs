@@ -85,6 +85,37 @@ pub trait Real:
     }
 }
 
+/// The widest SIMD instruction set this CPU has, as a `pulp` token whose `vectorize(f)` runs `f`
+/// compiled for it (`pulp` checks the CPU and enters the target-feature region; nothing here is
+/// `unsafe`). Only code that `f` inlines is compiled for it. Shared by [`Real::vectorize`] and the
+/// Gram kernel, so both take the same path on a given CPU.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum SimdLevel {
+    /// AVX-512 (F, DQ, BW, VL, CD) with AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    Avx512(pulp::x86::V4),
+    /// AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    Avx2(pulp::x86::V3),
+    /// The target's baseline (SSE2 on x86-64).
+    Baseline,
+}
+
+/// See [`SimdLevel`]; cheap (the CPU check is cached).
+#[inline(always)]
+pub(crate) fn simd_level() -> SimdLevel {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if let Some(simd) = pulp::x86::V4::try_new() {
+            return SimdLevel::Avx512(simd);
+        }
+        if let Some(simd) = pulp::x86::V3::try_new() {
+            return SimdLevel::Avx2(simd);
+        }
+    }
+    SimdLevel::Baseline
+}
+
 /// Cholesky factorisation `A = L Lᵀ` in place: the lower triangle of `a` becomes `L`.
 /// Returns `false` if a pivot is not positive (compared on the real part).
 pub fn cholesky_in_place<T: Real>(a: &mut [T], n: usize) -> bool {
@@ -173,16 +204,13 @@ impl Real for f64 {
     }
     #[inline(always)]
     fn vectorize<R>(f: impl FnOnce() -> R) -> R {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if let Some(simd) = pulp::x86::V4::try_new() {
-                return simd.vectorize(f);
-            }
-            if let Some(simd) = pulp::x86::V3::try_new() {
-                return simd.vectorize(f);
-            }
+        match simd_level() {
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx512(simd) => simd.vectorize(f),
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx2(simd) => simd.vectorize(f),
+            SimdLevel::Baseline => f(),
         }
-        f()
     }
 
     /// The register-blocked kernel of [`crate::gram`]: the single largest cost of an evaluation.
