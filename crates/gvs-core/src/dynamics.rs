@@ -32,6 +32,8 @@ pub struct Workspace<T: Real> {
     pub mass: Vec<T>,
     /// Generalised forces `F(q, q̇) − K q − D q̇` (n), without the actuation `B u`.
     pub force: Vec<T>,
+    /// `Σ Jᵀ w` over the padded columns ([`padded_width`]`(n)`), summed before `force`.
+    padded_force: Vec<T>,
     /// Left-hand side of the last solve, then its Cholesky factor (lower triangle).
     a: Vec<T>,
     b: Vec<T>,
@@ -47,6 +49,7 @@ impl<T: Real> Workspace<T> {
             rows: vec![T::zero(); 6 * sites * padded_width(n)],
             mass: vec![T::zero(); n * n],
             force: vec![T::zero(); n],
+            padded_force: vec![T::zero(); padded_width(n)],
             a: vec![T::zero(); n * n],
             b: vec![T::zero(); n],
         }
@@ -86,8 +89,8 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
     let ld = padded_width(n);
     let m = model.n_joints();
     let gravity = model.gravity.map(T::cst);
-    let Workspace { jac, rows, mass, force, .. } = ws;
-    force.fill(T::zero());
+    let Workspace { jac, rows, mass, force, padded_force, .. } = ws;
+    padded_force.fill(T::zero());
     let mut site_index = 0;
     walk(model, Grid::Dynamics, q, qd, Some(jac), |site, frame, j| {
         let inertia = site_inertia(model, site);
@@ -111,7 +114,7 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
             || {
                 for (k, row) in block.chunks_exact_mut(ld).enumerate() {
                     let (sqrt_m, wk) = (T::cst(sqrt_inertia[k]), w[k]);
-                    for ((r, f), &x) in row[..n].iter_mut().zip(force.iter_mut()).zip(j.row(k)) {
+                    for ((r, f), &x) in row.iter_mut().zip(padded_force.iter_mut()).zip(j.padded_row(k)) {
                         *r = x * sqrt_m;
                         *f += x * wk;
                     }
@@ -120,6 +123,7 @@ pub fn assemble<T: Real>(model: &WhipModel, ws: &mut Workspace<T>, q: &[T], qd: 
         );
         site_index += 1;
     });
+    force.copy_from_slice(&padded_force[..n]);
     mass.fill(T::zero());
     T::gram_accumulate(&rows[..6 * site_index * ld], 6 * site_index, n, mass);
     for i in 0..n {

@@ -30,7 +30,8 @@ use std::ops::Range;
 
 use nalgebra::Vector3;
 
-use crate::lie::{ad, ad_col, dexp_dot_apply, exp_and_dexp, exp_so3, Dexp, Se3, V6};
+use crate::gram::{padded_width, CHUNK};
+use crate::lie::{ad, ad_col, dexp_dot_apply, exp_and_dexp, exp_so3, unit_v6, Dexp, Se3, V6};
 use crate::model::{MagnusStep, WhipModel};
 use crate::scalar::Real;
 
@@ -118,17 +119,20 @@ impl<T: Real, F: FnMut(Site, &Frame<T>, &Jacobian<T>)> Visitor<T> for F {
 }
 
 /// The body Jacobian carried by the walk: 6 × n, stored row by row (`row(i)[c]` is component `i`
-/// of column `c`), so that the updates of all columns are contiguous, vectorisable loops.
+/// of column `c`) with the row stride [`padded_width`]`(n)` and zeros past column `n`, so that the
+/// updates of all columns are whole-chunk, vectorisable loops.
 #[derive(Debug, Clone)]
 pub struct Jacobian<T: Real> {
     n: usize,
+    ld: usize,
     data: Vec<T>,
 }
 
 impl<T: Real> Jacobian<T> {
     /// The zero Jacobian with `n` columns.
     pub fn zeros(n: usize) -> Self {
-        Jacobian { n, data: vec![T::zero(); 6 * n] }
+        let ld = padded_width(n);
+        Jacobian { n, ld, data: vec![T::zero(); 6 * ld] }
     }
 
     /// Number of columns `n`.
@@ -139,18 +143,24 @@ impl<T: Real> Jacobian<T> {
     /// Row `i` (component `i` of every column), length `n`.
     #[inline]
     pub fn row(&self, i: usize) -> &[T] {
-        &self.data[i * self.n..(i + 1) * self.n]
+        &self.data[i * self.ld..i * self.ld + self.n]
+    }
+
+    /// Row `i` with its zero padding, length [`padded_width`]`(n)`.
+    #[inline]
+    pub fn padded_row(&self, i: usize) -> &[T] {
+        &self.data[i * self.ld..(i + 1) * self.ld]
     }
 
     /// Column `c` as a twist.
     pub fn column(&self, c: usize) -> V6<T> {
-        V6::from_fn(|i, _| self.data[i * self.n + c])
+        V6::from_fn(|i, _| self.data[i * self.ld + c])
     }
 
-    /// The six rows restricted to the columns `cols`.
+    /// The six rows restricted to the columns `cols` (which may reach into the padding).
     #[inline]
     fn rows_mut(&mut self, cols: Range<usize>) -> [&mut [T]; 6] {
-        let mut rows = self.data.chunks_exact_mut(self.n).map(|r| &mut r[cols.clone()]);
+        let mut rows = self.data.chunks_exact_mut(self.ld).map(|r| &mut r[cols.clone()]);
         std::array::from_fn(|_| rows.next().expect("a Jacobian has six rows"))
     }
 
@@ -158,24 +168,32 @@ impl<T: Real> Jacobian<T> {
     #[inline]
     fn add_to_column(&mut self, c: usize, x: &V6<T>) {
         for i in 0..6 {
-            self.data[i * self.n + c] += x[i];
+            self.data[i * self.ld + c] += x[i];
         }
     }
 
-    /// `J[:, ..k] ← Ad_{g⁻¹} J[:, ..k]`: `[ω; v] ← [Rᵀω; Rᵀ(v − p × ω)]` for every column.
+    /// `J[:, ..k] ← Ad_{g⁻¹} J[:, ..k]`: `[ω; v] ← [Rᵀω; Rᵀ(v − p × ω)]` for every column. With
+    /// every column active the padding is transformed too (it stays zero), in whole chunks.
     #[inline]
     fn adj_inv_in_place(&mut self, g: &Se3<T>, k: usize) {
-        if k > 0 {
-            let [w0, w1, w2, v0, v1, v2] = self.rows_mut(0..k);
-            adj_inv_rows(g, w0, w1, w2, v0, v1, v2);
+        match k {
+            0 => {}
+            k if k == self.n => {
+                let rows = self.rows_mut(0..self.ld);
+                T::vectorize(
+                    #[inline(always)]
+                    || adj_inv_rows(g, rows),
+                );
+            }
+            k => adj_inv_rows(g, self.rows_mut(0..k)),
         }
     }
 }
 
-/// [`Jacobian::adj_inv_in_place`] on row slices of equal length. The rows are separate
-/// arguments so the compiler knows they do not alias and can vectorise across columns.
-#[inline(never)]
-fn adj_inv_rows<T: Real>(g: &Se3<T>, w0: &mut [T], w1: &mut [T], w2: &mut [T], v0: &mut [T], v1: &mut [T], v2: &mut [T]) {
+/// [`Jacobian::adj_inv_in_place`] on row slices of equal length. The rows are separate slices so
+/// the compiler knows they do not alias and can vectorise across columns.
+#[inline(always)]
+fn adj_inv_rows<T: Real>(g: &Se3<T>, [w0, w1, w2, v0, v1, v2]: [&mut [T]; 6]) {
     let k = w0.len();
     let r = |i: usize, j: usize| g.r[(i, j)];
     let (r00, r01, r02, r10, r11, r12, r20, r21, r22) = (r(0, 0), r(0, 1), r(0, 2), r(1, 0), r(1, 1), r(1, 2), r(2, 0), r(2, 1), r(2, 2));
@@ -229,20 +247,27 @@ fn advance_joint_common<T: Real>(
     visitor.moved(gs);
 }
 
-/// `Φ₁ x`, `Φ₂ x` at the two Zanna points of `step` for rope coordinates (or rates) `x`, one dot
-/// product per strain group.
+/// `[Φ₁ x, Φ₂ x]` at the two Zanna points of `step` for each of `K` rope vectors `x`
+/// (coordinates, rates, ...), one dot product per strain group. The `2K` sums of a group run in
+/// one pass, so their latency chains overlap.
 #[inline]
-fn zanna_strains<T: Real>(model: &WhipModel, step: &MagnusStep, x: &[T]) -> [V6<T>; 2] {
-    let mut out = [V6::zeros(), V6::zeros()];
+fn zanna_strains<T: Real, const K: usize>(model: &WhipModel, step: &MagnusStep, xs: [&[T]; K]) -> [[V6<T>; 2]; K] {
+    let mut out = [[V6::zeros(); 2]; K];
     for g in &model.rope.basis.groups {
         let cols = g.cols.clone();
-        let (mut a, mut b) = (T::zero(), T::zero());
-        for ((&p1, &p2), &xc) in step.phi1[cols.clone()].iter().zip(&step.phi2[cols.clone()]).zip(&x[cols]) {
-            a += xc * p1;
-            b += xc * p2;
+        let (p1, p2) = (&step.phi1[cols.clone()], &step.phi2[cols.clone()]);
+        let xs = xs.map(|x| &x[cols.clone()]);
+        let mut sums = [[T::zero(); 2]; K];
+        for c in 0..p1.len() {
+            for (sum, x) in sums.iter_mut().zip(&xs) {
+                sum[0] += x[c] * p1[c];
+                sum[1] += x[c] * p2[c];
+            }
         }
-        out[0][g.row] += a;
-        out[1][g.row] += b;
+        for (o, sum) in out.iter_mut().zip(sums) {
+            o[0] += unit_v6(g.row, sum[0]);
+            o[1] += unit_v6(g.row, sum[1]);
+        }
     }
     out
 }
@@ -255,14 +280,13 @@ struct RopeState<'a, T> {
     qdd: Option<&'a [T]>,
 }
 
-/// One 4th-order Magnus step of the rope (number `index` of its grid); the rope columns of `J`
-/// start at `rope_col0` (all of them are active along the rope).
+/// One 4th-order Magnus step of the rope (number `index` of its grid); every column of `J` is
+/// active along the rope, and the step's [`crate::model::GroupSpread`]s place the rope's.
 #[allow(clippy::too_many_arguments)]
 fn advance_rope<T: Real>(
     model: &WhipModel,
     frame: &mut Frame<T>,
     jac: &mut Jacobian<T>,
-    rope_col0: usize,
     index: usize,
     step: &MagnusStep,
     rope: RopeState<'_, T>,
@@ -272,15 +296,14 @@ fn advance_rope<T: Real>(
     let h = step.h;
     let ch2 = MAGNUS_C * h * h;
     let reference: V6<T> = model.rope.xi_star.map(T::cst).into();
-    let [phi1_q, phi2_q] = zanna_strains(model, step, rope.q);
+    let [[phi1_q, phi2_q], [xid1, xid2]] = zanna_strains(model, step, [rope.q, rope.qd]);
     let (xi1, xi2) = (phi1_q + reference, phi2_q + reference);
-    let [xid1, xid2] = zanna_strains(model, step, rope.qd);
     let omega = (xi1 + xi2) * T::cst(0.5 * h) + ad(&xi1, &xi2) * T::cst(ch2);
     let omega_dot = (xid1 + xid2) * T::cst(0.5 * h) + (ad(&xid1, &xi2) + ad(&xi1, &xid2)) * T::cst(ch2);
     // Ż q̇ (the part of Ω̈ quadratic in q̇), plus Z q̈ when accelerations are given.
     let mut z_acc = ad(&xid1, &xid2) * T::cst(2.0 * ch2);
     if let Some(qdd) = rope.qdd {
-        let [xidd1, xidd2] = zanna_strains(model, step, qdd);
+        let [[xidd1, xidd2]] = zanna_strains(model, step, [qdd]);
         z_acc += (xidd1 + xidd2) * T::cst(0.5 * h) + (ad(&xidd1, &xi2) + ad(&xi1, &xidd2)) * T::cst(ch2);
     }
     let (gs, dexp) = exp_and_dexp(&omega);
@@ -292,14 +315,13 @@ fn advance_rope<T: Real>(
         // Z[:, c] = φ₂ c H² ad(ξ₁) e_r − φ₁ c H² ad(ξ₂) e_r + (φ₁ + φ₂) H/2 e_r and, T being
         // linear, S[:, c] = a φ₁ + b φ₂ with a = T(H/2 e_r − c H² ad(ξ₂) e_r) and
         // b = T(H/2 e_r + c H² ad(ξ₁) e_r), two vectors per strain group.
-        for g in &model.rope.basis.groups {
-            let mut half_e = V6::zeros();
-            half_e[g.row] = T::cst(0.5 * h);
+        for (g, spread) in model.rope.basis.groups.iter().zip(&step.spread) {
+            let half_e = unit_v6(g.row, T::cst(0.5 * h));
             let a = dexp.apply(&(half_e - ad_col(&xi2, g.row) * T::cst(ch2)));
             let b = dexp.apply(&(half_e + ad_col(&xi1, g.row) * T::cst(ch2)));
-            let (p1, p2) = (&step.phi1[g.cols.clone()], &step.phi2[g.cols.clone()]);
-            let cols = rope_col0 + g.cols.start..rope_col0 + g.cols.end;
-            let rows = jac.rows_mut(cols);
+            // Whole chunks: the spread Φ is zero on the other groups' columns there.
+            let rows = jac.rows_mut(spread.chunks.start * CHUNK..spread.chunks.end * CHUNK);
+            let (p1, p2) = (&spread.phi1[..], &spread.phi2[..]);
             T::vectorize(
                 #[inline(always)]
                 || {
@@ -384,7 +406,7 @@ pub fn walk_with<T: Real>(
         Grid::Dynamics => {
             // The last step (to the massless tip) is never visited: skip it.
             for (k, step) in model.rope.steps.iter().enumerate().filter(|(_, s)| s.weight > 0.0) {
-                advance_rope(model, &mut frame, jac, m, k, step, rope, with_jacobian, visitor);
+                advance_rope(model, &mut frame, jac, k, step, rope, with_jacobian, visitor);
                 visitor.site(Site::RopeMass { step: k, weight: step.weight }, &frame, jac);
             }
         }
@@ -392,7 +414,7 @@ pub fn walk_with<T: Real>(
             visitor.site(Site::Output { index: 0 }, &frame, jac);
             let sub = model.description.rope.output_substeps;
             for (k, step) in model.rope.output_steps.iter().enumerate() {
-                advance_rope(model, &mut frame, jac, m, k, step, rope, with_jacobian, visitor);
+                advance_rope(model, &mut frame, jac, k, step, rope, with_jacobian, visitor);
                 if (k + 1) % sub == 0 {
                     visitor.site(Site::Output { index: (k + 1) / sub }, &frame, jac);
                 }

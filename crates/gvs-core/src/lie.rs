@@ -94,14 +94,27 @@ pub fn coadj<T: Real>(x: &V6<T>, h: &V6<T>) -> V6<T> {
     v6(&(cross(&w, &hw) + cross(&v, &hv)), &cross(&w, &hv))
 }
 
+/// `a e_r`, the twist with `a` in component `r` and zeros elsewhere. Built by selection, not by
+/// a store at index `r`: see [`ad_col`].
+#[inline(always)]
+pub fn unit_v6<T: Real>(r: usize, a: T) -> V6<T> {
+    let e = |i: usize| if i == r { a } else { T::zero() };
+    V6::new(e(0), e(1), e(2), e(3), e(4), e(5))
+}
+
 /// `ad(x) e_r`: column `r` of `ad(x)` (used for sparse basis columns).
 #[inline]
 pub fn ad_col<T: Real>(x: &V6<T>, r: usize) -> V6<T> {
     let (w, v) = (ang(x), lin(x));
+    // Built from constants, not by a store at index `i`: a value read back whole right after a
+    // scalar store to one of its entries stalls store forwarding on every step of the walk.
     let e = |i: usize| {
-        let mut u = Vector3::zeros();
-        u[i] = T::one();
-        u
+        let (z, o) = (T::zero(), T::one());
+        match i {
+            0 => Vector3::new(o, z, z),
+            1 => Vector3::new(z, o, z),
+            _ => Vector3::new(z, z, o),
+        }
     };
     if r < 3 {
         let er = e(r);

@@ -215,6 +215,47 @@ pub struct MagnusStep {
     pub phi_end: Vec<f64>,
     /// `√` of the diagonal spatial inertia `W L ρ (J, I, I, A, A, A)` of the mass point at `X_b`.
     pub sqrt_inertia: [f64; 6],
+    /// `Φ₁`, `Φ₂` of each strain group laid out on the padded columns of a Jacobian row (joints
+    /// first), for the column kernels of the walk; filled by [`WhipModel::new`].
+    pub spread: Vec<GroupSpread>,
+}
+
+/// One strain group's `Φ₁`, `Φ₂` on the [`crate::gram::CHUNK`]-column chunks of a Jacobian row
+/// (row stride [`crate::gram::padded_width`]`(n)`, the joints' columns first) that hold its
+/// columns, zero on every other column of those chunks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GroupSpread {
+    /// The chunks covered: columns `chunks.start · CHUNK .. chunks.end · CHUNK`.
+    pub chunks: std::ops::Range<usize>,
+    /// `Φ₁` on those columns.
+    pub phi1: Vec<f64>,
+    /// `Φ₂` on those columns.
+    pub phi2: Vec<f64>,
+}
+
+impl GroupSpread {
+    /// The spreads of every group of `basis` for a step with `phi1`, `phi2`, when the rope's
+    /// columns start at `col0`.
+    fn of_step(basis: &LegendreBasis, col0: usize, phi1: &[f64], phi2: &[f64]) -> Vec<Self> {
+        use crate::gram::CHUNK;
+        basis
+            .groups
+            .iter()
+            .map(|g| {
+                let chunks = (col0 + g.cols.start) / CHUNK..(col0 + g.cols.end).div_ceil(CHUNK);
+                let first = chunks.start * CHUNK;
+                let width = chunks.len() * CHUNK;
+                let spread = |phi: &[f64]| {
+                    let mut out = vec![0.0; width];
+                    for c in g.cols.clone() {
+                        out[col0 + c - first] = phi[c];
+                    }
+                    out
+                };
+                GroupSpread { chunks, phi1: spread(phi1), phi2: spread(phi2) }
+            })
+            .collect()
+    }
 }
 
 /// The rope, precomputed.
@@ -307,7 +348,12 @@ impl WhipModel {
                 link: RigidLink { length: l, mass: m, inertia: [ixx, iyy, iyy, m, m, m], sqrt_inertia: [ixx, iyy, iyy, m, m, m].map(f64::sqrt) },
             });
         }
-        let rope = build_rope(&d.rope)?;
+        let mut rope = build_rope(&d.rope)?;
+        let col0 = joints.len();
+        let RopeModel { basis, steps, output_steps, .. } = &mut rope;
+        for step in steps.iter_mut().chain(output_steps.iter_mut()) {
+            step.spread = GroupSpread::of_step(basis, col0, &step.phi1, &step.phi2);
+        }
         for (what, v) in [("limits.max_abs_q", d.limits.max_abs_q), ("limits.max_abs_qd", d.limits.max_abs_qd)] {
             positive(what, v)?;
         }
@@ -375,6 +421,7 @@ fn magnus_steps(basis: &LegendreBasis, mass_density: &[f64; 6], length: f64, xs:
                 weight: w * length,
                 phi_end: if w > 0.0 { basis.eval(b) } else { Vec::new() },
                 sqrt_inertia: mass_density.map(|m| (m * w * length).sqrt()),
+                spread: Vec::new(),
             }
         })
         .collect()
