@@ -31,7 +31,7 @@ use std::ops::Range;
 use nalgebra::Vector3;
 
 use crate::gram::{padded_width, CHUNK};
-use crate::lie::{ad, ad_col, dexp_dot_apply, exp_and_dexp, exp_so3, unit_v6, Dexp, Se3, V6};
+use crate::lie::{ad, ad_col, add_to_component, dexp_dot_apply, exp_and_dexp, exp_so3, unit_v6, Dexp, Se3, V6};
 use crate::model::{MagnusStep, WhipModel};
 use crate::scalar::Real;
 
@@ -247,27 +247,20 @@ fn advance_joint_common<T: Real>(
     visitor.moved(gs);
 }
 
-/// `[Φ₁ x, Φ₂ x]` at the two Zanna points of `step` for each of `K` rope vectors `x`
-/// (coordinates, rates, ...), one dot product per strain group. The `2K` sums of a group run in
-/// one pass, so their latency chains overlap.
+/// `Φ₁ x`, `Φ₂ x` at the two Zanna points of `step` for rope coordinates (or rates) `x`, one dot
+/// product per strain group.
 #[inline]
-fn zanna_strains<T: Real, const K: usize>(model: &WhipModel, step: &MagnusStep, xs: [&[T]; K]) -> [[V6<T>; 2]; K] {
-    let mut out = [[V6::zeros(); 2]; K];
+fn zanna_strains<T: Real>(model: &WhipModel, step: &MagnusStep, x: &[T]) -> [V6<T>; 2] {
+    let mut out = [V6::zeros(), V6::zeros()];
     for g in &model.rope.basis.groups {
         let cols = g.cols.clone();
-        let (p1, p2) = (&step.phi1[cols.clone()], &step.phi2[cols.clone()]);
-        let xs = xs.map(|x| &x[cols.clone()]);
-        let mut sums = [[T::zero(); 2]; K];
-        for c in 0..p1.len() {
-            for (sum, x) in sums.iter_mut().zip(&xs) {
-                sum[0] += x[c] * p1[c];
-                sum[1] += x[c] * p2[c];
-            }
+        let (mut a, mut b) = (T::zero(), T::zero());
+        for ((&p1, &p2), &xc) in step.phi1[cols.clone()].iter().zip(&step.phi2[cols.clone()]).zip(&x[cols]) {
+            a += xc * p1;
+            b += xc * p2;
         }
-        for (o, sum) in out.iter_mut().zip(sums) {
-            o[0] += unit_v6(g.row, sum[0]);
-            o[1] += unit_v6(g.row, sum[1]);
-        }
+        add_to_component(&mut out[0], g.row, a);
+        add_to_component(&mut out[1], g.row, b);
     }
     out
 }
@@ -296,14 +289,15 @@ fn advance_rope<T: Real>(
     let h = step.h;
     let ch2 = MAGNUS_C * h * h;
     let reference: V6<T> = model.rope.xi_star.map(T::cst).into();
-    let [[phi1_q, phi2_q], [xid1, xid2]] = zanna_strains(model, step, [rope.q, rope.qd]);
+    let [phi1_q, phi2_q] = zanna_strains(model, step, rope.q);
+    let [xid1, xid2] = zanna_strains(model, step, rope.qd);
     let (xi1, xi2) = (phi1_q + reference, phi2_q + reference);
     let omega = (xi1 + xi2) * T::cst(0.5 * h) + ad(&xi1, &xi2) * T::cst(ch2);
     let omega_dot = (xid1 + xid2) * T::cst(0.5 * h) + (ad(&xid1, &xi2) + ad(&xi1, &xid2)) * T::cst(ch2);
     // Ż q̇ (the part of Ω̈ quadratic in q̇), plus Z q̈ when accelerations are given.
     let mut z_acc = ad(&xid1, &xid2) * T::cst(2.0 * ch2);
     if let Some(qdd) = rope.qdd {
-        let [[xidd1, xidd2]] = zanna_strains(model, step, [qdd]);
+        let [xidd1, xidd2] = zanna_strains(model, step, qdd);
         z_acc += (xidd1 + xidd2) * T::cst(0.5 * h) + (ad(&xidd1, &xi2) + ad(&xi1, &xidd2)) * T::cst(ch2);
     }
     let (gs, dexp) = exp_and_dexp(&omega);

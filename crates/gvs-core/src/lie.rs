@@ -94,20 +94,34 @@ pub fn coadj<T: Real>(x: &V6<T>, h: &V6<T>) -> V6<T> {
     v6(&(cross(&w, &hw) + cross(&v, &hv)), &cross(&w, &hv))
 }
 
-/// `a e_r`, the twist with `a` in component `r` and zeros elsewhere. Built by selection, not by
-/// a store at index `r`: see [`ad_col`].
+/// `x[r] += a`, written as one constant-index update per `r`. A store at a run-time index keeps
+/// `x` in memory, and reading it back whole right after stalls store forwarding (once per
+/// Magnus step in the walk); with constant indices an f64 `x` stays in registers.
+#[inline(always)]
+pub fn add_to_component<T: Real>(x: &mut V6<T>, r: usize, a: T) {
+    match r {
+        0 => x[0] += a,
+        1 => x[1] += a,
+        2 => x[2] += a,
+        3 => x[3] += a,
+        4 => x[4] += a,
+        _ => x[5] += a,
+    }
+}
+
+/// `a e_r`, the twist with `a` in component `r` and zeros elsewhere (see [`add_to_component`]).
 #[inline(always)]
 pub fn unit_v6<T: Real>(r: usize, a: T) -> V6<T> {
-    let e = |i: usize| if i == r { a } else { T::zero() };
-    V6::new(e(0), e(1), e(2), e(3), e(4), e(5))
+    let mut x = V6::zeros();
+    add_to_component(&mut x, r, a);
+    x
 }
 
 /// `ad(x) e_r`: column `r` of `ad(x)` (used for sparse basis columns).
 #[inline]
 pub fn ad_col<T: Real>(x: &V6<T>, r: usize) -> V6<T> {
     let (w, v) = (ang(x), lin(x));
-    // Built from constants, not by a store at index `i`: a value read back whole right after a
-    // scalar store to one of its entries stalls store forwarding on every step of the walk.
+    // Built from constants, not by a store at index `i` (see `add_to_component`).
     let e = |i: usize| {
         let (z, o) = (T::zero(), T::one());
         match i {
