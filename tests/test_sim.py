@@ -509,6 +509,41 @@ def test_gil_is_released_during_simulate(rng):
     assert inside >= 20, f"the other thread advanced {inside * 1000} steps during a {elapsed:.2f} s call"
 
 
+_FORK_SCRIPT = """
+import multiprocessing as mp
+import sys
+
+from didp import sim
+
+theta = sim.sample_theta(4, rng=0)
+parent = sim.simulate(theta, duration=0.05)  # starts the default thread pool in the parent
+
+
+def child(queue):
+    queue.put(sim.simulate(theta, duration=0.05).tip[:, -1].tolist())
+
+
+ctx = mp.get_context("fork")
+queue = ctx.Queue()
+worker = ctx.Process(target=child, args=(queue,))
+worker.start()
+worker.join(60)
+if worker.is_alive():
+    worker.kill()
+    sys.exit("the forked child hung in simulate")
+if queue.get(timeout=5) != parent.tip[:, -1].tolist():
+    sys.exit("the forked child computed other tips")
+"""
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="fork() is POSIX-only")
+def test_a_forked_child_can_simulate():
+    """A process forked after the parent simulated (a multiprocessing or DataLoader worker on
+    Linux) simulates too. rayon's global pool would hang there: its threads are not forked."""
+    done = subprocess.run([sys.executable, "-c", _FORK_SCRIPT], capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr
+
+
 # ---------------------------------------------------------------------------------------------
 # physics-level consistency through the bindings
 # ---------------------------------------------------------------------------------------------

@@ -113,19 +113,57 @@ pub struct RolloutBatch {
     pub status: Vec<Status>,
 }
 
-/// Runs `f` on rayon's global pool (`None`) or on a dedicated pool of `threads` threads.
+/// Runs `f` on a dedicated pool of `threads` threads, or for `None` on the pool it is called
+/// from (inside a rayon pool) or else on this process's default pool ([`process_pool`]).
 pub fn with_threads<R: Send>(threads: Option<usize>, f: impl FnOnce() -> R + Send) -> Result<R> {
     match threads {
-        None => Ok(f()),
+        None if rayon::current_thread_index().is_some() => Ok(f()),
+        None => Ok(process_pool()?.install(f)),
         Some(0) => Err(Error::value("threads", "None or an integer ≥ 1", 0)),
-        Some(n) => {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(n)
-                .build()
-                .map_err(|e| Error::value("threads", "a thread count the system can start", format!("{n} ({e})")))?;
-            Ok(pool.install(f))
+        Some(n) => Ok(new_pool(Some(n))?.install(f)),
+    }
+}
+
+/// A pool of `threads` threads (rayon's default count for `None`: `RAYON_NUM_THREADS`, else the
+/// number of CPUs).
+fn new_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
+        .build()
+        .map_err(|e| Error::value("threads", "a thread count the system can start", format!("{} ({e})", threads.map_or("default".into(), |n| n.to_string()))))
+}
+
+/// The default pool and the process that started it.
+static PROCESS_POOL: std::sync::Mutex<Option<(u32, std::sync::Arc<rayon::ThreadPool>)>> = std::sync::Mutex::new(None);
+/// The process id stored with [`PROCESS_POOL`], readable without its lock.
+static PROCESS_POOL_PID: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+
+/// The default pool of this process, started on first use.
+///
+/// Not rayon's global pool: that one does not survive `fork()`. A child forked after its first
+/// use (a `multiprocessing` or torch `DataLoader` worker on Linux) inherits a pool whose threads
+/// do not exist there, and its first parallel call waits for them forever. A child sees another
+/// process id and starts its own pool; if the parent held the lock when it forked (the lock is
+/// then held forever in the child), the child uses a pool of its own for this call.
+fn process_pool() -> Result<std::sync::Arc<rayon::ThreadPool>> {
+    use std::sync::atomic::Ordering;
+    use std::sync::{Arc, TryLockError};
+    let pid = std::process::id();
+    let mut slot = match PROCESS_POOL.try_lock() {
+        Ok(slot) => slot,
+        Err(TryLockError::Poisoned(e)) => e.into_inner(),
+        Err(TryLockError::WouldBlock) if PROCESS_POOL_PID.load(Ordering::Acquire) != pid => return Ok(Arc::new(new_pool(None)?)),
+        Err(TryLockError::WouldBlock) => PROCESS_POOL.lock().unwrap_or_else(|e| e.into_inner()),
+    };
+    if let Some((owner, pool)) = slot.as_ref() {
+        if *owner == pid {
+            return Ok(pool.clone());
         }
     }
+    let pool = Arc::new(new_pool(None)?);
+    *slot = Some((pid, pool.clone()));
+    PROCESS_POOL_PID.store(pid, Ordering::Release);
+    Ok(pool)
 }
 
 /// Number of samples in a buffer of `per_sample`-sized rows; errors name the argument.
