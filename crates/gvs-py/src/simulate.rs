@@ -45,7 +45,7 @@ pub fn options(py: Python<'_>, dt: f64, duration: f64, record_every: usize) -> P
 ///     dt (float): RK4 step [s].
 ///     duration (float): horizon T [s], a whole number of steps.
 ///     record_every (int): record every k-th step (and t = 0).
-///     threads (int | None): None: the global pool; k: a pool of k threads.
+///     threads (int | None): None: the per-process default pool (all cores, or RAYON_NUM_THREADS); k: a pool of k threads.
 ///
 /// Returns:
 ///     dict: `t`, `q`, `qd`, `torque`, `points`, `points_vel`, `ok`, `status`.
