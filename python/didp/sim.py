@@ -506,7 +506,8 @@ def simulate(
         dt: RK4 step [s], > 0.
         duration: horizon T [s], a whole number of steps.
         record_every: record every k-th step (k divides the steps) and t = 0.
-        threads: None: all cores (``RAYON_NUM_THREADS`` if set; a forked child starts its own pool); k >= 1: k threads.
+        threads: None: all cores (``RAYON_NUM_THREADS`` if set; a forked child starts its own
+            pool); k >= 1: k threads.
 
     Returns:
         A :class:`Rollout` with F = duration / dt / record_every + 1 frames.
