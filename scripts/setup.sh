@@ -44,6 +44,7 @@ check tqdm "tqdm>=4.60"
 check matplotlib "matplotlib>=3.7"
 check torch "torch>=2.1"
 check pytest "pytest>=7"
+check mypy "mypy>=1.10"
 check maturin "maturin>=1.9,<2"
 if [ "${#missing[@]}" -gt 0 ]; then
     say "installing missing Python packages: ${missing[*]}"

@@ -509,6 +509,15 @@ def test_gil_is_released_during_simulate(rng):
     assert inside >= 20, f"the other thread advanced {inside * 1000} steps during a {elapsed:.2f} s call"
 
 
+def test_the_type_stubs_match_the_native_module(tmp_path):
+    """``_gvs.pyi`` documents every native signature; mypy's stubtest compares it with the built
+    module (names, parameters, defaults, classes), so the stubs cannot drift from the code."""
+    done = subprocess.run(
+        [sys.executable, "-m", "mypy.stubtest", "didp._gvs"], capture_output=True, text=True, cwd=tmp_path, timeout=600
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
 _FORK_SCRIPT = """
 import multiprocessing as mp
 import sys

@@ -8,19 +8,43 @@ Users call the typed facade :mod:`didp.sim`; this module is its engine. Conventi
 - ``B`` is the batch size, ``n`` = ``model.ndof`` (20), ``m`` = ``model.n_joints`` (2),
   ``r`` = ``model.n_rope`` (18), ``P`` = ``model.n_points`` (21), ``S`` the number of θ segments,
   ``K`` the number of knots, ``F`` the number of recorded frames (``steps // record_every + 1``).
-- ``threads``: ``None`` uses the global rayon pool, ``k >= 1`` a pool of ``k`` threads. Results do
-  not depend on it. The GIL is released during every computation.
+- ``threads``: ``None`` uses the process's default pool (all cores, or ``RAYON_NUM_THREADS``; a
+  forked child starts its own), ``k >= 1`` a pool of ``k`` threads. Results do not depend on it.
+  The GIL is released during every computation.
+- ``python -m mypy.stubtest didp._gvs`` checks this file against the built module (a test does).
 - Outputs own their buffers (moved from Rust, no copy). All units SI; twists are ``[ω; v]``.
 """
 
-from typing import TypedDict
+from typing import TypedDict, final
 
 import numpy as np
 import numpy.typing as npt
 
+__all__ = [
+    "GvsError",
+    "ShapeError",
+    "InvalidValueError",
+    "DivergenceError",
+    "WhipModel",
+    "simulate_theta",
+    "simulate_joints",
+    "simulate_torques",
+    "theta_joint_path",
+    "tip_pose",
+    "arm_points",
+    "mass_matrix",
+    "energy",
+    "tip_jacobian",
+    "tip_position_jacobian",
+    "tip_log_error",
+    "rollout_jacobian_theta",
+    "rollout_jacobian_joints",
+    "__version__",
+]
+
 __version__: str
 
-F64 = npt.NDArray[np.float64]
+_F64 = npt.NDArray[np.float64]
 
 class GvsError(Exception):
     """Base class of every error raised by the gvs simulator."""
@@ -34,6 +58,7 @@ class InvalidValueError(GvsError, ValueError):
 class DivergenceError(GvsError):
     """A rollout diverged where the caller asked for divergence to be an error."""
 
+@final
 class WhipModel:
     """A validated, precomputed whip model (immutable). ``WhipModel()`` is whip20."""
 
@@ -56,88 +81,88 @@ class WhipModel:
     def n_points(self) -> int: ...
     @property
     def name(self) -> str: ...
-    def __eq__(self, other: object) -> bool: ...
+    def __eq__(self, other: object, /) -> bool: ...
 
-class RolloutDict(TypedDict):
-    t: F64  # (F,) [s]
-    q: F64  # (B, F, n)
-    qd: F64  # (B, F, n)
-    torque: F64  # (B, F, m) [N·m]
-    points: F64  # (B, F, P, 3) [m]
-    points_vel: F64  # (B, F, P, 3) [m/s]
+class _RolloutDict(TypedDict):
+    t: _F64  # (F,) [s]
+    q: _F64  # (B, F, n)
+    qd: _F64  # (B, F, n)
+    torque: _F64  # (B, F, m) [N·m]
+    points: _F64  # (B, F, P, 3) [m]
+    points_vel: _F64  # (B, F, P, 3) [m/s]
     ok: npt.NDArray[np.bool_]  # (B,)
     status: list[str]  # B strings: "ok" or "diverged at t = ... s (step ...): why"
 
 def simulate_theta(
     model: WhipModel,
-    theta: F64,  # (B, m, S) [rad]
+    theta: _F64,  # (B, m, S) [rad]
     dt: float,
     duration: float,
     record_every: int,
     threads: int | None = None,
-) -> RolloutDict: ...
+) -> _RolloutDict: ...
 def simulate_joints(
     model: WhipModel,
-    knot_times: F64,  # (K,) [s]
-    joint_knots: F64,  # (B, K, m) [rad]
+    knot_times: _F64,  # (K,) [s]
+    joint_knots: _F64,  # (B, K, m) [rad]
     dt: float,
     duration: float,
     record_every: int,
-    rope_q0: F64 | None = None,  # (B, r)
-    rope_qd0: F64 | None = None,  # (B, r)
+    rope_q0: _F64 | None = None,  # (B, r)
+    rope_qd0: _F64 | None = None,  # (B, r)
     threads: int | None = None,
-) -> RolloutDict: ...
+) -> _RolloutDict: ...
 def simulate_torques(
     model: WhipModel,
-    knot_times: F64,  # (K,) [s]
-    torque_knots: F64,  # (B, K, m) [N·m]
+    knot_times: _F64,  # (K,) [s]
+    torque_knots: _F64,  # (B, K, m) [N·m]
     dt: float,
     duration: float,
     record_every: int,
-    q0: F64 | None = None,  # (B, n)
-    qd0: F64 | None = None,  # (B, n)
+    q0: _F64 | None = None,  # (B, n)
+    qd0: _F64 | None = None,  # (B, n)
     threads: int | None = None,
-) -> RolloutDict: ...
+) -> _RolloutDict: ...
 def theta_joint_path(
     model: WhipModel,
-    theta: F64,  # (B, m, S)
+    theta: _F64,  # (B, m, S)
     duration: float,
-    times: F64,  # (F,)
-) -> F64:  # (B, F, m, 3): q, qd, qdd
+    times: _F64,  # (F,)
+) -> _F64:  # (B, F, m, 3): q, qd, qdd
     ...
-def tip_pose(model: WhipModel, q: F64, threads: int | None = None) -> F64:  # (B, 4, 4)
+def tip_pose(model: WhipModel, q: _F64, threads: int | None = None) -> _F64:  # (B, 4, 4)
     ...
-def arm_points(model: WhipModel, q: F64, threads: int | None = None) -> F64:  # (B, n_joints + 1, 3)
+def arm_points(model: WhipModel, q: _F64, threads: int | None = None) -> _F64:  # (B, n_joints + 1, 3)
     ...
-def mass_matrix(model: WhipModel, q: F64, threads: int | None = None) -> F64:  # (B, n, n)
+def mass_matrix(model: WhipModel, q: _F64, threads: int | None = None) -> _F64:  # (B, n, n)
     ...
-def energy(model: WhipModel, q: F64, qd: F64, threads: int | None = None) -> F64:  # (B,) [J]
+def energy(model: WhipModel, q: _F64, qd: _F64, threads: int | None = None) -> _F64:  # (B,) [J]
     ...
-def tip_jacobian(model: WhipModel, q: F64, threads: int | None = None) -> F64:  # (B, 6, n)
+def tip_jacobian(model: WhipModel, q: _F64, threads: int | None = None) -> _F64:  # (B, 6, n)
     ...
-def tip_position_jacobian(model: WhipModel, q: F64, threads: int | None = None) -> F64:  # (B, 3, n)
+def tip_position_jacobian(model: WhipModel, q: _F64, threads: int | None = None) -> _F64:  # (B, 3, n)
     ...
 def tip_log_error(
     model: WhipModel,
-    q: F64,  # (B, n)
-    goal_pose: F64,  # (B, 4, 4)
+    q: _F64,  # (B, n)
+    goal_pose: _F64,  # (B, 4, 4)
     threads: int | None = None,
-) -> tuple[F64, F64]:  # δ (B, 6), dδ/dq (B, 6, n)
+) -> tuple[_F64, _F64]:  # δ (B, 6), dδ/dq (B, 6, n)
     ...
 def rollout_jacobian_theta(
     model: WhipModel,
-    theta: F64,  # (B, m, S)
+    theta: _F64,  # (B, m, S)
     dt: float,
     duration: float,
     threads: int | None = None,
-) -> tuple[F64, F64, list[str]]:  # tip (B, 3), jac (B, 3, m, S), status
+) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, m, S), status
     ...
 def rollout_jacobian_joints(
     model: WhipModel,
-    knot_times: F64,  # (K,)
-    joint_knots: F64,  # (B, K, m)
+    knot_times: _F64,  # (K,)
+    joint_knots: _F64,  # (B, K, m)
     dt: float,
     duration: float,
     threads: int | None = None,
-) -> tuple[F64, F64, list[str]]:  # tip (B, 3), jac (B, 3, K, m), status
+) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, K, m), status
     ...
