@@ -165,6 +165,36 @@ where
     }
 }
 
+/// `N` right-hand sides of one linear system, solved together by [`cholesky_solve`]: every
+/// lane sees the same operations in the same order as a lone `f64` right-hand side would, so the
+/// results are identical, and the loops over the factor run once instead of `N` times.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Columns<const N: usize>(pub [f64; N]);
+
+impl<const N: usize> Sub for Columns<N> {
+    type Output = Self;
+    #[inline]
+    fn sub(self, o: Self) -> Self {
+        Columns(std::array::from_fn(|e| self.0[e] - o.0[e]))
+    }
+}
+
+impl<const N: usize> Mul<f64> for Columns<N> {
+    type Output = Self;
+    #[inline]
+    fn mul(self, a: f64) -> Self {
+        Columns(self.0.map(|x| x * a))
+    }
+}
+
+impl<const N: usize> Div<f64> for Columns<N> {
+    type Output = Self;
+    #[inline]
+    fn div(self, a: f64) -> Self {
+        Columns(self.0.map(|x| x / a))
+    }
+}
+
 impl Real for f64 {
     #[inline]
     fn cst(v: f64) -> Self {

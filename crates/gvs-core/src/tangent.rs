@@ -27,7 +27,7 @@ use crate::kinematics::{tip_jacobian, tip_pose};
 use crate::lie::{log_se3, Dexp, Se3, V6};
 use crate::model::WhipModel;
 use crate::rnea::{rnea, RneaWorkspace};
-use crate::scalar::{cholesky_solve, Dual, Real};
+use crate::scalar::{cholesky_solve, Columns, Dual, Real};
 
 /// Number of tangent directions carried per pass.
 pub const CHUNK: usize = 8;
@@ -66,7 +66,7 @@ pub struct TangentWorkspace<const N: usize> {
     /// `q̈` with the tangents of `q̈_j` and the value of `q̈_r` (n); `ID` there (n).
     qdd: Vec<Dual<N>>,
     tau: Vec<Dual<N>>,
-    rhs: Vec<f64>,
+    rhs: Vec<Columns<N>>,
 }
 
 impl<const N: usize> TangentWorkspace<N> {
@@ -83,7 +83,7 @@ impl<const N: usize> TangentWorkspace<N> {
             torque: vec![0.0; m],
             qdd: vec![Dual::constant(0.0); n],
             tau: vec![Dual::constant(0.0); n],
-            rhs: vec![0.0; n - m],
+            rhs: vec![Columns([0.0; N]); n - m],
         }
     }
 }
@@ -118,17 +118,17 @@ impl<const N: usize> PrescribedDynamics<Dual<N>> for TangentWorkspace<N> {
         for (j, t) in torque.iter_mut().enumerate() {
             *t = Dual { re: self.torque[j], eps: self.tau[j].eps };
         }
-        for e in 0..N {
-            for (b, t) in self.rhs.iter_mut().zip(&self.tau[m..]) {
-                *b = -t.eps[e];
-            }
-            cholesky_solve(factor, r, &mut self.rhs);
-            for (a, &d) in qdd_rope.iter_mut().zip(&self.rhs) {
-                a.eps[e] = d;
-            }
-            for (j, t) in torque.iter_mut().enumerate() {
-                let row = &mass[j * n + m..(j + 1) * n];
-                t.eps[e] += row.iter().zip(&self.rhs).map(|(a, b)| a * b).sum::<f64>();
+        for (b, t) in self.rhs.iter_mut().zip(&self.tau[m..]) {
+            *b = Columns(t.eps.map(|x| -x));
+        }
+        cholesky_solve(factor, r, &mut self.rhs);
+        for (a, d) in qdd_rope.iter_mut().zip(&self.rhs) {
+            a.eps = d.0;
+        }
+        for (j, t) in torque.iter_mut().enumerate() {
+            let row = &mass[j * n + m..(j + 1) * n];
+            for e in 0..N {
+                t.eps[e] += row.iter().zip(&self.rhs).map(|(a, b)| a * b.0[e]).sum::<f64>();
             }
         }
         Ok(())
