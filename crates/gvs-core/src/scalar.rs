@@ -490,6 +490,22 @@ mod tests {
     }
 
     #[test]
+    fn stacked_right_hand_sides_solve_to_the_same_bits() {
+        // L Lᵀ of a well-conditioned SPD matrix, and three right-hand sides.
+        let n = 5;
+        let mut a: Vec<f64> = (0..n * n).map(|k| if k / n == k % n { 4.0 + (k / n) as f64 } else { 0.3 / (1.0 + (k / n + k % n) as f64) }).collect();
+        assert!(cholesky_in_place(&mut a, n));
+        let columns: [Vec<f64>; 3] = std::array::from_fn(|e| (0..n).map(|i| ((i * 7 + e * 3) % 5) as f64 - 1.7).collect());
+        let mut stacked: Vec<Columns<3>> = (0..n).map(|i| Columns(std::array::from_fn(|e| columns[e][i]))).collect();
+        cholesky_solve(&a, n, &mut stacked);
+        for (e, column) in columns.iter().enumerate() {
+            let mut alone = column.clone();
+            cholesky_solve(&a, n, &mut alone);
+            assert_eq!(stacked.iter().map(|x| x.0[e]).collect::<Vec<_>>(), alone);
+        }
+    }
+
+    #[test]
     fn f64_gram_equals_the_triple_loop() {
         // The f64 kernel and the generic default (run on a dual with no tangents) agree.
         let (m, n) = (13, 7);
