@@ -290,8 +290,8 @@ fn advance_rope<T: Real>(
     let ch2 = MAGNUS_C * h * h;
     let reference: V6<T> = model.rope.xi_star.map(T::cst).into();
     let [phi1_q, phi2_q] = zanna_strains(model, step, rope.q);
-    let [xid1, xid2] = zanna_strains(model, step, rope.qd);
     let (xi1, xi2) = (phi1_q + reference, phi2_q + reference);
+    let [xid1, xid2] = zanna_strains(model, step, rope.qd);
     let omega = (xi1 + xi2) * T::cst(0.5 * h) + ad(&xi1, &xi2) * T::cst(ch2);
     let omega_dot = (xid1 + xid2) * T::cst(0.5 * h) + (ad(&xid1, &xi2) + ad(&xi1, &xid2)) * T::cst(ch2);
     // Ż q̇ (the part of Ω̈ quadratic in q̇), plus Z q̈ when accelerations are given.
@@ -520,17 +520,22 @@ mod tests {
 
     #[test]
     fn twist_and_jacobian_agree_with_finite_differences() {
-        let model = WhipModel::whip20();
+        for model in [WhipModel::whip20(), crate::testing::many_strains_model()] {
+            jacobian_against_finite_differences(&model);
+        }
+    }
+
+    fn jacobian_against_finite_differences(model: &WhipModel) {
         let n = model.ndof();
         for (seed, scale) in [(1, 0.0), (2, 1.0), (3, 3.0)] {
             let q = random_q(n, seed, scale);
             let mut jac = vec![V6::zeros(); n];
-            let g = tip_jacobian(&model, &q, &mut jac);
+            let g = tip_jacobian(model, &q, &mut jac);
             let ginv = g.inverse();
             for i in 0..n {
                 let h = 1e-6;
                 let (qp, qm) = crate::testing::perturbed(&q, i, h);
-                let (gp, gm) = (tip_pose(&model, &qp), tip_pose(&model, &qm));
+                let (gp, gm) = (tip_pose(model, &qp), tip_pose(model, &qm));
                 // g⁻¹ dg = hat(J_i): rotation part R⁻¹ dR = ω^, translation R⁻¹ dp = v.
                 let dr = ginv.r * (gp.r - gm.r) / (2.0 * h);
                 let dp = ginv.r * (gp.p - gm.p) / (2.0 * h);

@@ -99,6 +99,7 @@ pub fn coadj<T: Real>(x: &V6<T>, h: &V6<T>) -> V6<T> {
 /// Magnus step in the walk); with constant indices an f64 `x` stays in registers.
 #[inline(always)]
 pub fn add_to_component<T: Real>(x: &mut V6<T>, r: usize, a: T) {
+    debug_assert!(r < 6, "a twist has six components, got index {r}");
     match r {
         0 => x[0] += a,
         1 => x[1] += a,
@@ -634,6 +635,21 @@ mod tests {
             let fd = (tp - tm) / (2.0 * h);
             let an = dexp_dot_apply(&x, &xd, &Dexp::new(&x).coeffs, &y);
             assert_relative_eq!(an, fd, epsilon = 1e-7, max_relative = 1e-6);
+        }
+    }
+
+    #[test]
+    fn component_updates_equal_indexed_ones() {
+        let x = V6::new(1.0, -2.0, 3.0, -4.0, 5.0, -6.0);
+        for r in 0..6 {
+            let (mut by_match, mut by_index) = (x, x);
+            add_to_component(&mut by_match, r, 0.25);
+            by_index[r] += 0.25;
+            assert_eq!(by_match, by_index);
+            let mut e = V6::zeros();
+            e[r] = 0.5;
+            assert_eq!(unit_v6(r, 0.5), e);
+            assert_eq!(ad_col(&x, r), ad(&x, &V6::from_fn(|i, _| if i == r { 1.0 } else { 0.0 })));
         }
     }
 

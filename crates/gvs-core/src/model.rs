@@ -551,6 +551,28 @@ mod tests {
     }
 
     #[test]
+    fn group_spreads_place_each_groups_phi_on_its_jacobian_columns() {
+        use crate::gram::{padded_width, CHUNK};
+        for model in [WhipModel::whip20(), crate::testing::many_strains_model()] {
+            let (m, ld) = (model.n_joints(), padded_width(model.ndof()));
+            for step in model.rope.steps.iter().chain(&model.rope.output_steps) {
+                for (g, spread) in model.rope.basis.groups.iter().zip(&step.spread) {
+                    assert!(spread.chunks.end * CHUNK <= ld);
+                    let first = spread.chunks.start * CHUNK;
+                    for (k, (&f1, &f2)) in spread.phi1.iter().zip(&spread.phi2).enumerate() {
+                        let col = first + k;
+                        let in_group = col >= m && g.cols.contains(&(col - m));
+                        assert_eq!(f1, if in_group { step.phi1[col - m] } else { 0.0 });
+                        assert_eq!(f2, if in_group { step.phi2[col - m] } else { 0.0 });
+                    }
+                    // Every column of the group lies in the covered chunks.
+                    assert!(first <= m + g.cols.start && m + g.cols.end <= spread.chunks.end * CHUNK);
+                }
+            }
+        }
+    }
+
+    #[test]
     fn json_round_trip_and_partial_and_unknown_keys() {
         let d = ModelDescription::default();
         assert_eq!(ModelDescription::from_json(&d.to_json()).unwrap(), d);
