@@ -114,8 +114,9 @@ pub struct RolloutBatch {
 }
 
 /// Runs `f` on a dedicated pool of `threads` threads, or for `None` on the pool it is called
-/// from (inside a rayon pool) or else on this process's default pool: not rayon's global pool, which a
-/// child forked after its first use would wait on forever (its threads are not forked).
+/// from (inside a rayon pool) or else on this process's default pool. That is not rayon's global
+/// pool, which a child forked after its first use would wait on forever (its threads are not
+/// forked).
 pub fn with_threads<R: Send>(threads: Option<usize>, f: impl FnOnce() -> R + Send) -> Result<R> {
     match threads {
         None if rayon::current_thread_index().is_some() => Ok(f()),
