@@ -216,7 +216,7 @@ pub struct MagnusStep {
     /// `√` of the diagonal spatial inertia `W L ρ (J, I, I, A, A, A)` of the mass point at `X_b`.
     pub sqrt_inertia: [f64; 6],
     /// `Φ₁`, `Φ₂` of each strain group laid out on the padded columns of a Jacobian row (joints
-    /// first), for the column kernels of the walk; filled by [`WhipModel::new`].
+    /// first), for the column kernels of the walk.
     pub spread: Vec<GroupSpread>,
 }
 
@@ -348,12 +348,7 @@ impl WhipModel {
                 link: RigidLink { length: l, mass: m, inertia: [ixx, iyy, iyy, m, m, m], sqrt_inertia: [ixx, iyy, iyy, m, m, m].map(f64::sqrt) },
             });
         }
-        let mut rope = build_rope(&d.rope)?;
-        let col0 = joints.len();
-        let RopeModel { basis, steps, output_steps, .. } = &mut rope;
-        for step in steps.iter_mut().chain(output_steps.iter_mut()) {
-            step.spread = GroupSpread::of_step(basis, col0, &step.phi1, &step.phi2);
-        }
+        let rope = build_rope(&d.rope, joints.len())?;
         for (what, v) in [("limits.max_abs_q", d.limits.max_abs_q), ("limits.max_abs_qd", d.limits.max_abs_qd)] {
             positive(what, v)?;
         }
@@ -409,25 +404,28 @@ impl WhipModel {
 /// Zanna points of one Magnus step, as fractions of the step.
 const ZANNA: [f64; 2] = [0.5 - 0.288_675_134_594_812_9, 0.5 + 0.288_675_134_594_812_9];
 
-fn magnus_steps(basis: &LegendreBasis, mass_density: &[f64; 6], length: f64, xs: &[f64], weights: &[f64]) -> Vec<MagnusStep> {
+/// The Magnus steps between consecutive points `xs`; the rope's Jacobian columns start at `col0`.
+fn magnus_steps(basis: &LegendreBasis, col0: usize, mass_density: &[f64; 6], length: f64, xs: &[f64], weights: &[f64]) -> Vec<MagnusStep> {
     xs.windows(2)
         .zip(weights.iter().skip(1))
         .map(|(x, &w)| {
             let (a, b) = (x[0], x[1]);
+            let (phi1, phi2) = (basis.eval(a + ZANNA[0] * (b - a)), basis.eval(a + ZANNA[1] * (b - a)));
             MagnusStep {
                 h: (b - a) * length,
-                phi1: basis.eval(a + ZANNA[0] * (b - a)),
-                phi2: basis.eval(a + ZANNA[1] * (b - a)),
+                spread: GroupSpread::of_step(basis, col0, &phi1, &phi2),
+                phi1,
+                phi2,
                 weight: w * length,
                 phi_end: if w > 0.0 { basis.eval(b) } else { Vec::new() },
                 sqrt_inertia: mass_density.map(|m| (m * w * length).sqrt()),
-                spread: Vec::new(),
             }
         })
         .collect()
 }
 
-fn build_rope(d: &RopeDescription) -> Result<RopeModel> {
+/// The rope, whose Jacobian columns start at `col0` (after the joints').
+fn build_rope(d: &RopeDescription, col0: usize) -> Result<RopeModel> {
     for (what, v) in [
         ("rope.length", d.length),
         ("rope.radius", d.radius),
@@ -496,12 +494,12 @@ fn build_rope(d: &RopeDescription) -> Result<RopeModel> {
     let mut ws = vec![0.0];
     ws.extend(&gw);
     ws.push(0.0);
-    let steps = magnus_steps(&basis, &mass_density, l, &xs, &ws);
+    let steps = magnus_steps(&basis, col0, &mass_density, l, &xs, &ws);
 
     let n_out = d.output_points;
     let sub = d.output_substeps;
     let out_grid: Vec<f64> = (0..=(n_out - 1) * sub).map(|i| i as f64 / ((n_out - 1) * sub) as f64).collect();
-    let output_steps = magnus_steps(&basis, &mass_density, l, &out_grid, &vec![0.0; out_grid.len()]);
+    let output_steps = magnus_steps(&basis, col0, &mass_density, l, &out_grid, &vec![0.0; out_grid.len()]);
     let output_x = (0..n_out).map(|i| i as f64 / (n_out - 1) as f64).collect();
 
     let n = basis.dof();
