@@ -135,9 +135,9 @@ fn new_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
         .map_err(|e| Error::value("threads", "a thread count the system can start", format!("{} ({e})", threads.map_or("default".into(), |n| n.to_string()))))
 }
 
-/// The default pool and the process that started it.
-static PROCESS_POOL: std::sync::Mutex<Option<(u32, std::sync::Arc<rayon::ThreadPool>)>> = std::sync::Mutex::new(None);
-/// The process id stored with [`PROCESS_POOL`], readable without its lock.
+/// The default pool, started on first use by the process [`PROCESS_POOL_PID`].
+static PROCESS_POOL: std::sync::Mutex<Option<std::sync::Arc<rayon::ThreadPool>>> = std::sync::Mutex::new(None);
+/// The process that started [`PROCESS_POOL`] (readable without its lock; 0 before the first use).
 static PROCESS_POOL_PID: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
 
 /// The default pool of this process, started on first use.
@@ -151,19 +151,18 @@ fn process_pool() -> Result<std::sync::Arc<rayon::ThreadPool>> {
     use std::sync::atomic::Ordering;
     use std::sync::{Arc, TryLockError};
     let pid = std::process::id();
+    let ours = || PROCESS_POOL_PID.load(Ordering::Acquire) == pid;
     let mut slot = match PROCESS_POOL.try_lock() {
         Ok(slot) => slot,
         Err(TryLockError::Poisoned(e)) => e.into_inner(),
-        Err(TryLockError::WouldBlock) if PROCESS_POOL_PID.load(Ordering::Acquire) != pid => return Ok(Arc::new(new_pool(None)?)),
+        Err(TryLockError::WouldBlock) if !ours() => return Ok(Arc::new(new_pool(None)?)),
         Err(TryLockError::WouldBlock) => PROCESS_POOL.lock().unwrap_or_else(|e| e.into_inner()),
     };
-    if let Some((owner, pool)) = slot.as_ref() {
-        if *owner == pid {
-            return Ok(pool.clone());
-        }
+    if let (true, Some(pool)) = (ours(), slot.as_ref()) {
+        return Ok(pool.clone());
     }
     let pool = Arc::new(new_pool(None)?);
-    *slot = Some((pid, pool.clone()));
+    *slot = Some(pool.clone());
     PROCESS_POOL_PID.store(pid, Ordering::Release);
     Ok(pool)
 }
