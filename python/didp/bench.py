@@ -4,6 +4,7 @@ Commands::
 
     python -m didp.bench sim        [--batch 64] [--repeat 5]        # rollouts per second, 1 and 2 threads
     python -m didp.bench wellposed  [--out runs/wellposed] [--n 2000] # SPEC §3.2 study + ω_f sweep
+    python -m didp.bench train-speed [--sizes 4x128 ...] [--batch 128]  # training samples/s per size
 
 ``wellposed`` writes ``report.md``, ``report.json`` and PNG figures into ``--out`` and prints the
 report. It measures, for θ drawn from SPEC §3.1 (fixed seeds):
@@ -324,6 +325,36 @@ def wellposed(out: Path, n: int, n_dt: int, n_space: int, n_sweep: int, bandwidt
     return report
 
 
+# ----------------------------------------------------------------------------------------------
+# train-speed: training throughput of the denoiser
+
+
+def bench_train_speed(sizes: list[str], batches: list[int], steps: int,
+                      threads: int | None) -> list[dict[str, Any]]:
+    """Samples/s of one il training step (forward, backward, AdamW, EMA) per size and batch."""
+    import torch
+
+    from didp.model import Denoiser, ModelConfig
+    from didp.train import measure_throughput
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    print(f"# training throughput, {torch.get_num_threads()} torch threads, {_machine()}")
+    print("| layers × width | parameters | " + " | ".join(f"batch {b}" for b in batches) + " |")
+    print("|---|---|" + "---|" * len(batches))
+    rows = []
+    for size in sizes:
+        layers, width = (int(x) for x in size.lower().split("x"))
+        mc = ModelConfig(n_layer=layers, n_head=4, n_emb=width)
+        rates = [measure_throughput(mc, b, steps) for b in batches]
+        n_par = Denoiser(mc).n_parameters()
+        rows.append({"n_layer": layers, "n_emb": width, "parameters": n_par,
+                     "samples_per_s": dict(zip(map(str, batches), rates))})
+        print(f"| {layers} × {width} | {n_par:,} | " + " | ".join(f"{r:.0f}" for r in rates) + " |",
+              flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m didp.bench", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -340,7 +371,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n-sweep", type=int, default=400, help="θ per filter bandwidth")
     p.add_argument("--bandwidths", type=float, nargs="+", default=[7.0, 10.0, 12.5, 15.0])
     p.add_argument("--seed", type=int, default=2024)
+    p = sub.add_parser("train-speed", help="training samples/s for a few model sizes and batches")
+    p.add_argument("--sizes", nargs="+", default=["2x64", "4x128", "4x192", "6x128", "8x256"],
+                   help="model sizes as LAYERSxWIDTH (4 heads)")
+    p.add_argument("--batch", type=int, nargs="+", default=[64, 128, 256])
+    p.add_argument("--steps", type=int, default=15)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args(argv)
+    if args.command == "train-speed":
+        rows = bench_train_speed(args.sizes, args.batch, args.steps, args.threads)
+        if args.json:
+            args.json.write_text(json.dumps(rows, indent=2))
+        return 0
     if args.command == "sim":
         r = bench_sim(args.batch, args.repeat, args.seed)
         print_sim(r)

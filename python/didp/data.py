@@ -362,7 +362,8 @@ class Normalizer:
                 "n_trajectories": str(len(dataset))}
         return cls(stats, mode=mode, eps=eps, info=info)
 
-    def _affine(self, field: str) -> tuple[np.ndarray, np.ndarray]:
+    def affine(self, field: str) -> tuple[np.ndarray, np.ndarray]:
+        """(shift, scale) of `field`: normalised = (x − shift) / scale."""
         if field not in self.stats:
             raise KeyError(f"field: expected one of {self.fields}, got {field!r}")
         s = self.stats[field]
@@ -377,7 +378,7 @@ class Normalizer:
 
     def _check(self, field: str, x: Any) -> tuple[Any, Any, Any]:
         """(x as an array, shift and scale as arrays of x's kind, dtype and device)."""
-        shift, scale = self._affine(field)
+        shift, scale = self.affine(field)
         if type(x).__module__.split(".")[0] == "torch":
             import torch
 

@@ -76,6 +76,7 @@ import polars as pl
 from safetensors import safe_open
 from safetensors.numpy import save_file
 
+from didp.atomic import commit, sha256_file, tmp_name, write_json_atomic, write_text_atomic
 from didp.config import DATAGEN_PRESETS, DatagenConfig
 from didp.data import DatasetError
 
@@ -171,61 +172,6 @@ def sample_theta(rng: np.random.Generator, m: int) -> np.ndarray:
     from didp import sim
 
     return sim.sample_theta(m, rng)
-
-
-# --------------------------------------------------------------------------------------------------
-# atomic files
-# --------------------------------------------------------------------------------------------------
-
-
-def _fsync(path: Path) -> None:
-    """fsync a file, or a directory (so a rename in it is durable)."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _commit(tmp: Path, final: Path) -> None:
-    """fsync `tmp`, rename it over `final`, fsync the directory: `final` is old or new, never half.
-
-    The file gets the usual permissions (0666 less the umask; some writers create 0600 files)."""
-    os.chmod(tmp, 0o666 & ~_umask())
-    _fsync(tmp)
-    os.replace(tmp, final)
-    _fsync(final.parent)
-
-
-def _tmp_name(final: Path) -> Path:
-    return final.with_name(final.name + ".tmp")
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write `text` (UTF-8) to `path` atomically."""
-    tmp = _tmp_name(path)
-    tmp.write_text(text, encoding="utf-8")
-    _commit(tmp, path)
-
-
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write `obj` as indented JSON to `path` atomically (floats round-trip exactly)."""
-    write_text_atomic(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
-
-
-def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
-    """Hex sha256 of a file, read in 4 MiB chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
 
 
 def shard_path(out: Path, k: int) -> Path:
@@ -324,10 +270,10 @@ def write_shard(path: Path, arrays: dict[str, np.ndarray], header: dict[str, Any
     writes several metadata keys in hash-map order, which varies between processes and would
     make identical shards differ in their bytes.
     """
-    tmp = _tmp_name(path)
+    tmp = tmp_name(path)
     metadata = {"didp": json.dumps(header, sort_keys=True)}
     save_file({k: np.ascontiguousarray(v) for k, v in arrays.items()}, str(tmp), metadata=metadata)
-    _commit(tmp, path)
+    commit(tmp, path)
     return sha256_file(path), path.stat().st_size
 
 
@@ -786,9 +732,9 @@ def _finalize(out: Path, cfg: DatagenConfig, meta: dict[str, Any], records: list
         frames.append(shard_index(arrays, rec["shard"], cfg.n_train))
     index = pl.concat(frames, how="vertical")
     index_path = out / INDEX_FILE
-    tmp = _tmp_name(index_path)
+    tmp = tmp_name(index_path)
     index.write_parquet(tmp)
-    _commit(tmp, index_path)
+    commit(tmp, index_path)
 
     accepted = sum(r["rows"] for r in records)
     rejected = sum(r["rejected"] for r in records)

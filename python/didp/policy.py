@@ -1,0 +1,189 @@
+"""A trained DIDP policy: load a run (or a committed checkpoint) and sample trajectories for goals.
+
+::
+
+    from didp.policy import Policy
+
+    policy = Policy.load("checkpoints/didp-cpu-full-il")      # or a training run directory
+    Q = policy.sample(goals, ddim_steps=10, seed=0)          # (B, 51, dim) float64 [rad, modes]
+    joint_path = Q[:, :, :2]                                  # what the simulator executes
+
+A policy directory holds ``config.json`` (the model, training and dataset identity),
+``normalizer.safetensors`` (a :class:`didp.data.Normalizer` of ``q``, ``qd`` and ``goal``) and
+``model.safetensors`` (the EMA weights). Loading needs neither the dataset nor the training code,
+and nothing is unpickled.
+
+The sampler works in normalised units; a ``hook(step, x_t, x0_hat)`` passed to ``sample`` sees
+normalised tensors (``to_physical`` / ``to_normalized`` convert) and may return a replacement
+x̂0, which is how test-time adaptation plugs in.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from didp.atomic import commit, tmp_name, write_json_atomic
+from didp.data import Normalizer
+from didp.diffusion import DiffusionSchedule, Hook, ddim_sample
+from didp.model import Denoiser, ModelConfig
+
+__all__ = ["CONFIG_FILE", "MODEL_FILE", "NORMALIZER_FILE", "Policy", "PolicyError",
+           "read_config", "save_weights"]
+
+CONFIG_FILE = "config.json"
+MODEL_FILE = "model.safetensors"
+NORMALIZER_FILE = "normalizer.safetensors"
+RUN_FORMAT = "didp-run"
+RUN_FORMAT_VERSION = 1
+
+
+class PolicyError(ValueError):
+    """A run or checkpoint directory that cannot be loaded (says which file and why)."""
+
+
+def read_config(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The ``config.json`` of a run directory, checked for format."""
+    p = Path(path) / CONFIG_FILE
+    if not p.is_file():
+        raise PolicyError(f"run: expected a directory with {CONFIG_FILE} (made by didp.train), "
+                          f"got {str(path)!r} without one")
+    try:
+        cfg = json.loads(p.read_text(encoding="utf-8"))
+    except ValueError as e:
+        raise PolicyError(f"{p}: expected JSON, got a damaged file ({e})") from e
+    if cfg.get("format") != RUN_FORMAT:
+        raise PolicyError(f"{p}: expected format {RUN_FORMAT!r}, got {cfg.get('format')!r}")
+    for key in ("model", "space", "frame_dt", "n_train_steps"):
+        if key not in cfg:
+            raise PolicyError(f"{p}: expected a {key!r} entry, got keys {sorted(cfg)}")
+    return cfg
+
+
+def save_weights(module: torch.nn.Module, path: Path) -> None:
+    """A module's state dict as safetensors, atomically."""
+    tensors = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+    tmp = tmp_name(path)
+    save_file(tensors, str(tmp))
+    commit(tmp, path)
+
+
+def load_weights(module: torch.nn.Module, path: Path) -> None:
+    """Load a state dict written by ``save_weights``; every key must match."""
+    if not path.is_file():
+        raise PolicyError(f"{path}: expected a weights file, got none")
+    try:
+        state = load_file(str(path))
+    except Exception as e:  # safetensors raises its own error types for damaged files
+        raise PolicyError(f"{path}: expected a safetensors file, got a damaged one ({e})") from e
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise PolicyError(f"{path}: the weights do not fit the model in {CONFIG_FILE} ({e})") from e
+
+
+class Policy:
+    """A denoiser with its normaliser and diffusion schedule (see the module docstring)."""
+
+    def __init__(self, model: Denoiser, normalizer: Normalizer, config: dict[str, Any],
+                 device: torch.device | str = "cpu") -> None:
+        self.model = model.eval()
+        self.normalizer = normalizer
+        self.config = config
+        self.dim = model.config.dim
+        self.horizon = model.config.horizon
+        self.frame_dt = float(config["frame_dt"])
+        self.schedule = DiffusionSchedule(int(config["n_train_steps"]))
+        self.device = torch.device(device)
+        self._q_shift, self._q_scale = (torch.as_tensor(a[: self.dim], dtype=torch.float32)
+                                        for a in normalizer.affine("q"))
+        self._g_shift, self._g_scale = (torch.as_tensor(a, dtype=torch.float32)
+                                        for a in normalizer.affine("goal"))
+        self.model.to(self.device)
+
+    @property
+    def space(self) -> str:
+        """"full" (the 20 coordinates) or "kinematic" (the two joints)."""
+        return str(self.config["space"])
+
+    @property
+    def predicts_rope(self) -> bool:
+        return self.dim > 2
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], device: torch.device | str = "cpu") -> Policy:
+        """Load a run directory or a checkpoint folder (config.json, normalizer.safetensors,
+        model.safetensors)."""
+        path = Path(path)
+        cfg = read_config(path)
+        try:
+            model_cfg = ModelConfig.from_dict(cfg["model"])
+        except (TypeError, ValueError) as e:
+            raise PolicyError(f"{path / CONFIG_FILE}: bad model entry ({e})") from e
+        norm_path = path / NORMALIZER_FILE
+        if not norm_path.is_file():
+            raise PolicyError(f"{norm_path}: expected the normaliser saved with the model, got none")
+        try:
+            normalizer = Normalizer.load(norm_path)
+        except Exception as e:
+            raise PolicyError(f"{norm_path}: expected a didp normaliser, got a damaged file ({e})"
+                              ) from e
+        model = Denoiser(model_cfg)
+        load_weights(model, path / MODEL_FILE)
+        return cls(model, normalizer, cfg, device)
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the deployable part (config, normaliser, weights) into ``path``."""
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        self.normalizer.save(path / NORMALIZER_FILE)
+        save_weights(self.model, path / MODEL_FILE)
+        write_json_atomic(path / CONFIG_FILE, self.config)
+
+    # -- units -------------------------------------------------------------------------------
+
+    def to_physical(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised (…, dim) → physical units (differentiable)."""
+        return x * self._q_scale.to(x) + self._q_shift.to(x)
+
+    def to_normalized(self, q: torch.Tensor) -> torch.Tensor:
+        """Physical (…, dim) → normalised units (differentiable)."""
+        return (q - self._q_shift.to(q)) / self._q_scale.to(q)
+
+    def normalize_goal(self, goal: torch.Tensor) -> torch.Tensor:
+        return (goal - self._g_shift.to(goal)) / self._g_scale.to(goal)
+
+    # -- sampling ----------------------------------------------------------------------------
+
+    def _goals(self, goals: Any) -> torch.Tensor:
+        g = torch.as_tensor(np.asarray(goals) if not isinstance(goals, torch.Tensor) else goals)
+        if g.ndim != 2 or g.shape[1] != 3:
+            raise ValueError(f"goals: expected shape (B, 3), got {tuple(g.shape)}")
+        if not torch.isfinite(g).all():
+            raise ValueError("goals: expected finite values, got NaN or inf")
+        return g.to(device=self.device, dtype=torch.float32)
+
+    def sample_normalized(self, goals: Any, *, ddim_steps: int = 10, seed: int = 0,
+                          hook: Hook | None = None, grad: bool = False) -> torch.Tensor:
+        """Q̂ in normalised units (B, N, dim), float32 on the policy's device."""
+        g = self.normalize_goal(self._goals(goals))
+        gen = torch.Generator().manual_seed(int(seed))
+        shape = (g.shape[0], self.horizon, self.dim)
+        with torch.set_grad_enabled(grad or hook is not None):
+            return ddim_sample(lambda x, t: self.model(x, t, g), self.schedule, shape,
+                               n_steps=ddim_steps, generator=gen, hook=hook,
+                               device=self.device)
+
+    def sample(self, goals: Any, *, ddim_steps: int = 10, seed: int = 0,
+               hook: Hook | None = None) -> Any:
+        """Trajectories for ``goals`` (B, 3) [m]: (B, N, dim) in physical units, float64 —
+        a NumPy array for NumPy input, a torch tensor (CPU) for torch input."""
+        x = self.sample_normalized(goals, ddim_steps=ddim_steps, seed=seed, hook=hook)
+        q = self.to_physical(x.detach()).cpu().to(torch.float64)
+        return q if isinstance(goals, torch.Tensor) else q.numpy()
