@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -38,3 +40,39 @@ def _raises_naming(exc_type: type[BaseException], *fragments: str) -> Iterator[p
 def raises_naming() -> Callable[..., contextmanager]:
     """``with raises_naming(ShapeError, "theta"):`` asserts the type, the argument and "expected"."""
     return _raises_naming
+
+
+# --------------------------------------------------------------------------------------------------
+# the learning stack: a tiny dataset and a tiny trained run, shared by the training, TTA and
+# evaluation tests (built once per session: a few seconds)
+# --------------------------------------------------------------------------------------------------
+
+
+def tiny_config(**over: object) -> Any:
+    """The `tiny` training preset with short schedules for tests."""
+    from didp import train
+
+    over = {"steps": 30, "eval_every": 15, "log_every": 5, **over}
+    return train.config_from_preset("tiny", **over)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="session")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """120 trajectories (80 train / 40 test)."""
+    from didp import datagen
+    from didp.config import DatagenConfig
+
+    out = tmp_path_factory.mktemp("ds") / "whip"
+    datagen.generate(out, DatagenConfig(n=120, n_test=40, shard_size=60, seed=5), progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_run(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 60-step full/IL run of the tiny preset on `dataset`."""
+    from didp import train
+
+    run = tmp_path_factory.mktemp("runs") / "tiny"
+    train.train(dataset, run, tiny_config(steps=60, eval_every=20),
+                runtime=train.Runtime(threads=1, progress=False))
+    return run

@@ -19,23 +19,16 @@ import numpy as np
 import pytest
 import torch
 
-from didp import datagen, train
-from didp.config import DatagenConfig
+from didp import train
 from didp.policy import Policy, PolicyError
+
+from conftest import tiny_config
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("ds") / "whip"
-    datagen.generate(out, DatagenConfig(n=120, n_test=40, shard_size=60, seed=5), progress=False)
-    return out
-
-
 def _cfg(**over: object) -> train.TrainConfig:
-    over = {"steps": 30, "eval_every": 15, "log_every": 5, **over}
-    return train.config_from_preset("tiny", **over)  # type: ignore[arg-type]
+    return tiny_config(**over)
 
 
 def _rt() -> train.Runtime:
@@ -44,13 +37,6 @@ def _rt() -> train.Runtime:
 
 def _metrics(run: Path) -> list[dict]:
     return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
-
-
-@pytest.fixture(scope="module")
-def tiny_run(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run = tmp_path_factory.mktemp("runs") / "tiny"
-    train.train(dataset, run, _cfg(steps=60, eval_every=20), runtime=_rt())
-    return run
 
 
 def test_tiny_run_lowers_its_heldout_loss(tiny_run: Path) -> None:

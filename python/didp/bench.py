@@ -5,6 +5,7 @@ Commands::
     python -m didp.bench sim        [--batch 64] [--repeat 5]        # rollouts per second, 1 and 2 threads
     python -m didp.bench wellposed  [--out runs/wellposed] [--n 2000] # SPEC §3.2 study + ω_f sweep
     python -m didp.bench train-speed [--sizes 4x128 ...] [--batch 128]  # training samples/s per size
+    python -m didp.bench runs RUN [RUN ...]                              # a table of training runs
 
 ``wellposed`` writes ``report.md``, ``report.json`` and PNG figures into ``--out`` and prints the
 report. It measures, for θ drawn from SPEC §3.1 (fixed seeds):
@@ -355,6 +356,50 @@ def bench_train_speed(sizes: list[str], batches: list[int], steps: int,
     return rows
 
 
+# ----------------------------------------------------------------------------------------------
+# runs: a table of training runs
+
+
+def summarize_run(run: Path) -> dict[str, Any]:
+    """Size, wall time, throughput, final losses and held-out distances of a training run."""
+    cfg = json.loads((run / "config.json").read_text())
+    recs = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()]
+    train = [r for r in recs if "samples_per_s" in r]
+    val = [r for r in recs if "val_loss" in r]
+    last = val[-1] if val else {}
+    tail = train[-5:]
+    m = cfg["model"]
+    return {
+        "run": run.name, "space": cfg["space"], "strategy": cfg["strategy"],
+        "size": f"{m['n_layer']}×{m['n_emb']}", "parameters": cfg["n_parameters"],
+        "steps": recs[-1]["step"] if recs else 0,
+        "minutes": (recs[-1].get("elapsed_s", 0.0) / 60) if recs else 0.0,
+        "samples_per_s": float(np.median([r["samples_per_s"] for r in train])) if train else 0.0,
+        "train_loss": float(np.mean([r["loss"] for r in tail])) if tail else float("nan"),
+        "val_loss": last.get("val_loss", float("nan")),
+        "predicted_mm": 1e3 * last["val_predicted_mean_m"] if "val_predicted_mean_m" in last
+        else None,
+        "executed_mm": 1e3 * last.get("val_executed_mean_m", float("nan")),
+        "best_executed_mm": 1e3 * min((r["val_executed_mean_m"] for r in val), default=float("nan")),
+        "val_goals": cfg["training"]["val_goals"],
+    }
+
+
+def print_runs(rows: list[dict[str, Any]]) -> None:
+    print("| run | space/strategy | size | steps | minutes | samples/s | train loss | held-out loss "
+          "| predicted mm | executed mm (best) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        pred = "–" if r["predicted_mm"] is None else f"{r['predicted_mm']:.0f}"
+        print(f"| {r['run']} | {r['space']}/{r['strategy']} | {r['size']} | {r['steps']} "
+              f"| {r['minutes']:.1f} | {r['samples_per_s']:.0f} | {r['train_loss']:.4f} "
+              f"| {r['val_loss']:.4f} | {pred} | {r['executed_mm']:.0f} "
+              f"({r['best_executed_mm']:.0f}) |")
+    if rows:
+        print(f"\ndistances: mean over the first {rows[0]['val_goals']} held-out goals (the last "
+              "trajectories of the test split), 10 DDIM steps, no adaptation, EMA weights")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m didp.bench", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -378,7 +423,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=15)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--json", type=Path, default=None, help="also write the results here")
+    p = sub.add_parser("runs", help="a table of training runs (their metrics.jsonl)")
+    p.add_argument("runs", type=Path, nargs="+")
     args = parser.parse_args(argv)
+    if args.command == "runs":
+        rows = [summarize_run(r) for r in args.runs if (r / "metrics.jsonl").is_file()]
+        print_runs(rows)
+        return 0
     if args.command == "train-speed":
         rows = bench_train_speed(args.sizes, args.batch, args.steps, args.threads)
         if args.json:

@@ -11,8 +11,8 @@ Which units each term is computed in is part of its definition (``docs/training.
   against its own Q̇) is not zero, because a finite difference is not a derivative;
   ``velocity_floor`` measures it.
 - ``tip_distance``: ‖FK(Q̂_{N−1}) − goal‖ in metres, through the Rust FK (:mod:`didp.fk`).
-- ``boundary_loss``: ‖Q(0)‖² + ‖Q̇(0)‖² + ‖Q̈(0)‖² in physical units (the kinematic boundary
-  condition of the paper).
+- ``boundary_loss``: ‖Q(0)‖² + τ²‖Q̇(0)‖² + τ⁴‖Q̈(0)‖² in physical units, τ = one frame (the
+  kinematic boundary condition of the paper).
 """
 
 from __future__ import annotations
@@ -62,12 +62,16 @@ def tip_distance(q_final: torch.Tensor, goal: torch.Tensor, model: object = None
     return (fk.tip_position(q_final, model) - goal).norm(dim=-1)
 
 
-def boundary_loss(q: torch.Tensor, h: float) -> torch.Tensor:
-    """‖Q(0)‖² + ‖Q̇(0)‖² + ‖Q̈(0)‖² (B,) in physical units, with Q̇(0) = (−3Q₀ + 4Q₁ − Q₂)/(2h)
-    and Q̈(0) = (2Q₀ − 5Q₁ + 4Q₂ − Q₃)/h² (both second order). Needs N ≥ 4."""
+def boundary_loss(q: torch.Tensor, h: float, time_scale: float | None = None) -> torch.Tensor:
+    """‖Q(0)‖² + τ²‖Q̇(0)‖² + τ⁴‖Q̈(0)‖² (B,), every term in physical units (rad, rad/s, rad/s²
+    for the joints), with Q̇(0) = (−3Q₀ + 4Q₁ − Q₂)/(2h) and Q̈(0) = (2Q₀ − 5Q₁ + 4Q₂ − Q₃)/h²
+    (both second order). τ = ``time_scale`` (default: the frame step h) makes the three terms
+    comparable: a rate of 1 rad per frame costs as much as an offset of 1 rad. Needs N ≥ 4."""
     if q.shape[-2] < 4:
         raise ValueError(f"q: expected at least 4 frames, got shape {tuple(q.shape)}")
+    tau = h if time_scale is None else time_scale
     q0, q1, q2, q3 = (q[..., k, :] for k in range(4))
     rate = (-3.0 * q0 + 4.0 * q1 - q2) / (2.0 * h)
     accel = (2.0 * q0 - 5.0 * q1 + 4.0 * q2 - q3) / (h * h)
-    return q0.square().sum(-1) + rate.square().sum(-1) + accel.square().sum(-1)
+    return (q0.square().sum(-1) + tau**2 * rate.square().sum(-1)
+            + tau**4 * accel.square().sum(-1))

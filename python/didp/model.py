@@ -52,6 +52,8 @@ class ModelConfig:
     goal_dim: int = 3  # goal position [x, y, z] (normalised)
     goal_fourier: int = 0  # Fourier octaves of the goal (0: the goal enters linearly)
     cond_in_frames: bool = True  # also add the time + goal embedding to every frame token
+    p_uncond: float = 0.0  # training: share of samples whose goal is replaced by a learned null
+    #                        goal, so the model also learns p(Q) (classifier-free guidance)
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> ValueError:
@@ -68,7 +70,7 @@ class ModelConfig:
         if (not isinstance(self.goal_fourier, int) or isinstance(self.goal_fourier, bool)
                 or self.goal_fourier < 0):
             raise bad("goal_fourier", "an integer >= 0")
-        for name in ("p_drop_emb", "p_drop_attn"):
+        for name in ("p_drop_emb", "p_drop_attn", "p_uncond"):
             if not 0.0 <= float(getattr(self, name)) < 1.0:
                 raise bad(name, "a probability in [0, 1)")
 
@@ -130,6 +132,8 @@ class Denoiser(nn.Module):
                                       nn.Mish(), nn.Linear(4 * c.n_emb, c.n_emb))
         self.goal_emb = GoalEmbedding(c.goal_dim, c.n_emb, c.goal_fourier)
         self.cond_pos_emb = nn.Parameter(torch.zeros(1, 2, c.n_emb))
+        # The "no goal" embedding of classifier-free guidance (trained only when p_uncond > 0).
+        self.null_goal = nn.Parameter(torch.zeros(c.n_emb)) if c.p_uncond > 0 else None
         layer = nn.TransformerDecoderLayer(
             d_model=c.n_emb, nhead=c.n_head, dim_feedforward=4 * c.n_emb, dropout=c.p_drop_attn,
             activation="gelu", batch_first=True, norm_first=True)
@@ -168,12 +172,19 @@ class Denoiser(nn.Module):
             raise ValueError(f"t: expected integer diffusion steps, got dtype {t.dtype}")
         return t
 
-    def features(self, x_t: torch.Tensor, t: torch.Tensor | int, goal: torch.Tensor) -> torch.Tensor:
+    def features(self, x_t: torch.Tensor, t: torch.Tensor | int, goal: torch.Tensor,
+                 drop_goal: torch.Tensor | None = None) -> torch.Tensor:
         """The trunk: (B, N, D) noisy frames, (B,) diffusion steps, (B, 3) goals → (B, N, E),
-        after the final LayerNorm."""
+        after the final LayerNorm. ``drop_goal`` (B,) bool replaces those goals by the learned
+        null goal (classifier-free guidance; needs ``p_uncond > 0``)."""
         t = self._check(x_t, t, goal)
         time_tok = self.time_emb(t).to(x_t.dtype)
         goal_tok = self.goal_emb(goal)
+        if drop_goal is not None:
+            if self.null_goal is None:
+                raise ValueError("drop_goal: expected a model trained with p_uncond > 0, got "
+                                 "p_uncond = 0")
+            goal_tok = torch.where(drop_goal[:, None], self.null_goal.to(goal_tok), goal_tok)
         memory = torch.stack([time_tok, goal_tok], dim=1) + self.cond_pos_emb
         h = self.input_emb(x_t) + self.pos_emb
         if self.config.cond_in_frames:
@@ -182,9 +193,26 @@ class Denoiser(nn.Module):
         h = self.decoder(h, memory, tgt_mask=self.causal_mask, tgt_is_causal=True)
         return self.ln_f(h)
 
-    def forward(self, x_t: torch.Tensor, t: torch.Tensor | int, goal: torch.Tensor) -> torch.Tensor:
+    def forward(self, x_t: torch.Tensor, t: torch.Tensor | int, goal: torch.Tensor,
+                drop_goal: torch.Tensor | None = None) -> torch.Tensor:
         """Q̂0|t (B, N, D) = head(features(x_t, t, goal))."""
-        return self.head(self.features(x_t, t, goal))
+        return self.head(self.features(x_t, t, goal, drop_goal))
+
+    def guided_features(self, x_t: torch.Tensor, t: torch.Tensor | int, goal: torch.Tensor,
+                        scale: float) -> torch.Tensor:
+        """Classifier-free guided features (1 − s) f(x_t, t, ∅) + s f(x_t, t, goal), s = ``scale``.
+
+        The head is affine, so head(guided features) = x̂0(∅) + s (x̂0(goal) − x̂0(∅)): the guided
+        prediction, with the head still applied to features computed once. s = 1 is the plain
+        conditional model (one pass)."""
+        if scale == 1.0:
+            return self.features(x_t, t, goal)
+        b = x_t.shape[0]
+        t = self._check(x_t, t, goal)
+        drop = torch.cat([torch.zeros(b, dtype=torch.bool), torch.ones(b, dtype=torch.bool)])
+        both = self.features(torch.cat([x_t, x_t]), torch.cat([t, t]), torch.cat([goal, goal]),
+                             drop.to(x_t.device))
+        return both[b:] + scale * (both[:b] - both[b:])
 
     def trunk_parameters(self) -> list[nn.Parameter]:
         """Every parameter except the head's."""

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -101,11 +102,22 @@ class Policy:
         self.frame_dt = float(config["frame_dt"])
         self.schedule = DiffusionSchedule(int(config["n_train_steps"]))
         self.device = torch.device(device)
-        self._q_shift, self._q_scale = (torch.as_tensor(a[: self.dim], dtype=torch.float32)
+        self._q_shift, self._q_scale = (torch.as_tensor(a[: self.dim], dtype=torch.float64)
                                         for a in normalizer.affine("q"))
-        self._g_shift, self._g_scale = (torch.as_tensor(a, dtype=torch.float32)
+        self._g_shift, self._g_scale = (torch.as_tensor(a, dtype=torch.float64)
                                         for a in normalizer.affine("goal"))
         self.model.to(self.device)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """The floating type the network computes in (float32 unless ``to(torch.float64)``)."""
+        return self.model.head.weight.dtype
+
+    def to(self, dtype: torch.dtype) -> Policy:
+        """Compute in ``dtype`` from now on (float64 makes sampling independent of batching up to
+        float64 rounding); returns self."""
+        self.model.to(dtype)
+        return self
 
     @property
     def space(self) -> str:
@@ -167,23 +179,44 @@ class Policy:
             raise ValueError(f"goals: expected shape (B, 3), got {tuple(g.shape)}")
         if not torch.isfinite(g).all():
             raise ValueError("goals: expected finite values, got NaN or inf")
-        return g.to(device=self.device, dtype=torch.float32)
+        return g.to(device=self.device, dtype=self.dtype)
+
+    @property
+    def default_guidance(self) -> float:
+        """The classifier-free guidance scale the run recommends (1: none)."""
+        return float(self.config.get("guidance", 1.0))
+
+    def _guidance(self, guidance: float | None) -> float:
+        s = self.default_guidance if guidance is None else float(guidance)
+        if s != 1.0 and self.model.null_goal is None:
+            raise ValueError(f"guidance: expected 1 for a model trained without goal dropout "
+                             f"(p_uncond = 0), got {s}")
+        return s
+
+    def denoiser(self, goals_normalized: torch.Tensor, guidance: float | None = None
+                 ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """x̂0 = head(guided features) for fixed (normalised) goals: what the sampler calls."""
+        s = self._guidance(guidance)
+        return lambda x, t: self.model.head(self.model.guided_features(x, t, goals_normalized, s))
 
     def sample_normalized(self, goals: Any, *, ddim_steps: int = 10, seed: int = 0,
-                          hook: Hook | None = None, grad: bool = False) -> torch.Tensor:
-        """Q̂ in normalised units (B, N, dim), float32 on the policy's device."""
+                          hook: Hook | None = None, grad: bool = False,
+                          guidance: float | None = None) -> torch.Tensor:
+        """Q̂ in normalised units (B, N, dim), in the policy's dtype and on its device."""
         g = self.normalize_goal(self._goals(goals))
         gen = torch.Generator().manual_seed(int(seed))
         shape = (g.shape[0], self.horizon, self.dim)
         with torch.set_grad_enabled(grad or hook is not None):
-            return ddim_sample(lambda x, t: self.model(x, t, g), self.schedule, shape,
+            return ddim_sample(self.denoiser(g, guidance), self.schedule, shape,
                                n_steps=ddim_steps, generator=gen, hook=hook,
-                               device=self.device)
+                               device=self.device, dtype=self.dtype)
 
     def sample(self, goals: Any, *, ddim_steps: int = 10, seed: int = 0,
-               hook: Hook | None = None) -> Any:
+               hook: Hook | None = None, guidance: float | None = None) -> Any:
         """Trajectories for ``goals`` (B, 3) [m]: (B, N, dim) in physical units, float64 —
-        a NumPy array for NumPy input, a torch tensor (CPU) for torch input."""
-        x = self.sample_normalized(goals, ddim_steps=ddim_steps, seed=seed, hook=hook)
+        a NumPy array for NumPy input, a torch tensor (CPU) for torch input. ``guidance`` is the
+        classifier-free guidance scale (default: the run's recommendation, 1 when it has none)."""
+        x = self.sample_normalized(goals, ddim_steps=ddim_steps, seed=seed, hook=hook,
+                                   guidance=guidance)
         q = self.to_physical(x.detach()).cpu().to(torch.float64)
         return q if isinstance(goals, torch.Tensor) else q.numpy()

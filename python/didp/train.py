@@ -306,11 +306,11 @@ class Objective:
         return x * self.q_scale + self.q_shift
 
     def __call__(self, model: torch.nn.Module, x0: torch.Tensor, qd: torch.Tensor,
-                 goal: torch.Tensor, t: torch.Tensor, noise: torch.Tensor
-                 ) -> tuple[torch.Tensor, dict[str, float]]:
+                 goal: torch.Tensor, t: torch.Tensor, noise: torch.Tensor,
+                 drop: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.cfg
         x_t = self.schedule.add_noise(x0, noise, t)
-        x0_hat = model(x_t, t, self.normalize_goal(goal))
+        x0_hat = model(x_t, t, self.normalize_goal(goal), drop)
         terms: dict[str, torch.Tensor] = {}
         if cfg.strategy in ("il", "il+to"):
             terms["loss_q"] = losses.trajectory_loss(x0_hat, x0, self.row_weight)
@@ -318,7 +318,10 @@ class Objective:
                                                     self.qd_scale)
         if cfg.strategy in ("to", "il+to"):
             q_final = self.physical(x0_hat[:, -1, :])
-            terms["loss_pos"] = losses.tip_distance(q_final, goal).mean()
+            dist = losses.tip_distance(q_final, goal)
+            # Predictions made without the goal (classifier-free guidance) have no goal to reach.
+            keep = torch.ones_like(dist) if drop is None else (~drop).to(dist)
+            terms["loss_pos"] = (dist * keep).sum() / keep.sum().clamp(min=1.0)
         total = (cfg.lambda_q * terms.get("loss_q", 0.0) + cfg.lambda_qd * terms.get("loss_qd", 0.0)
                  + cfg.lambda_pos * terms.get("loss_pos", 0.0))
         assert isinstance(total, torch.Tensor)
@@ -359,12 +362,15 @@ class BatchOrder:
         return torch.tensor(out, dtype=torch.long)
 
 
-def step_draws(cfg: TrainConfig, step: int, shape: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Diffusion steps (B,) and noise (B, N, D) of optimiser step ``step`` (global batch)."""
+def step_draws(cfg: TrainConfig, step: int, shape: tuple[int, ...]
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Diffusion steps (B,), noise (B, N, D) and the goals to drop (B,) bool, or None when
+    ``p_uncond`` is 0, of optimiser step ``step`` (global batch)."""
     g = _generator(cfg.seed, 2, step)
     t = torch.randint(0, 100, (shape[0],), generator=g)
     noise = torch.randn(shape, generator=g)
-    return t, noise
+    drop = torch.rand(shape[0], generator=g) < cfg.model.p_uncond if cfg.model.p_uncond else None
+    return t, noise, drop
 
 
 # --------------------------------------------------------------------------------------------------
@@ -516,15 +522,25 @@ def _heldout(cfg: TrainConfig, ema: Denoiser, objective: Objective, data: Traini
         goals = data.val_goal[:m]
         policy = Policy(ema, data.normalizer, {"frame_dt": data.frame_dt, "n_train_steps": 100,
                                                "space": cfg.space}, device)
-        q = policy.sample(goals.numpy().astype(np.float64), ddim_steps=10, seed=cfg.seed)
-        if cfg.space == "full":
-            tip = losses.tip_distance(torch.from_numpy(q[:, -1]), goals.double()).numpy()
-            out["val_predicted_mean_m"] = float(np.mean(tip))
-        tips, ok = execute_joint_paths(q[:, :, :2], data.frame_dt, threads=threads)
-        dist = np.linalg.norm(tips - goals.numpy(), axis=1)
-        out["val_executed_mean_m"] = float(np.nanmean(dist)) if ok.any() else float("nan")
-        out["val_diverged"] = int((~ok).sum())
+        scales = [1.0] + (list(GUIDANCE_PROBES) if cfg.model.p_uncond > 0 else [])
+        for scale in scales:
+            q = policy.sample(goals.numpy().astype(np.float64), ddim_steps=10, seed=cfg.seed,
+                              guidance=scale)
+            suffix = "" if scale == 1.0 else f"_g{scale:g}"
+            if cfg.space == "full":
+                tip = losses.tip_distance(torch.from_numpy(q[:, -1]), goals.double()).numpy()
+                out[f"val_predicted_mean_m{suffix}"] = float(np.mean(tip))
+            tips, ok = execute_joint_paths(q[:, :, :2], data.frame_dt, threads=threads)
+            dist = np.linalg.norm(tips - goals.numpy(), axis=1)
+            out[f"val_executed_mean_m{suffix}"] = (float(np.nanmean(dist)) if ok.any()
+                                                   else float("nan"))
+            out[f"val_diverged{suffix}"] = int((~ok).sum())
     return out
+
+
+# Classifier-free guidance scales also sampled at every held-out evaluation of a model trained
+# with p_uncond > 0 (scale 1 is the plain conditional model).
+GUIDANCE_PROBES = (2.0, 3.0)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -595,13 +611,13 @@ def _check_init(init: Path, cfg: TrainConfig, identity: dict[str, Any]) -> dict[
 
 def train_step(cfg: TrainConfig, step: int, model: Denoiser, ddp_model: torch.nn.Module,
                ema: Denoiser, opt: torch.optim.Optimizer, objective: Objective, x0: torch.Tensor,
-               qd: torch.Tensor, goal: torch.Tensor, t: torch.Tensor, noise: torch.Tensor
-               ) -> tuple[torch.Tensor, dict[str, float], float]:
+               qd: torch.Tensor, goal: torch.Tensor, t: torch.Tensor, noise: torch.Tensor,
+               drop: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float], float]:
     """One optimiser step (learning rate of ``step``, clipped gradients) and the EMA update;
     returns (loss, its terms, the gradient norm before clipping)."""
     for group in opt.param_groups:
         group["lr"] = lr_at(cfg, step)
-    loss, terms = objective(ddp_model, x0, qd, goal, t, noise)
+    loss, terms = objective(ddp_model, x0, qd, goal, t, noise, drop)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
@@ -633,8 +649,8 @@ def measure_throughput(model_cfg: ModelConfig, batch_size: int, steps: int = 20,
     for k in range(warmup + steps):
         if k == warmup:
             t0 = time.perf_counter()
-        t, noise = step_draws(cfg, k, (batch_size, n, d))
-        train_step(cfg, k, model, model, ema, opt, objective, x0, qd, goal, t, noise)
+        t, noise, drop = step_draws(cfg, k, (batch_size, n, d))
+        train_step(cfg, k, model, model, ema, opt, objective, x0, qd, goal, t, noise, drop)
     return steps * batch_size / (time.perf_counter() - t0)
 
 
@@ -816,9 +832,10 @@ def train(data: str | os.PathLike[str] | None, out: str | os.PathLike[str], cfg:
         # The starting point of the learning curve: step 0's batch and the held-out set, untrained.
         with torch.no_grad():
             idx = order.indices(0)
-            t0, noise0 = step_draws(cfg, 0, shape)
+            t0, noise0, drop0 = step_draws(cfg, 0, shape)
             loss0, terms0 = objective(model, td.q[idx].to(device), td.qd[idx].to(device),
-                                      td.goal[idx].to(device), t0.to(device), noise0.to(device))
+                                      td.goal[idx].to(device), t0.to(device), noise0.to(device),
+                                      None if drop0 is None else drop0.to(device))
         rec0 = {"step": 0, "loss": float(loss0), **terms0, "lr": 0.0, "elapsed_s": 0.0,
                 **_heldout(cfg, ema, objective, td, device, rt.threads)}
         assert metrics_f is not None
@@ -836,13 +853,14 @@ def train(data: str | os.PathLike[str] | None, out: str | os.PathLike[str], cfg:
                 break
             model.train()
             idx = order.indices(step)
-            t_all, noise_all = step_draws(cfg, step, shape)
+            t_all, noise_all, drop_all = step_draws(cfg, step, shape)
             mine = slice(rank, None, world)
             idx, t, noise = idx[mine], t_all[mine].to(device), noise_all[mine].to(device)
+            drop = None if drop_all is None else drop_all[mine].to(device)
             x0, qd, goal = (td.q[idx].to(device), td.qd[idx].to(device), td.goal[idx].to(device))
             torch.manual_seed(_generator(cfg.seed, 4, step).initial_seed())  # dropout
             loss, terms, grad_norm = train_step(cfg, step, model, ddp_model, ema, opt, objective,
-                                                x0, qd, goal, t, noise)
+                                                x0, qd, goal, t, noise, drop)
             step += 1
             session_steps += 1
             window_n += cfg.batch_size
@@ -942,6 +960,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--p-drop-attn", type=float)
     m.add_argument("--goal-fourier", type=int)
     m.add_argument("--cond-in-frames", type=int, choices=(0, 1))
+    m.add_argument("--p-uncond", type=float, help="share of goals dropped in training "
+                   "(classifier-free guidance; default 0)")
     r = p.add_argument_group("runtime (never changes the result)")
     r.add_argument("--device", default="auto", help="auto (default), cpu or cuda")
     r.add_argument("--threads", type=int, default=None, help="torch and simulator threads")
@@ -962,7 +982,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                  stop_after=args.stop_after, time_limit_minutes=args.time_limit)
     model_over = {"n_layer": args.n_layer, "n_head": args.n_head, "n_emb": args.n_emb,
                   "p_drop_emb": args.p_drop_emb, "p_drop_attn": args.p_drop_attn,
-                  "goal_fourier": args.goal_fourier,
+                  "goal_fourier": args.goal_fourier, "p_uncond": args.p_uncond,
                   "cond_in_frames": None if args.cond_in_frames is None else bool(args.cond_in_frames)}
     over = {k: getattr(args, k) for k in (
         "steps", "batch_size", "lr", "warmup_steps", "min_lr_ratio", "weight_decay", "grad_clip",

@@ -1,0 +1,291 @@
+"""Evaluate a policy on benchmark goals, executed in the simulator: ``python -m didp.eval``.
+
+::
+
+    python -m didp.eval --data data/whip-paper --run checkpoints/didp-cpu-full-il --out runs/eval/il
+    python -m didp.eval --data data/whip-paper --run RUN --tta head --priors ddp,kbc --out runs/eval/il-tta
+
+The goals are the first ``--n-goals`` of the split, in index order, so every policy is judged on
+the same goals. Every headline number is *executed*: the joint path of the prediction (its two
+joint rows at the frame times) is run through ``sim.simulate_joints``, and the rope tip at T is
+compared with the goal. The *predicted* distance (the tip of the prediction's own final
+configuration, through the FK) is reported beside it for policies that predict the rope.
+
+``--out`` receives ``metrics.json``, ``results.parquet`` (one row per goal), ``paths.safetensors``
+(the exact joint paths that were executed: replaying them with ``sim.simulate_joints`` gives the
+same tips), ``report.md`` and figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from didp import sim
+from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
+from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary, execute_joint_paths
+
+__all__ = ["EvalResult", "evaluate", "main", "write_outputs"]
+
+POLICIES = ("didp",)
+
+
+class EvalResult(dict):
+    """metrics.json's content plus the per-goal arrays (``arrays``)."""
+
+
+def load_goals(data: str | os.PathLike[str], split: str, n_goals: int) -> np.ndarray:
+    """The first ``n_goals`` goals (n, 3) [m] of a split, in index order."""
+    from didp.data import WhipDataset
+
+    ds = WhipDataset(data, split=split)
+    if not 1 <= n_goals <= len(ds):
+        raise ValueError(f"--n-goals: expected an integer in [1, {len(ds)}] (the {split} split's "
+                         f"size), got {n_goals}")
+    return ds.goals()[:n_goals].astype(np.float64)
+
+
+def evaluate(goals: np.ndarray, *, run: str | os.PathLike[str], tta: str = "none",
+             priors: Sequence[str] = ("ddp", "kbc"), ddim_steps: int = 10, seed: int = 0,
+             threads: int | None = None, tta_options: dict[str, Any] | None = None,
+             batch: int = 1000) -> EvalResult:
+    """Sample (and adapt) trajectories for ``goals`` with the policy in ``run``, execute them and
+    summarise. ``tta_options`` are extra :class:`didp.tta.TTAConfig` fields (lr, steps, …)."""
+    import torch
+
+    from didp.policy import Policy
+    from didp.tta import TTAConfig, adapt_sample
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    policy = Policy.load(run)
+    tcfg = TTAConfig(mode=tta, priors=tuple(priors), **(tta_options or {}))
+    t0 = time.perf_counter()
+    parts = [adapt_sample(policy, goals[lo:lo + batch], tcfg, ddim_steps=ddim_steps,
+                          seed=seed + lo) for lo in range(0, len(goals), batch)]
+    q = np.concatenate(parts)
+    seconds = time.perf_counter() - t0
+    predicted_tip = None
+    if policy.predicts_rope:
+        predicted_tip = sim.tip_pose(q[:, -1], threads=threads)[:, :3, 3]
+    joint_path = np.ascontiguousarray(q[:, :, :2])
+    tips, ok = execute_joint_paths(joint_path, policy.frame_dt, threads=threads)
+    distance = np.linalg.norm(tips - goals, axis=1)
+    predicted_distance = (np.linalg.norm(predicted_tip - goals, axis=1)
+                          if predicted_tip is not None else np.full(len(goals), np.nan))
+    executed = distance_summary(distance, ok)
+    res = EvalResult({
+        "policy": "didp", "run": str(run), "n_goals": int(len(goals)),
+        "executed": {k: v for k, v in executed.items() if k != "diverged"},
+        "predicted": ({k: v for k, v in distance_summary(predicted_distance).items()
+                       if k != "diverged"} if predicted_tip is not None else None),
+        "diverged": executed["diverged"],
+        "seconds_per_goal": seconds / len(goals),
+        "settings": {"tta": asdict(tcfg) | {"priors": list(tcfg.priors)}, "ddim_steps": ddim_steps,
+                     "seed": seed, "threads": threads, "space": policy.space,
+                     "batch": batch},
+    })
+    res.arrays = {"goal": goals, "tip": tips, "distance": distance,  # type: ignore[attr-defined]
+                  "predicted_distance": predicted_distance, "ok": ok, "q": q,
+                  "knot_times": np.arange(q.shape[1]) * policy.frame_dt,
+                  "joint_knots": joint_path}
+    return res
+
+
+def _table(m: dict[str, Any]) -> str:
+    rows = ["| | mean | median | " + " | ".join(f"< {k}" for k in SUCCESS_THRESHOLDS_M) + " |",
+            "|---|---|---|" + "---|" * len(SUCCESS_THRESHOLDS_M)]
+    for name in ("executed", "predicted"):
+        s = m.get(name)
+        if s is None:
+            rows.append(f"| {name} | – | – | " + " | ".join("–" for _ in SUCCESS_THRESHOLDS_M) + " |")
+            continue
+        rows.append(f"| {name} | {1e3 * s['mean_m']:.1f} mm | {1e3 * s['median_m']:.1f} mm | "
+                    + " | ".join(f"{s['success'][k]:.3f}" for k in SUCCESS_THRESHOLDS_M) + " |")
+    return "\n".join(rows)
+
+
+def report_markdown(m: dict[str, Any], command: str) -> str:
+    return "\n".join([
+        f"# Evaluation: {m['policy']} ({m['run']})", "",
+        f"{m['n_goals']} goals, executed in the simulator; {m['diverged']} diverged executions "
+        f"(failures at every threshold); {m['seconds_per_goal'] * 1e3:.1f} ms per goal for sampling"
+        " and adaptation.", "",
+        _table(m), "",
+        "```", command, "```", "",
+        "![executed distances](distance_hist.png)", "",
+        "![executed vs predicted](executed_vs_predicted.png)", "",
+        "![rope at T](rope_at_T.png)", ""])
+
+
+def _figures(out: Path, res: EvalResult) -> None:
+    from matplotlib.figure import Figure
+
+    a = res.arrays  # type: ignore[attr-defined]
+    d = a["distance"]
+    finite = d[np.isfinite(d)]
+
+    def save(fig: Figure, name: str) -> None:
+        tmp = tmp_name(out / name)
+        fig.savefig(tmp, dpi=110, format="png")
+        commit(tmp, out / name)
+
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
+    if finite.size:
+        bins = np.logspace(np.log10(max(finite.min(), 1e-4)), np.log10(finite.max() + 1e-9), 40)
+        ax.hist(finite, bins=bins, color="#1f77b4")
+        ax.set_xscale("log")
+    for thr in SUCCESS_THRESHOLDS_M.values():
+        ax.axvline(thr, color="k", lw=0.6, ls="--")
+    ax.set_xlabel("executed distance ‖tip_sim(T) − goal‖ [m]")
+    ax.set_ylabel("goals")
+    ax.set_title(f"{res['policy']}: executed distance, {res['n_goals']} goals")
+    fig.tight_layout()
+    save(fig, "distance_hist.png")
+
+    fig = Figure(figsize=(5, 5))
+    ax = fig.subplots()
+    pd = a["predicted_distance"]
+    if np.isfinite(pd).any():
+        ax.loglog(pd, d, ".", ms=3, alpha=0.6)
+        lo = max(min(np.nanmin(pd), np.nanmin(d)), 1e-4)
+        hi = max(np.nanmax(pd), np.nanmax(d))
+        ax.plot([lo, hi], [lo, hi], "k--", lw=0.7)
+        ax.set_xlabel("predicted distance ‖FK(Q̂_N) − goal‖ [m]")
+    else:
+        ax.text(0.5, 0.5, "this policy predicts no rope state", ha="center", transform=ax.transAxes)
+    ax.set_ylabel("executed distance [m]")
+    ax.set_title("executed vs predicted")
+    fig.tight_layout()
+    save(fig, "executed_vs_predicted.png")
+
+    # The rope at T for the best, median and worst goals (diverged ones excluded).
+    valid = np.flatnonzero(np.isfinite(d))
+    fig = Figure(figsize=(12, 4))
+    if valid.size:
+        order = valid[np.argsort(d[valid])]
+        picks = {"best": order[0], "median": order[len(order) // 2], "worst": order[-1]}
+        idx = np.array(list(picks.values()))
+        r = sim.simulate_joints(a["knot_times"], a["joint_knots"][idx],
+                                record_every=int(round(a["knot_times"][-1] / 1e-3)))
+        arm = sim.arm_points(r.q[:, -1])
+        for k, (name, i) in enumerate(picks.items()):
+            ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+            rope = r.points[k, -1]
+            chain = np.concatenate([arm[k], rope])
+            ax.plot(*chain.T, "-", color="#555555", lw=1.5)
+            ax.plot(*rope.T, "-", color="#1f77b4", lw=2)
+            ax.scatter(*a["goal"][i], color="#d62728", s=30, label="goal")
+            ax.scatter(*rope[-1], color="#1f77b4", s=15, label="tip at T")
+            ax.set_title(f"{name}: {1e3 * d[i]:.1f} mm")
+            pts = np.concatenate([chain, a["goal"][i][None]])
+            c, h = pts.mean(0), max(np.ptp(pts, 0).max() / 2, 0.3)
+            ax.set_xlim(c[0] - h, c[0] + h)
+            ax.set_ylim(c[1] - h, c[1] + h)
+            ax.set_zlim(c[2] - h, c[2] + h)
+            if k == 0:
+                ax.legend(fontsize=7)
+    fig.tight_layout()
+    save(fig, "rope_at_T.png")
+
+
+def write_outputs(out: str | os.PathLike[str], res: EvalResult, command: str,
+                  figures: bool = True) -> None:
+    """metrics.json, results.parquet, paths.safetensors, report.md and the figures."""
+    import polars as pl
+    from safetensors.numpy import save_file
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    a = res.arrays  # type: ignore[attr-defined]
+    table = pl.DataFrame({
+        "goal_x": a["goal"][:, 0], "goal_y": a["goal"][:, 1], "goal_z": a["goal"][:, 2],
+        "tip_x": a["tip"][:, 0], "tip_y": a["tip"][:, 1], "tip_z": a["tip"][:, 2],
+        "distance": a["distance"], "predicted_distance": a["predicted_distance"], "ok": a["ok"]})
+    tmp = tmp_name(out / "results.parquet")
+    table.write_parquet(tmp)
+    commit(tmp, out / "results.parquet")
+    tensors = {"knot_times": np.ascontiguousarray(a["knot_times"], dtype=np.float64),
+               "joint_knots": np.ascontiguousarray(a["joint_knots"], dtype=np.float64)}
+    if "theta" in a:
+        tensors["theta"] = np.ascontiguousarray(a["theta"], dtype=np.float64)
+    tmp = tmp_name(out / "paths.safetensors")
+    save_file(tensors, str(tmp))
+    commit(tmp, out / "paths.safetensors")
+    metrics = {k: v for k, v in res.items()}
+    metrics["command"] = command
+    write_json_atomic(out / "metrics.json", _jsonable(metrics))
+    write_text_atomic(out / "report.md", report_markdown(metrics, command))
+    if figures:
+        _figures(out, res)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    if isinstance(x, (np.floating, np.integer)):
+        return _jsonable(x.item())
+    return x
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m didp.eval", description=__doc__.split("\n")[0])
+    p.add_argument("--data", required=True, help="dataset directory (its goals are evaluated)")
+    p.add_argument("--run", help="a training run or checkpoint folder (policy didp)")
+    p.add_argument("--policy", choices=POLICIES, default="didp")
+    p.add_argument("--n-goals", type=int, default=1000)
+    p.add_argument("--split", choices=("test", "train"), default="test")
+    p.add_argument("--tta", choices=("none", "head", "full"), default="none")
+    p.add_argument("--priors", default="ddp,kbc", help="comma-separated: ddp, kbc")
+    p.add_argument("--tta-lr", type=float, default=None)
+    p.add_argument("--tta-steps", type=int, default=None, help="gradient steps per denoising step")
+    p.add_argument("--tta-w-kbc", type=float, default=None)
+    p.add_argument("--ddim-steps", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--out", required=True)
+    p.add_argument("--no-figures", action="store_true")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    command = "python -m didp.eval " + " ".join(shlex.quote(a) for a in
+                                                (argv if argv is not None else sys.argv[1:]))
+    try:
+        if args.policy == "didp" and not args.run:
+            raise ValueError("--run: expected a run or checkpoint folder for --policy didp, "
+                             "got none")
+        goals = load_goals(args.data, args.split, args.n_goals)
+        priors = [p for p in args.priors.split(",") if p] if args.tta != "none" else []
+        opts = {k: v for k, v in (("lr", args.tta_lr), ("steps", args.tta_steps),
+                                  ("w_kbc", args.tta_w_kbc)) if v is not None}
+        res = evaluate(goals, run=args.run, tta=args.tta, priors=priors or ("ddp", "kbc"),
+                       ddim_steps=args.ddim_steps, seed=args.seed, threads=args.threads,
+                       tta_options=opts)
+    except (ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    write_outputs(args.out, res, command, figures=not args.no_figures)
+    print(report_markdown({**res, "command": command}, command).split("```")[0])
+    print(f"wrote {args.out}/metrics.json, results.parquet, paths.safetensors, report.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""Evaluation executed in the simulator (`didp.eval`, `didp.metrics`).
+
+Properties: the metrics are right on synthetic outcomes with known distances (diverged goals
+fail every threshold), the executed paths written to paths.safetensors replay to the tips in
+results.parquet, and an evaluation is deterministic for a seed and independent of the thread
+count.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from safetensors.numpy import load_file
+
+from didp import eval as didp_eval
+from didp import sim
+from didp.metrics import distance_summary, execute_joint_paths
+
+
+def test_summary_on_known_distances() -> None:
+    d = np.array([0.005, 0.015, 0.03, 0.07, 0.2, np.nan])
+    ok = np.array([True, True, True, True, True, False])
+    s = distance_summary(d, ok)
+    assert s["diverged"] == 1
+    assert s["mean_m"] == pytest.approx(np.mean(d[:5]))
+    assert s["median_m"] == pytest.approx(0.03)
+    # over all six goals, the diverged one failing every threshold
+    assert s["success"] == {"10cm": 4 / 6, "5cm": 3 / 6, "2cm": 2 / 6, "1cm": 1 / 6}
+    # a diverged goal fails even when a (stale) finite distance is recorded for it
+    s2 = distance_summary(np.array([0.001, 0.001]), np.array([True, False]))
+    assert s2["success"]["1cm"] == 0.5 and s2["diverged"] == 1
+    with pytest.raises(ValueError, match="distances: expected at least one goal"):
+        distance_summary(np.array([]))
+
+
+def test_execute_joint_paths_reaches_the_dataset_goals(dataset: Path) -> None:
+    from didp.data import WhipDataset
+
+    ds = WhipDataset(dataset, split="test")
+    q, goals = ds.array("q")[:4], ds.goals()[:4]
+    tips, ok = execute_joint_paths(q[:, :, :2], float(ds.t[1] - ds.t[0]))
+    assert ok.all()
+    # the spline through the 10 ms frames is not the θ filter itself, so the tips differ a little
+    assert np.linalg.norm(tips - goals, axis=1).max() < 0.05
+    with pytest.raises(ValueError, match="joint_path: expected shape"):
+        execute_joint_paths(q[:, :, :3], 0.01)
+
+
+@pytest.fixture(scope="module")
+def evaluated(dataset: Path, tiny_run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("eval") / "tiny"
+    assert didp_eval.main(["--data", str(dataset), "--run", str(tiny_run), "--n-goals", "6",
+                           "--out", str(out), "--threads", "1"]) == 0
+    return out
+
+
+def test_outputs(evaluated: Path) -> None:
+    m = json.loads((evaluated / "metrics.json").read_text())
+    assert m["policy"] == "didp" and m["n_goals"] == 6
+    assert set(m["executed"]) == {"mean_m", "median_m", "success"}
+    assert set(m["executed"]["success"]) == {"10cm", "5cm", "2cm", "1cm"}
+    assert m["predicted"] is not None and m["diverged"] >= 0 and m["seconds_per_goal"] > 0
+    assert "python -m didp.eval" in m["command"]
+    t = pl.read_parquet(evaluated / "results.parquet")
+    assert t.columns == ["goal_x", "goal_y", "goal_z", "tip_x", "tip_y", "tip_z", "distance",
+                         "predicted_distance", "ok"]
+    assert t.height == 6
+    d = np.linalg.norm(t.select("tip_x", "tip_y", "tip_z").to_numpy()
+                       - t.select("goal_x", "goal_y", "goal_z").to_numpy(), axis=1)
+    np.testing.assert_allclose(t["distance"].to_numpy(), d)
+    assert m["executed"]["mean_m"] == pytest.approx(float(np.nanmean(d)))
+    for f in ("report.md", "distance_hist.png", "executed_vs_predicted.png", "rope_at_T.png"):
+        assert (evaluated / f).stat().st_size > 0, f
+
+
+def test_paths_replay_to_the_recorded_tips(evaluated: Path) -> None:
+    paths = load_file(str(evaluated / "paths.safetensors"))
+    t = pl.read_parquet(evaluated / "results.parquet")
+    r = sim.simulate_joints(paths["knot_times"], paths["joint_knots"], record_every=500)
+    np.testing.assert_array_equal(r.tip[:, -1], t.select("tip_x", "tip_y", "tip_z").to_numpy())
+
+
+def test_deterministic_and_thread_independent(dataset: Path, tiny_run: Path, evaluated: Path,
+                                              tmp_path: Path) -> None:
+    goals = didp_eval.load_goals(dataset, "test", 6)
+    a = didp_eval.evaluate(goals, run=tiny_run, seed=0, threads=2)
+    ref = pl.read_parquet(evaluated / "results.parquet")
+    np.testing.assert_array_equal(a.arrays["tip"], ref.select("tip_x", "tip_y", "tip_z").to_numpy())
+    b = didp_eval.evaluate(goals, run=tiny_run, seed=1, threads=1)
+    assert not np.array_equal(a.arrays["tip"], b.arrays["tip"])
+
+
+def test_bad_arguments(dataset: Path, tiny_run: Path, tmp_path: Path,
+                       capsys: pytest.CaptureFixture) -> None:
+    assert didp_eval.main(["--data", str(dataset), "--out", str(tmp_path / "x")]) == 2
+    assert "--run: expected a run" in capsys.readouterr().err
+    assert didp_eval.main(["--data", str(dataset), "--run", str(tiny_run), "--n-goals", "999",
+                           "--out", str(tmp_path / "x")]) == 2
+    assert "--n-goals: expected an integer in [1, 40]" in capsys.readouterr().err
