@@ -101,3 +101,19 @@ def test_bad_arguments(dataset: Path, tiny_run: Path, tmp_path: Path,
     assert didp_eval.main(["--data", str(dataset), "--run", str(tiny_run), "--n-goals", "999",
                            "--out", str(tmp_path / "x")]) == 2
     assert "--n-goals: expected an integer in [1, 40]" in capsys.readouterr().err
+
+
+def test_paper_tables_on_tiny_runs(dataset: Path, tiny_run: Path, tmp_path: Path) -> None:
+    from didp.paper_tables import paper_tables
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    (runs / "didp-cpu-full-il").symlink_to(tiny_run)  # the other three runs are missing
+    text = paper_tables(dataset, runs, tmp_path / "out", n_goals=3, n_goals_full=2, threads=1)
+    assert "missing run `didp-cpu-kin-il`" in text and "missing run `didp-cpu-full-to`" in text
+    assert text.count("| executed |") == 8  # every row of the full/IL run, in all four tables
+    assert "| 2 | executed |" in text  # full adaptation on its own, smaller goal set
+    assert (tmp_path / "out" / "tables.md").read_text().strip() == text.strip()
+    before = (tmp_path / "out" / "full" / "metrics.json").stat().st_mtime_ns
+    paper_tables(dataset, runs, tmp_path / "out", n_goals=3, n_goals_full=2, threads=1)
+    assert (tmp_path / "out" / "full" / "metrics.json").stat().st_mtime_ns == before  # reused

@@ -6,6 +6,7 @@ Commands::
     python -m didp.bench wellposed  [--out runs/wellposed] [--n 2000] # SPEC §3.2 study + ω_f sweep
     python -m didp.bench train-speed [--sizes 4x128 ...] [--batch 128]  # training samples/s per size
     python -m didp.bench runs RUN [RUN ...]                              # a table of training runs
+    python -m didp.bench paper-tables --data DIR --runs DIR [--n-goals 1000]  # the paper's 4 tables
 
 ``wellposed`` writes ``report.md``, ``report.json`` and PNG figures into ``--out`` and prints the
 report. It measures, for θ drawn from SPEC §3.1 (fixed seeds):
@@ -423,9 +424,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=15)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--json", type=Path, default=None, help="also write the results here")
+    p = sub.add_parser("paper-tables", help="the paper's four tables, executed in the simulator")
+    p.add_argument("--data", required=True)
+    p.add_argument("--runs", required=True, help="folder with the four runs or checkpoints")
+    p.add_argument("--n-goals", type=int, default=1000)
+    p.add_argument("--n-goals-full", type=int, default=200,
+                   help="goals for full adaptation (Table 4), which is much slower")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--out", type=Path, default=Path("runs/paper-tables"))
     p = sub.add_parser("runs", help="a table of training runs (their metrics.jsonl)")
     p.add_argument("runs", type=Path, nargs="+")
     args = parser.parse_args(argv)
+    if args.command == "paper-tables":
+        from didp.paper_tables import paper_tables
+
+        print(paper_tables(args.data, args.runs, args.out, args.n_goals, args.n_goals_full,
+                           args.seed, args.threads))
+        return 0
     if args.command == "runs":
         rows = [summarize_run(r) for r in args.runs if (r / "metrics.jsonl").is_file()]
         print_runs(rows)

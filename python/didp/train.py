@@ -164,12 +164,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "finetune": {"steps": 20, "warmup_steps": 2, "lr": 5e-4},
     },
     "cpu": {  # the best model the 2-core machine trains in <= 60 min on the paper dataset
-        "model": {"n_layer": 4, "n_head": 4, "n_emb": 128},
-        "steps": 10_000, "batch_size": 128, "warmup_steps": 500, "lr": 1e-3,
+        "model": {"n_layer": 4, "n_head": 4, "n_emb": 128, "goal_fourier": 6},
+        "steps": 10_000, "batch_size": 128, "warmup_steps": 500, "lr": 1e-3, "val_goals": 256,
         "finetune": {"steps": 1_500, "warmup_steps": 100, "lr": 1e-4},
     },
     "paper": {  # the paper's size, for a GPU
-        "model": {"n_layer": 8, "n_head": 4, "n_emb": 256},
+        "model": {"n_layer": 8, "n_head": 4, "n_emb": 256, "goal_fourier": 6},
         "steps": 100_000, "batch_size": 256, "warmup_steps": 1_000, "lr": 3e-4,
         "finetune": {"steps": 5_000, "warmup_steps": 200, "lr": 5e-5},
     },
