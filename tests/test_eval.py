@@ -117,3 +117,23 @@ def test_paper_tables_on_tiny_runs(dataset: Path, tiny_run: Path, tmp_path: Path
     before = (tmp_path / "out" / "full" / "metrics.json").stat().st_mtime_ns
     paper_tables(dataset, runs, tmp_path / "out", n_goals=3, n_goals_full=2, threads=1)
     assert (tmp_path / "out" / "full" / "metrics.json").stat().st_mtime_ns == before  # reused
+
+
+def test_nearest_and_refined_policies(dataset: Path, tiny_run: Path, tmp_path: Path) -> None:
+    from safetensors.numpy import load_file
+
+    goals = didp_eval.load_goals(dataset, "test", 3)
+    near = didp_eval.evaluate(goals, policy="nearest", data=dataset, threads=1)
+    assert near["predicted"] is None and near.arrays["theta"].shape == (3, 2, 4)
+    refined = didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, threads=1,
+                                 refine_options={"max_iter": 3})
+    assert np.all(refined.arrays["distance"] <= near.arrays["distance"] + 1e-12)
+    assert refined["settings"]["refine"]["iterations_max"] <= 3
+    # a θ policy replays through sim.simulate(theta)
+    didp_eval.write_outputs(tmp_path / "r", refined, "test", figures=False)
+    paths = load_file(str(tmp_path / "r" / "paths.safetensors"))
+    tips = sim.simulate(paths["theta"], record_every=500).tip[:, -1]
+    np.testing.assert_array_equal(tips, refined.arrays["tip"])
+    d = didp_eval.evaluate(goals, policy="didp+refine", run=tiny_run, threads=1,
+                           refine_options={"max_iter": 2})
+    assert d["predicted"] is not None and d.arrays["theta"].shape == (3, 2, 4)

@@ -34,6 +34,8 @@ __all__ = [
     "arm_points",
     "mass_matrix",
     "energy",
+    "inverse_dynamics",
+    "inverse_dynamics_jacobian",
     "tip_jacobian",
     "tip_position_jacobian",
     "tip_log_error",
@@ -137,6 +139,14 @@ def arm_points(model: WhipModel, q: _F64, threads: int | None = None) -> _F64:  
 def mass_matrix(model: WhipModel, q: _F64, threads: int | None = None) -> _F64:  # (B, n, n)
     ...
 def energy(model: WhipModel, q: _F64, qd: _F64, threads: int | None = None) -> _F64:  # (B,) [J]
+    ...
+def inverse_dynamics(
+    model: WhipModel, q: _F64, qd: _F64, qdd: _F64, threads: int | None = None
+) -> _F64:  # (B, n)
+    ...
+def inverse_dynamics_jacobian(
+    model: WhipModel, q: _F64, qd: _F64, qdd: _F64, threads: int | None = None
+) -> tuple[_F64, _F64]:  # (B, n), (B, n, 3n)
     ...
 def tip_jacobian(model: WhipModel, q: _F64, threads: int | None = None) -> _F64:  # (B, 6, n)
     ...

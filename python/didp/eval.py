@@ -37,7 +37,7 @@ from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary, execute_joint_p
 
 __all__ = ["EvalResult", "evaluate", "main", "write_outputs"]
 
-POLICIES = ("didp",)
+POLICIES = ("nearest", "nearest+refine", "didp", "didp+refine")
 
 
 class EvalResult(dict):
@@ -55,50 +55,121 @@ def load_goals(data: str | os.PathLike[str], split: str, n_goals: int) -> np.nda
     return ds.goals()[:n_goals].astype(np.float64)
 
 
-def evaluate(goals: np.ndarray, *, run: str | os.PathLike[str], tta: str = "none",
-             priors: Sequence[str] = ("ddp", "kbc"), ddim_steps: int = 10, seed: int = 0,
-             threads: int | None = None, tta_options: dict[str, Any] | None = None,
-             batch: int = 1000) -> EvalResult:
-    """Sample (and adapt) trajectories for ``goals`` with the policy in ``run``, execute them and
-    summarise. ``tta_options`` are extra :class:`didp.tta.TTAConfig` fields (lr, steps, …)."""
-    import torch
-
+def _didp_sample(goals: np.ndarray, run: str | os.PathLike[str], tcfg: Any, ddim_steps: int,
+                 seed: int, batch: int) -> tuple[np.ndarray, Any]:
     from didp.policy import Policy
-    from didp.tta import TTAConfig, adapt_sample
+    from didp.tta import adapt_sample
 
-    if threads is not None:
-        torch.set_num_threads(threads)
     policy = Policy.load(run)
-    tcfg = TTAConfig(mode=tta, priors=tuple(priors), **(tta_options or {}))
-    t0 = time.perf_counter()
     parts = [adapt_sample(policy, goals[lo:lo + batch], tcfg, ddim_steps=ddim_steps,
                           seed=seed + lo) for lo in range(0, len(goals), batch)]
-    q = np.concatenate(parts)
+    return np.concatenate(parts), policy
+
+
+def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[str] | None = None,
+             data: str | os.PathLike[str] | None = None, tta: str = "none",
+             priors: Sequence[str] = ("ddp", "kbc"), ddim_steps: int = 10, seed: int = 0,
+             threads: int | None = None, tta_options: dict[str, Any] | None = None,
+             refine_options: dict[str, Any] | None = None, samples: int = 1,
+             batch: int = 1000) -> EvalResult:
+    """Propose (sample, adapt, look up) and possibly refine trajectories for ``goals``, execute
+    them in the simulator and summarise.
+
+    ``policy``: ``didp`` (the run's samples; ``tta_options`` are extra
+    :class:`didp.tta.TTAConfig` fields), ``nearest`` (the θ of the training trajectory with the
+    nearest goal; needs ``data``), or either with ``+refine`` (:mod:`didp.refine`; the DIDP joint
+    path is projected onto θ first, and ``samples`` DIDP samples or nearest θ are the starts).
+    """
+    import torch
+
+    from didp import refine as refine_mod
+    from didp.tta import TTAConfig
+
+    if policy not in POLICIES:
+        raise ValueError(f"--policy: expected one of {list(POLICIES)}, got {policy!r}")
+    if threads is not None:
+        torch.set_num_threads(threads)
+    base, refined = policy.split("+")[0], policy.endswith("+refine")
+    tcfg = TTAConfig(mode=tta, priors=tuple(priors), **(tta_options or {}))
+    rcfg = refine_mod.RefineConfig(threads=threads, **{"starts": samples,
+                                                       **(refine_options or {})})
+    settings: dict[str, Any] = {"ddim_steps": ddim_steps, "seed": seed, "threads": threads,
+                                "batch": batch}
+    t0 = time.perf_counter()
+    q = None
+    theta = None
+    frame_dt = 0.01
+    if base == "didp":
+        if run is None:
+            raise ValueError(f"--run: expected a run or checkpoint folder for --policy {policy}, "
+                             "got none")
+        draws = [_didp_sample(goals, run, tcfg, ddim_steps, seed + 1000 * k, batch)
+                 for k in range(samples if refined else 1)]
+        q, pol = draws[0]
+        frame_dt = pol.frame_dt
+        settings.update({"tta": asdict(tcfg) | {"priors": list(tcfg.priors)},
+                         "space": pol.space, "samples": len(draws)})
+        if refined:
+            times = np.arange(q.shape[1]) * frame_dt
+            theta = np.stack([refine_mod.project_to_theta(d[0][:, :, :2], times) for d in draws],
+                             axis=1)
+    else:
+        from didp.data import WhipDataset
+
+        if data is None:
+            raise ValueError("--data: expected the dataset whose train split is looked up")
+        train = WhipDataset(data, split="train")
+        k = samples if refined else 1
+        theta = refine_mod.nearest_thetas(goals, train.goals(), train.thetas(), k=k)
+        frame_dt = float(train.t[1] - train.t[0])
+        settings["starts"] = k
+    seconds_proposal = time.perf_counter() - t0
+    refine_info = None
+    if refined:
+        assert theta is not None
+        res_r = refine_mod.refine(theta, goals, rcfg)
+        theta = res_r.theta
+        refine_info = {"iterations_mean": float(res_r.evaluations.mean()),
+                       "iterations_max": int(res_r.evaluations.max()),
+                       "seconds_per_goal": res_r.seconds_per_goal,
+                       "config": asdict(rcfg)}
+    elif theta is not None:
+        theta = theta[:, 0]
     seconds = time.perf_counter() - t0
+    knot_times = np.arange(51 if q is None else q.shape[1]) * frame_dt
+    if theta is not None:
+        r = sim.simulate(theta, record_every=500, threads=threads)
+        ok = np.asarray(r.ok, dtype=bool)
+        tips = np.where(ok[:, None], r.tip[:, -1], np.nan)
+        joint_path = sim.theta_joint_path(theta, knot_times)[..., 0]
+    else:
+        assert q is not None
+        joint_path = np.ascontiguousarray(q[:, :, :2])
+        tips, ok = execute_joint_paths(joint_path, frame_dt, threads=threads)
     predicted_tip = None
-    if policy.predicts_rope:
+    if q is not None and q.shape[2] > 2:
         predicted_tip = sim.tip_pose(q[:, -1], threads=threads)[:, :3, 3]
-    joint_path = np.ascontiguousarray(q[:, :, :2])
-    tips, ok = execute_joint_paths(joint_path, policy.frame_dt, threads=threads)
     distance = np.linalg.norm(tips - goals, axis=1)
     predicted_distance = (np.linalg.norm(predicted_tip - goals, axis=1)
                           if predicted_tip is not None else np.full(len(goals), np.nan))
     executed = distance_summary(distance, ok)
+    if refine_info is not None:
+        settings["refine"] = refine_info
     res = EvalResult({
-        "policy": "didp", "run": str(run), "n_goals": int(len(goals)),
+        "policy": policy, "run": None if run is None else str(run), "n_goals": int(len(goals)),
         "executed": {k: v for k, v in executed.items() if k != "diverged"},
         "predicted": ({k: v for k, v in distance_summary(predicted_distance).items()
                        if k != "diverged"} if predicted_tip is not None else None),
         "diverged": executed["diverged"],
         "seconds_per_goal": seconds / len(goals),
-        "settings": {"tta": asdict(tcfg) | {"priors": list(tcfg.priors)}, "ddim_steps": ddim_steps,
-                     "seed": seed, "threads": threads, "space": policy.space,
-                     "batch": batch},
+        "seconds_per_goal_proposal": seconds_proposal / len(goals),
+        "settings": settings,
     })
     res.arrays = {"goal": goals, "tip": tips, "distance": distance,  # type: ignore[attr-defined]
-                  "predicted_distance": predicted_distance, "ok": ok, "q": q,
-                  "knot_times": np.arange(q.shape[1]) * policy.frame_dt,
-                  "joint_knots": joint_path}
+                  "predicted_distance": predicted_distance, "ok": ok,
+                  "knot_times": knot_times, "joint_knots": np.ascontiguousarray(joint_path)}
+    if theta is not None:
+        res.arrays["theta"] = theta  # type: ignore[attr-defined]
     return res
 
 
@@ -177,8 +248,9 @@ def _figures(out: Path, res: EvalResult) -> None:
         order = valid[np.argsort(d[valid])]
         picks = {"best": order[0], "median": order[len(order) // 2], "worst": order[-1]}
         idx = np.array(list(picks.values()))
-        r = sim.simulate_joints(a["knot_times"], a["joint_knots"][idx],
-                                record_every=int(round(a["knot_times"][-1] / 1e-3)))
+        every = int(round(a["knot_times"][-1] / 1e-3))
+        r = (sim.simulate(a["theta"][idx], record_every=every) if "theta" in a else
+             sim.simulate_joints(a["knot_times"], a["joint_knots"][idx], record_every=every))
         arm = sim.arm_points(r.q[:, -1])
         for k, (name, i) in enumerate(picks.items()):
             ax = fig.add_subplot(1, 3, k + 1, projection="3d")
@@ -255,6 +327,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--tta-lr", type=float, default=None)
     p.add_argument("--tta-steps", type=int, default=None, help="gradient steps per denoising step")
     p.add_argument("--tta-w-kbc", type=float, default=None)
+    p.add_argument("--samples", type=int, default=1,
+                   help="starts per goal for +refine: DIDP samples or nearest θ (default 1)")
+    p.add_argument("--refine-iters", type=int, default=None, help="LM evaluations per start")
     p.add_argument("--ddim-steps", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
@@ -268,16 +343,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = "python -m didp.eval " + " ".join(shlex.quote(a) for a in
                                                 (argv if argv is not None else sys.argv[1:]))
     try:
-        if args.policy == "didp" and not args.run:
-            raise ValueError("--run: expected a run or checkpoint folder for --policy didp, "
-                             "got none")
         goals = load_goals(args.data, args.split, args.n_goals)
         priors = [p for p in args.priors.split(",") if p] if args.tta != "none" else []
         opts = {k: v for k, v in (("lr", args.tta_lr), ("steps", args.tta_steps),
                                   ("w_kbc", args.tta_w_kbc)) if v is not None}
-        res = evaluate(goals, run=args.run, tta=args.tta, priors=priors or ("ddp", "kbc"),
-                       ddim_steps=args.ddim_steps, seed=args.seed, threads=args.threads,
-                       tta_options=opts)
+        ropts = {} if args.refine_iters is None else {"max_iter": args.refine_iters}
+        res = evaluate(goals, policy=args.policy, run=args.run, data=args.data, tta=args.tta,
+                       priors=priors or ("ddp", "kbc"), ddim_steps=args.ddim_steps,
+                       seed=args.seed, threads=args.threads, tta_options=opts,
+                       refine_options=ropts, samples=args.samples)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -1,10 +1,11 @@
-"""Differentiable tip forward kinematics for torch, backed by the Rust core (SPEC §6, L_pos).
+"""Differentiable kinematics and dynamics for torch, backed by the Rust core (the paper's L_pos,
+and the dynamics prior of test-time adaptation).
 
-``tip_position(q)`` and ``tip_pose_log_error(q, goal_pose)`` are ``torch.autograd.Function``\\ s
-whose forward calls the Rust FK and whose backward multiplies by the exact Rust Jacobian
-(forward-mode tangents, not finite differences). They take any floating dtype (computed in
-float64 and cast back) and any device (CUDA tensors go to the CPU and back). Leading batch
-dimensions are free: ``q`` is (..., n) with n = ``model.ndof`` (20).
+``tip_position(q)``, ``tip_pose_log_error(q, goal_pose)`` and ``inverse_dynamics(q, qd, qdd)`` are
+``torch.autograd.Function``\\ s whose forward calls the Rust core and whose backward multiplies by
+the exact Rust Jacobian (forward-mode tangents, not finite differences). They take any floating
+dtype (computed in float64 and cast back) and any device (CUDA tensors go to the CPU and back).
+Leading batch dimensions are free: ``q`` is (..., n) with n = ``model.ndof`` (20).
 
 Example::
 
@@ -29,7 +30,8 @@ from torch.autograd.function import once_differentiable
 from didp import sim
 from didp._gvs import ShapeError
 
-__all__ = ["TipLogError", "TipPosition", "tip_pose_log_error", "tip_position"]
+__all__ = ["InverseDynamics", "TipLogError", "TipPosition", "inverse_dynamics", "tip_pose_log_error",
+           "tip_position"]
 
 
 def _shape_str(shape: torch.Size | tuple[int, ...]) -> str:
@@ -110,6 +112,60 @@ class TipLogError(torch.autograd.Function):
         g = grad.to(device="cpu", dtype=torch.float64).reshape(-1, 6)
         gq = torch.einsum("ni,nij->nj", g, jac)
         return gq.reshape(shape).to(dtype=dtype, device=device), None, None
+
+
+class InverseDynamics(torch.autograd.Function):
+    """τ = ID(q, q̇, q̈) (…, n); backward: gradᵀ · [∂τ/∂q, ∂τ/∂q̇, ∂τ/∂q̈] from Rust (exact
+    forward-mode tangents through the recursive Newton–Euler pass)."""
+
+    @staticmethod
+    def forward(ctx: Any, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor,
+                model: sim.WhipModel) -> torch.Tensor:
+        n = model.ndof
+        batch = tuple(q.shape[:-1])
+        args = [_to_numpy64(x, (-1, n)) for x in (q, qd, qdd)]
+        if any(ctx.needs_input_grad[:3]):
+            tau, jac = sim.inverse_dynamics_jacobian(*args, model)
+            ctx.save_for_backward(torch.from_numpy(jac))
+        else:
+            tau = sim.inverse_dynamics(*args, model)
+        ctx.q_meta = (q.dtype, q.device, q.shape)
+        return torch.from_numpy(tau).reshape(*batch, n).to(dtype=q.dtype, device=q.device)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        (jac,) = ctx.saved_tensors  # (N, n, 3n) float64 CPU
+        dtype, device, shape = ctx.q_meta
+        n = shape[-1]
+        g = grad.to(device="cpu", dtype=torch.float64).reshape(-1, n)
+        gx = torch.einsum("ni,nij->nj", g, jac)
+        out = [gx[:, k * n:(k + 1) * n].reshape(shape).to(dtype=dtype, device=device)
+               for k in range(3)]
+        return out[0], out[1], out[2], None
+
+
+def inverse_dynamics(q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor,
+                     model: sim.WhipModel | None = None) -> torch.Tensor:
+    """Differentiable inverse dynamics τ = M(q) q̈ − F(q, q̇) + K q + D q̇.
+
+    Args:
+        q, qd, qdd: (..., n) coordinates, rates and accelerations of the same shape, any floating
+            dtype and device.
+        model: the model (default whip20).
+
+    Returns:
+        (..., n) generalised forces, same dtype and device as ``q``; the rope rows are the
+        residual of the rope's equations of motion (zero along any simulated trajectory).
+    """
+    m = _model(model)
+    q = _check_q(q, m)
+    for name, x in (("qd", qd), ("qdd", qdd)):
+        x = _check_tensor(x, name)
+        if x.shape != q.shape:
+            raise ShapeError(f"{name}: expected the shape of q, {_shape_str(q.shape)}, got "
+                             f"{_shape_str(x.shape)}")
+    return InverseDynamics.apply(q, qd, qdd, m)
 
 
 def _check_q(q: Any, model: sim.WhipModel) -> torch.Tensor:

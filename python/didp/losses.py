@@ -11,6 +11,9 @@ Which units each term is computed in is part of its definition (``docs/training.
   against its own Q̇) is not zero, because a finite difference is not a derivative;
   ``velocity_floor`` measures it.
 - ``tip_distance``: ‖FK(Q̂_{N−1}) − goal‖ in metres, through the Rust FK (:mod:`didp.fk`).
+- ``dynamics_residual``: the rope rows of the inverse dynamics M(q)q̈ − F(q, q̇) + Kq + Dq̇ at
+  interior frames, with q̇ and q̈ by central differences: zero (up to the differences' error) for
+  any trajectory the simulator can produce, since nothing actuates the rope.
 - ``boundary_loss``: ‖Q(0)‖² + τ²‖Q̇(0)‖² + τ⁴‖Q̈(0)‖² in physical units, τ = one frame (the
   kinematic boundary condition of the paper).
 """
@@ -19,8 +22,8 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["boundary_loss", "frame_rate", "tip_distance", "trajectory_loss", "velocity_floor",
-           "velocity_loss"]
+__all__ = ["boundary_loss", "dynamics_residual", "frame_rate", "tip_distance", "trajectory_loss",
+           "velocity_floor", "velocity_loss"]
 
 
 def frame_rate(q: torch.Tensor, h: float) -> torch.Tensor:
@@ -75,3 +78,20 @@ def boundary_loss(q: torch.Tensor, h: float, time_scale: float | None = None) ->
     accel = (2.0 * q0 - 5.0 * q1 + 4.0 * q2 - q3) / (h * h)
     return (q0.square().sum(-1) + tau**2 * rate.square().sum(-1)
             + tau**4 * accel.square().sum(-1))
+
+
+def dynamics_residual(q: torch.Tensor, h: float, stride: int = 1, n_joints: int = 2,
+                      model: object = None) -> torch.Tensor:
+    """Mean square of the rope rows of ID(q, q̇, q̈) (B,) over the interior frames 1, 1 + stride,
+    … of q (B, N, n) [physical], with q̇ = (q_{k+1} − q_{k−1})/(2h) and
+    q̈ = (q_{k+1} − 2q_k + q_{k−1})/h². Units: the rope's generalised forces, squared.
+    Differentiable through the Rust inverse dynamics and its exact tangents (:mod:`didp.fk`)."""
+    from didp import fk
+
+    if q.shape[-2] < 3:
+        raise ValueError(f"q: expected at least 3 frames, got shape {tuple(q.shape)}")
+    mid = q[:, 1:-1:stride]
+    rate = (q[:, 2::stride] - q[:, :-2:stride]) / (2.0 * h)
+    accel = (q[:, 2::stride] - 2.0 * mid + q[:, :-2:stride]) / (h * h)
+    tau = fk.inverse_dynamics(mid, rate, accel, model)
+    return tau[..., n_joints:].square().mean(dim=(-1, -2))

@@ -49,6 +49,8 @@ __all__ = [
     "WhipModel",
     "default_model",
     "energy",
+    "inverse_dynamics",
+    "inverse_dynamics_jacobian",
     "mass_matrix",
     "rollout_jacobian",
     "rollout_jacobian_joints",
@@ -711,6 +713,37 @@ def energy(
 # ---------------------------------------------------------------------------------------------
 # Exact derivatives (forward-mode tangents in the core)
 # ---------------------------------------------------------------------------------------------
+
+
+def inverse_dynamics(
+    q: npt.ArrayLike,
+    qd: npt.ArrayLike,
+    qdd: npt.ArrayLike,
+    model: WhipModel | None = None,
+    *,
+    threads: int | None = None,
+) -> F64:
+    """Inverse dynamics τ = M(q) q̈ − F(q, q̇) + K q + D q̇: (B, n) × 3 → (B, n).
+
+    The generalised force that realises q̈ (joint torques [N·m] in the joint rows). Its rope rows
+    vanish along any trajectory the simulator produces with prescribed joints (nothing actuates
+    the rope), to the accuracy with which q̈ is known."""
+    return _gvs.inverse_dynamics(_native_model(model), _f64(q, "q"), _f64(qd, "qd"), _f64(qdd, "qdd"),
+                                 _threads(threads))
+
+
+def inverse_dynamics_jacobian(
+    q: npt.ArrayLike,
+    qd: npt.ArrayLike,
+    qdd: npt.ArrayLike,
+    model: WhipModel | None = None,
+    *,
+    threads: int | None = None,
+) -> tuple[F64, F64]:
+    """τ (B, n) and its exact derivatives [∂τ/∂q, ∂τ/∂q̇, ∂τ/∂q̈] (B, n, 3n), by forward-mode
+    tangents through the same recursive Newton–Euler pass (∂τ/∂q̈ is the mass matrix)."""
+    return _gvs.inverse_dynamics_jacobian(_native_model(model), _f64(q, "q"), _f64(qd, "qd"),
+                                          _f64(qdd, "qdd"), _threads(threads))
 
 
 def tip_jacobian(q: npt.ArrayLike, model: WhipModel | None = None, *, threads: int | None = None) -> F64:

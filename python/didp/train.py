@@ -165,7 +165,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "cpu": {  # the best model the 2-core machine trains in <= 60 min on the paper dataset
         "model": {"n_layer": 4, "n_head": 4, "n_emb": 128, "goal_fourier": 6},
-        "steps": 10_000, "batch_size": 128, "warmup_steps": 500, "lr": 1e-3, "val_goals": 256,
+        "steps": 8_000, "batch_size": 128, "warmup_steps": 500, "lr": 1e-3, "val_goals": 256,
         "finetune": {"steps": 1_500, "warmup_steps": 100, "lr": 1e-4},
     },
     "paper": {  # the paper's size, for a GPU

@@ -9,7 +9,10 @@ of the *physical* trajectory Q̂ = unnormalise(x̂0):
 - L_pos = ‖FK(Q̂ at the last frame) − goal‖ [m], through the Rust FK (:mod:`didp.fk`): the paper's
   differentiable dynamics prior ("DDP");
 - L_KBC = ‖Q(0)‖² + τ²‖Q̇(0)‖² + τ⁴‖Q̈(0)‖² (rad, rad/s, rad/s², τ = one frame = 10 ms;
-  :func:`didp.losses.boundary_loss`): the kinematic boundary condition.
+  :func:`didp.losses.boundary_loss`): the kinematic boundary condition;
+- L_dyn (``dyn``, beyond the paper): the residual of the rope's equations of motion along the
+  predicted trajectory (:func:`didp.losses.dynamics_residual`), which is zero for any trajectory
+  the simulator could produce: it ties the predicted rope to the predicted joint path.
 
 What is adapted (``mode``):
 
@@ -42,7 +45,7 @@ from didp.policy import Policy
 
 __all__ = ["PRIORS", "TTAConfig", "adapt_sample"]
 
-PRIORS = ("ddp", "kbc")
+PRIORS = ("ddp", "kbc", "dyn")
 MODES = ("none", "head", "full")
 
 
@@ -57,6 +60,8 @@ class TTAConfig:
     optimizer: str = "adam"  # "adam" or "sgd"
     w_pos: float = 1.0  # weight of L_pos [1/m]
     w_kbc: float = 1.0  # weight of L_KBC [1/rad²] (its rate terms weighed by one frame, τ = h)
+    w_dyn: float = 1e-4  # weight of L_dyn (squared rope generalised forces)
+    dyn_stride: int = 5  # L_dyn at every dyn_stride-th interior frame (its tangents cost most)
     chunk: int = 64  # goals adapted together in "full" mode (memory: a model copy per goal)
 
     def __post_init__(self) -> None:
@@ -71,6 +76,8 @@ class TTAConfig:
             raise ValueError(f"lr: expected a finite number > 0, got {self.lr!r}")
         if not isinstance(self.steps, int) or self.steps < 0:
             raise ValueError(f"steps: expected an integer >= 0, got {self.steps!r}")
+        if not isinstance(self.dyn_stride, int) or self.dyn_stride < 1:
+            raise ValueError(f"dyn_stride: expected an integer >= 1, got {self.dyn_stride!r}")
         if not isinstance(self.chunk, int) or self.chunk < 1:
             raise ValueError(f"chunk: expected an integer >= 1, got {self.chunk!r}")
 
@@ -88,6 +95,8 @@ def tta_loss(policy: Policy, x0_hat: torch.Tensor, goal: torch.Tensor, cfg: TTAC
         total = total + cfg.w_pos * losses.tip_distance(q[:, -1, :], goal)
     if "kbc" in cfg.priors:
         total = total + cfg.w_kbc * losses.boundary_loss(q, policy.frame_dt)
+    if "dyn" in cfg.priors:
+        total = total + cfg.w_dyn * losses.dynamics_residual(q, policy.frame_dt, cfg.dyn_stride)
     return total
 
 
@@ -189,10 +198,10 @@ def adapt_sample(policy: Policy, goals: Any, cfg: TTAConfig | None = None, *,
     cfg = cfg or TTAConfig()
     if not cfg.active and x_T is None:
         return policy.sample(goals, ddim_steps=ddim_steps, seed=seed)
-    if cfg.mode == "full" or "ddp" in cfg.priors:
-        if "ddp" in cfg.priors and not policy.predicts_rope:
-            raise ValueError("priors: 'ddp' needs a policy that predicts the rope state (the "
-                             f"full learning space), got a {policy.space} policy")
+    needs_rope = [p for p in cfg.priors if p in ("ddp", "dyn")]
+    if needs_rope and not policy.predicts_rope:
+        raise ValueError(f"priors: {needs_rope} need a policy that predicts the rope state "
+                         f"(the full learning space), got a {policy.space} policy")
     goal_m = policy._goals(goals)
     n = goal_m.shape[0]
     shape = (n, policy.horizon, policy.dim)

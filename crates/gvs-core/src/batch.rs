@@ -391,6 +391,86 @@ pub fn energy(model: &WhipModel, q: &[f64], qd: &[f64], threads: Option<usize>) 
     with_threads(threads, || q.par_chunks(n).zip(qd.par_chunks(n)).map(|(q, qd)| dynamics::energy(model, q, qd)).collect())
 }
 
+/// Checks `q`, `qd`, `qdd` (B, n each) and returns B.
+fn state_rows(model: &WhipModel, q: &[f64], qd: &[f64], qdd: &[f64]) -> Result<usize> {
+    let n = model.ndof();
+    let shape = format!("(B, {n})");
+    let b = batch_of("q", q, n, &shape)?;
+    optional_rows("qd", Some(qd), b, n, &shape)?;
+    optional_rows("qdd", Some(qdd), b, n, &shape)?;
+    crate::error::check_finite("qd", qd)?;
+    crate::error::check_finite("qdd", qdd)?;
+    Ok(b)
+}
+
+/// Inverse dynamics `τ = ID(q, q̇, q̈) = M(q) q̈ − F(q, q̇) + K q + D q̇` (B, n) at `q`, `qd`,
+/// `qdd` (B, n each), by [`rnea`](crate::rnea::rnea): the generalised force that realises `q̈`
+/// (joint torques \[N·m\] in the joint rows; zero in the rope rows along any trajectory the
+/// prescribed-joint simulator produces, since nothing actuates the rope).
+pub fn inverse_dynamics(model: &WhipModel, q: &[f64], qd: &[f64], qdd: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
+    let n = model.ndof();
+    state_rows(model, q, qd, qdd)?;
+    let rows: Vec<Vec<f64>> = with_threads(threads, || {
+        q.par_chunks(n)
+            .zip(qd.par_chunks(n))
+            .zip(qdd.par_chunks(n))
+            .map(|((q, qd), qdd)| {
+                let mut ws = crate::rnea::RneaWorkspace::<f64>::new();
+                let mut tau = vec![0.0; n];
+                crate::rnea::rnea(model, &mut ws, q, qd, qdd, &mut tau);
+                tau
+            })
+            .collect()
+    })?;
+    Ok(rows.concat())
+}
+
+/// [`inverse_dynamics`] and its exact derivatives `[∂τ/∂q, ∂τ/∂q̇, ∂τ/∂q̈]` (B, n, 3n): the same
+/// `rnea` run on forward-mode duals, [`tangent::CHUNK`] input directions per pass
+/// (`∂τ/∂q̈ = M(q)`, which the tests check).
+pub fn inverse_dynamics_jacobian(model: &WhipModel, q: &[f64], qd: &[f64], qdd: &[f64], threads: Option<usize>) -> Result<(Vec<f64>, Vec<f64>)> {
+    use crate::scalar::Dual;
+    const C: usize = tangent::CHUNK;
+    let n = model.ndof();
+    state_rows(model, q, qd, qdd)?;
+    let rows: Vec<(Vec<f64>, Vec<f64>)> = with_threads(threads, || {
+        q.par_chunks(n)
+            .zip(qd.par_chunks(n))
+            .zip(qdd.par_chunks(n))
+            .map(|((q, qd), qdd)| {
+                let mut ws = crate::rnea::RneaWorkspace::<Dual<C>>::new();
+                let mut tau = vec![Dual::constant(0.0); n];
+                let mut value = vec![0.0; n];
+                let mut jac = vec![0.0; n * 3 * n];
+                for first in (0..3 * n).step_by(C) {
+                    // Input k of the stacked (q, q̇, q̈) is seeded as direction k − first.
+                    let seed = |values: &[f64], offset: usize| -> Vec<Dual<C>> {
+                        values
+                            .iter()
+                            .enumerate()
+                            .map(|(i, &v)| {
+                                let k = offset + i;
+                                if k >= first && k < first + C { Dual::variable(v, k - first) } else { Dual::constant(v) }
+                            })
+                            .collect()
+                    };
+                    let (dq, dqd, dqdd) = (seed(q, 0), seed(qd, n), seed(qdd, 2 * n));
+                    crate::rnea::rnea(model, &mut ws, &dq, &dqd, &dqdd, &mut tau);
+                    for (r, t) in tau.iter().enumerate() {
+                        value[r] = t.re;
+                        for d in 0..C.min(3 * n - first) {
+                            jac[r * 3 * n + first + d] = t.eps[d];
+                        }
+                    }
+                }
+                (value, jac)
+            })
+            .collect()
+    })?;
+    let (values, jacs): (Vec<Vec<f64>>, Vec<Vec<f64>>) = rows.into_iter().unzip();
+    Ok((values.concat(), jacs.concat()))
+}
+
 /// Body-frame tip Jacobians (B, 6, n), `[ω; v]` rows: `d g_tip = g_tip · hat(J dq)`.
 pub fn tip_jacobian(model: &WhipModel, q: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
     let n = model.ndof();

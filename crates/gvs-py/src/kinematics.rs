@@ -1,4 +1,4 @@
-//! Configuration-level quantities: tip pose, mass matrix, energy.
+//! Configuration-level quantities: tip pose, mass matrix, energy, inverse dynamics.
 
 use gvs_core::batch;
 use gvs_core::WhipModel;
@@ -131,4 +131,73 @@ pub fn energy<'py>(
     let threads = check_threads(py, threads)?;
     let out = run_detached(py, move || batch::energy(model, &q, &qd, threads))?;
     to_numpy(py, "energy", out, &[b])
+}
+
+/// Extracts a state (q, q̇, q̈), each (B, ndof), checked against `q`'s batch.
+fn state<'py>(py: Python<'py>, q: &Bound<'py, PyAny>, qd: &Bound<'py, PyAny>, qdd: &Bound<'py, PyAny>, n: usize) -> PyResult<(Vec<f64>, Vec<f64>, Vec<f64>, usize)> {
+    let (q, b) = configurations(py, q, "q", n)?;
+    let mut rates = Vec::with_capacity(2);
+    for (obj, name) in [(qd, "qd"), (qdd, "qdd")] {
+        let a = ArrayArg::extract(obj, name)?;
+        a.expect(py, &[Dim::Named("B = len(q)", b), Dim::Named("ndof", n)])?;
+        a.expect_finite(py)?;
+        rates.push(a.data);
+    }
+    let qdd = rates.pop().unwrap_or_default();
+    let qd = rates.pop().unwrap_or_default();
+    Ok((q, qd, qdd, b))
+}
+
+/// Inverse dynamics τ = M(q) q̈ − F(q, q̇) + K q + D q̇ by the recursive Newton–Euler algorithm.
+///
+/// Args:
+///     model (WhipModel): the model.
+///     q, qd, qdd (numpy.ndarray[float64]): (B, ndof) coordinates, rates, accelerations.
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     numpy.ndarray[float64]: (B, ndof) generalised forces (joint torques [N·m] in the joint rows).
+#[pyfunction]
+#[pyo3(signature = (model, q, qd, qdd, threads=None))]
+pub fn inverse_dynamics<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, PyWhipModel>,
+    q: &Bound<'py, PyAny>,
+    qd: &Bound<'py, PyAny>,
+    qdd: &Bound<'py, PyAny>,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let model = &model.get().inner;
+    let n = model.ndof();
+    let (q, qd, qdd, b) = state(py, q, qd, qdd, n)?;
+    let threads = check_threads(py, threads)?;
+    let out = run_detached(py, move || batch::inverse_dynamics(model, &q, &qd, &qdd, threads))?;
+    to_numpy(py, "inverse_dynamics", out, &[b, n])
+}
+
+/// Inverse dynamics and its exact derivatives [∂τ/∂q, ∂τ/∂q̇, ∂τ/∂q̈] (forward-mode duals).
+///
+/// Args:
+///     model (WhipModel): the model.
+///     q, qd, qdd (numpy.ndarray[float64]): (B, ndof) coordinates, rates, accelerations.
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     tuple[numpy.ndarray, numpy.ndarray]: τ (B, ndof) and its Jacobian (B, ndof, 3·ndof).
+#[pyfunction]
+#[pyo3(signature = (model, q, qd, qdd, threads=None))]
+pub fn inverse_dynamics_jacobian<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, PyWhipModel>,
+    q: &Bound<'py, PyAny>,
+    qd: &Bound<'py, PyAny>,
+    qdd: &Bound<'py, PyAny>,
+    threads: Option<usize>,
+) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<f64>>)> {
+    let model = &model.get().inner;
+    let n = model.ndof();
+    let (q, qd, qdd, b) = state(py, q, qd, qdd, n)?;
+    let threads = check_threads(py, threads)?;
+    let (tau, jac) = run_detached(py, move || batch::inverse_dynamics_jacobian(model, &q, &qd, &qdd, threads))?;
+    Ok((to_numpy(py, "inverse_dynamics", tau, &[b, n])?, to_numpy(py, "inverse_dynamics_jacobian", jac, &[b, n, 3 * n])?))
 }

@@ -29,6 +29,8 @@ fn _gvs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(kinematics::arm_points, m)?)?;
     m.add_function(wrap_pyfunction!(kinematics::mass_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(kinematics::energy, m)?)?;
+    m.add_function(wrap_pyfunction!(kinematics::inverse_dynamics, m)?)?;
+    m.add_function(wrap_pyfunction!(kinematics::inverse_dynamics_jacobian, m)?)?;
     m.add_function(wrap_pyfunction!(jacobian::tip_jacobian, m)?)?;
     m.add_function(wrap_pyfunction!(jacobian::tip_position_jacobian, m)?)?;
     m.add_function(wrap_pyfunction!(jacobian::tip_log_error, m)?)?;

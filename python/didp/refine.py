@@ -1,0 +1,199 @@
+"""Shooting refinement with exact physics: θ improved in the simulator until the tip hits the goal.
+
+A proposal θ (2, 4) — the set points of the nearest training goal, or a policy's joint path
+projected onto θ — is refined by a damped Gauss–Newton (Levenberg–Marquardt) method on the
+*executed* tip error r(θ) = tip(T; θ) − goal, with the exact Jacobian d tip(T)/dθ of forward-mode
+tangents through the RK4 rollout (``sim.rollout_jacobian``; no finite differences):
+
+    δ = −Jᵀ (J Jᵀ + λ s I)⁻¹ r,   s = trace(J Jᵀ) / 3,   θ' = clip(θ + δ, bounds)
+
+(the minimum-norm damped step: J is 3 × 8, so J Jᵀ is the small system). A step is accepted when
+it lowers ‖r‖, and then λ is divided by 3; a rejected step multiplies λ by 4. Each goal stops
+when ‖r‖ < ``tol``, or after ``max_iter`` evaluations. With several starts per goal (``starts``),
+a goal that has not converged from its first start is refined again from the next one, and the
+best result is kept. The θ bounds are those of the benchmark's sampling box (docs/benchmark.md):
+θ[0, :] ∈ [−π, π], θ[1, :] ∈ [−π/2, π/4].
+
+Everything is batched over goals: one ``rollout_jacobian`` call per iteration for all the goals
+that are still active.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from didp import sim
+
+__all__ = ["RefineConfig", "RefineResult", "joint_path_basis", "nearest_thetas",
+           "project_to_theta", "refine"]
+
+
+def _bounds() -> tuple[np.ndarray, np.ndarray]:
+    lo = np.repeat(np.asarray(sim.THETA_LOW, dtype=np.float64)[:, None], 4, axis=1)
+    hi = np.repeat(np.asarray(sim.THETA_HIGH, dtype=np.float64)[:, None], 4, axis=1)
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of the refinement (defaults measured in docs/refine.md)."""
+
+    max_iter: int = 8  # Jacobian evaluations per start
+    tol: float = 2e-4  # stop a goal when its executed error is below this [m]
+    lam0: float = 1e-3  # initial damping (relative to trace(J Jᵀ)/3)
+    starts: int = 1  # proposals tried per goal, in order, while the goal has not converged
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.max_iter, int) or self.max_iter < 1:
+            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
+        if not isinstance(self.starts, int) or self.starts < 1:
+            raise ValueError(f"starts: expected an integer >= 1, got {self.starts!r}")
+        if not (math.isfinite(self.tol) and self.tol > 0):
+            raise ValueError(f"tol: expected a finite number > 0, got {self.tol!r}")
+        if not (math.isfinite(self.lam0) and self.lam0 > 0):
+            raise ValueError(f"lam0: expected a finite number > 0, got {self.lam0!r}")
+
+
+@dataclass
+class RefineResult:
+    """Per goal: the refined θ (B, 2, 4), its tip (B, 3) [m], executed error (B,) [m], Jacobian
+    evaluations (B,), the start it came from (B,), and the wall time of the whole call [s]."""
+
+    theta: np.ndarray
+    tip: np.ndarray
+    error: np.ndarray
+    evaluations: np.ndarray
+    start: np.ndarray
+    seconds: float
+
+    @property
+    def seconds_per_goal(self) -> float:
+        return self.seconds / max(len(self.error), 1)
+
+
+def _lm(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: Any
+        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """LM from θ (B, 2, 4) for goals (B, 3): (θ, tip, error, evaluations), all goals at once."""
+    lo, hi = _bounds()
+    theta = np.clip(np.array(theta, dtype=np.float64), lo, hi)
+    b = theta.shape[0]
+    tip, jac = sim.rollout_jacobian(theta, model, threads=cfg.threads)
+    jac = jac.reshape(b, 3, 8)
+    err = np.linalg.norm(tip - goals, axis=1)
+    err = np.where(np.isfinite(err), err, np.inf)
+    evals = np.ones(b, dtype=np.int64)
+    lam = np.full(b, cfg.lam0)
+    for _ in range(cfg.max_iter - 1):
+        active = np.flatnonzero((err > cfg.tol) & np.isfinite(err))
+        if active.size == 0:
+            break
+        j, r = jac[active], (tip - goals)[active]
+        jjt = j @ j.transpose(0, 2, 1)
+        scale = np.trace(jjt, axis1=1, axis2=2)[:, None, None] / 3.0
+        damped = jjt + (lam[active, None, None] * scale + 1e-12) * np.eye(3)
+        step = -(j.transpose(0, 2, 1) @ np.linalg.solve(damped, r[:, :, None]))[:, :, 0]
+        trial = np.clip(theta[active] + step.reshape(-1, 2, 4), lo, hi)
+        t_tip, t_jac = sim.rollout_jacobian(trial, model, threads=cfg.threads)
+        t_err = np.linalg.norm(t_tip - goals[active], axis=1)
+        t_err = np.where(np.isfinite(t_err), t_err, np.inf)
+        evals[active] += 1
+        ok = t_err < err[active]
+        acc, rej = active[ok], active[~ok]
+        theta[acc], tip[acc], err[acc] = trial[ok], t_tip[ok], t_err[ok]
+        jac[acc] = t_jac[ok].reshape(-1, 3, 8)
+        lam[acc] /= 3.0
+        lam[rej] *= 4.0
+    return theta, tip, err, evals
+
+
+def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = None,
+           model: sim.WhipModel | None = None) -> RefineResult:
+    """Refine proposals θ (B, 2, 4), or (B, K, 2, 4) with K ≥ ``cfg.starts`` starts per goal in
+    order of preference, for goals (B, 3) [m]."""
+    cfg = cfg or RefineConfig()
+    goals = np.ascontiguousarray(goals, dtype=np.float64)
+    p = np.asarray(proposals, dtype=np.float64)
+    if p.ndim == 3:
+        p = p[:, None]
+    if p.ndim != 4 or p.shape[2:] != (2, 4) or p.shape[0] != goals.shape[0]:
+        raise ValueError(f"proposals: expected shape ({goals.shape[0]}, 2, 4) or "
+                         f"({goals.shape[0]}, K, 2, 4), got {np.shape(proposals)}")
+    if goals.ndim != 2 or goals.shape[1] != 3:
+        raise ValueError(f"goals: expected shape (B, 3), got {goals.shape}")
+    if p.shape[1] < cfg.starts:
+        raise ValueError(f"proposals: expected at least starts = {cfg.starts} per goal, got "
+                         f"{p.shape[1]}")
+    t0 = time.perf_counter()
+    b = goals.shape[0]
+    best_theta = p[:, 0].copy()
+    best_tip = np.full((b, 3), np.nan)
+    best_err = np.full(b, np.inf)
+    evals = np.zeros(b, dtype=np.int64)
+    start = np.zeros(b, dtype=np.int64)
+    todo = np.arange(b)
+    for k in range(cfg.starts):
+        if todo.size == 0:
+            break
+        th, tip, err, ev = _lm(p[todo, k], goals[todo], cfg, model)
+        evals[todo] += ev
+        better = err < best_err[todo]
+        idx = todo[better]
+        best_theta[idx], best_tip[idx], best_err[idx] = th[better], tip[better], err[better]
+        start[idx] = k
+        todo = todo[best_err[todo] > cfg.tol]
+    return RefineResult(best_theta, best_tip, best_err, evals, start, time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------------------------------
+# proposals
+# --------------------------------------------------------------------------------------------------
+
+
+def nearest_thetas(goals: np.ndarray, train_goals: np.ndarray, train_thetas: np.ndarray,
+                   k: int = 1, chunk: int = 512) -> np.ndarray:
+    """θ of the k training trajectories whose goals are nearest to each goal, nearest first:
+    (B, k, 2, 4)."""
+    goals = np.asarray(goals, dtype=np.float64)
+    out = np.empty((goals.shape[0], k), dtype=np.int64)
+    g2 = (train_goals**2).sum(1)
+    for lo in range(0, goals.shape[0], chunk):
+        g = goals[lo:lo + chunk]
+        d = g2[None, :] - 2.0 * g @ train_goals.T  # + ‖g‖², which does not change the order
+        part = np.argpartition(d, min(k, d.shape[1] - 1), axis=1)[:, :k] if k < d.shape[1] \
+            else np.tile(np.arange(d.shape[1]), (len(g), 1))
+        order = np.take_along_axis(d, part, 1).argsort(1)
+        out[lo:lo + chunk] = np.take_along_axis(part, order, 1)
+    return train_thetas[out]
+
+
+def joint_path_basis(times: np.ndarray, model: sim.WhipModel | None = None,
+                     duration: float = 0.5) -> np.ndarray:
+    """The joint paths of the eight unit θ at ``times`` (8, F, 2): the θ filter is linear and
+    starts from rest at 0, so path(θ) = Σ_k θ_k basis[k] (evaluated by the simulator's closed
+    form, ``sim.theta_joint_path``)."""
+    unit = np.eye(8).reshape(8, 2, 4)
+    return sim.theta_joint_path(unit, np.asarray(times, dtype=np.float64), model,
+                                duration=duration)[..., 0]
+
+
+def project_to_theta(joint_path: np.ndarray, times: np.ndarray,
+                     model: sim.WhipModel | None = None, duration: float = 0.5,
+                     clip: bool = True) -> np.ndarray:
+    """The θ (B, 2, 4) whose joint path is nearest (least squares over the F frames and both
+    joints) to ``joint_path`` (B, F, 2), clipped to the sampling box unless ``clip`` is False."""
+    jp = np.asarray(joint_path, dtype=np.float64)
+    basis = joint_path_basis(times, model, duration).reshape(8, -1).T  # (F·2, 8)
+    if jp.ndim != 3 or jp.shape[1:] != (len(times), 2):
+        raise ValueError(f"joint_path: expected shape (B, {len(times)}, 2), got {jp.shape}")
+    theta, *_ = np.linalg.lstsq(basis, jp.reshape(jp.shape[0], -1).T, rcond=None)
+    theta = theta.T.reshape(-1, 2, 4)
+    if clip:
+        lo, hi = _bounds()
+        theta = np.clip(theta, lo, hi)
+    return theta

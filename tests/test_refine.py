@@ -1,0 +1,94 @@
+"""Shooting refinement (`didp.refine`): LM on the executed tip error with exact Jacobians.
+
+Goals are made by simulating known θ, so each is reachable; the starts are those θ perturbed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from didp import sim
+from didp.refine import (RefineConfig, joint_path_basis, nearest_thetas, project_to_theta,
+                         refine)
+
+
+@pytest.fixture(scope="module")
+def reachable() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(true θ (3, 2, 4), their goals (3, 3), perturbed starts (3, 2, 4))."""
+    theta = sim.sample_theta(3, rng=11)
+    goals = sim.simulate(theta, record_every=500).tip[:, -1]
+    rng = np.random.default_rng(3)
+    start = theta + rng.normal(scale=0.03, size=theta.shape)
+    lo, hi = np.array(sim.THETA_LOW)[:, None], np.array(sim.THETA_HIGH)[:, None]
+    return theta, goals, np.clip(start, lo, hi)
+
+
+def test_refinement_lowers_the_executed_error(reachable) -> None:
+    theta, goals, start = reachable
+    before = np.linalg.norm(sim.simulate(start, record_every=500).tip[:, -1] - goals, axis=1)
+    res = refine(start, goals, RefineConfig(max_iter=6, threads=1))
+    after = np.linalg.norm(sim.simulate(res.theta, record_every=500).tip[:, -1] - goals, axis=1)
+    np.testing.assert_allclose(after, res.error, rtol=0, atol=1e-12)  # reported = executed
+    assert np.all(after < before) and np.all(after < 1e-3), (before, after)
+    assert np.all(res.evaluations <= 6) and res.seconds > 0
+
+
+def test_refinement_respects_the_bounds() -> None:
+    # A goal reached by a θ on the upper edge of the box: the unconstrained step would leave it.
+    theta = sim.sample_theta(2, rng=5)
+    theta[:, 1, :] = sim.THETA_HIGH[1]
+    goals = sim.simulate(theta, record_every=500).tip[:, -1] + np.array([0.0, 0.0, 0.05])
+    res = refine(theta, goals, RefineConfig(max_iter=4, threads=1))
+    lo, hi = np.array(sim.THETA_LOW)[:, None], np.array(sim.THETA_HIGH)[:, None]
+    assert np.all(res.theta >= lo) and np.all(res.theta <= hi)
+
+
+def test_batched_refinement_equals_per_goal(reachable) -> None:
+    _, goals, start = reachable
+    cfg = RefineConfig(max_iter=4, threads=1)
+    batch = refine(start, goals, cfg)
+    for i in range(len(goals)):
+        one = refine(start[i:i + 1], goals[i:i + 1], cfg)
+        np.testing.assert_array_equal(one.theta[0], batch.theta[i])
+        assert one.evaluations[0] == batch.evaluations[i]
+
+
+def test_several_starts_keep_the_best(reachable) -> None:
+    theta, goals, start = reachable
+    bad = np.zeros_like(start)  # a start far from every goal comes first
+    res = refine(np.stack([bad, start], axis=1), goals, RefineConfig(max_iter=3, starts=2,
+                                                                    threads=1))
+    single = refine(bad, goals, RefineConfig(max_iter=3, threads=1))
+    assert np.all(res.error <= single.error)
+    assert np.any(res.start == 1)
+
+
+def test_projection_of_a_theta_path_returns_theta() -> None:
+    theta = sim.sample_theta(4, rng=2)
+    times = np.arange(51) * 0.01
+    path = sim.theta_joint_path(theta, times)[..., 0]
+    np.testing.assert_allclose(project_to_theta(path, times), theta, rtol=0, atol=1e-10)
+    # the basis reproduces the filter: path(θ) = Σ_k θ_k basis_k
+    basis = joint_path_basis(times)
+    np.testing.assert_allclose(np.einsum("bk,kfj->bfj", theta.reshape(4, 8), basis), path,
+                               rtol=0, atol=1e-12)
+
+
+def test_nearest_thetas_orders_by_goal_distance() -> None:
+    rng = np.random.default_rng(0)
+    train_goals = rng.normal(size=(200, 3))
+    train_thetas = rng.normal(size=(200, 2, 4))
+    goals = rng.normal(size=(5, 3))
+    got = nearest_thetas(goals, train_goals, train_thetas, k=3)
+    d = np.linalg.norm(goals[:, None] - train_goals[None], axis=2)
+    np.testing.assert_array_equal(got, train_thetas[np.argsort(d, axis=1)[:, :3]])
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="proposals: expected shape"):
+        refine(np.zeros((2, 8)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="at least starts = 2"):
+        refine(np.zeros((2, 2, 4)), np.zeros((2, 3)), RefineConfig(starts=2))
+    with pytest.raises(ValueError, match="max_iter: expected an integer >= 1"):
+        RefineConfig(max_iter=0)
