@@ -38,3 +38,26 @@ def test_sim_benchmark_reports_rates(tmp_path: Path, capsys: pytest.CaptureFixtu
 def test_bad_sizes_are_refused() -> None:
     with pytest.raises(SystemExit):
         bench.main(["wellposed", "--n", "0"])
+
+
+def test_train_speed_reports_rates(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "speed.json"
+    assert bench.main(["train-speed", "--sizes", "1x32", "--batch", "4", "--steps", "1",
+                       "--threads", "1", "--json", str(path)]) == 0
+    rows = json.loads(path.read_text())
+    assert rows[0]["n_layer"] == 1 and rows[0]["samples_per_s"]["4"] > 0
+    assert "| 1 × 32 |" in capsys.readouterr().out
+
+
+def test_tables_of_runs_and_evaluations(tiny_run: Path, dataset: Path, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    from didp import eval as didp_eval
+
+    assert bench.main(["runs", str(tiny_run)]) == 0
+    out = capsys.readouterr().out
+    assert f"| {tiny_run.name} | full/il | 1×32 | 60 |" in out
+    assert didp_eval.main(["--data", str(dataset), "--policy", "nearest", "--n-goals", "2",
+                           "--out", str(tmp_path / "near"), "--no-figures"]) == 0
+    capsys.readouterr()
+    assert bench.main(["evals", str(tmp_path / "near")]) == 0
+    assert "| near | 2 |" in capsys.readouterr().out

@@ -101,6 +101,9 @@ def test_bad_arguments(dataset: Path, tiny_run: Path, tmp_path: Path,
     assert didp_eval.main(["--data", str(dataset), "--run", str(tiny_run), "--n-goals", "999",
                            "--out", str(tmp_path / "x")]) == 2
     assert "--n-goals: expected an integer in [1, 40]" in capsys.readouterr().err
+    assert didp_eval.main(["--data", str(dataset), "--run", str(tiny_run), "--goal-offset", "40",
+                           "--out", str(tmp_path / "x")]) == 2
+    assert "--goal-offset: expected an integer in [0, 40)" in capsys.readouterr().err
 
 
 def test_paper_tables_on_tiny_runs(dataset: Path, tiny_run: Path, tmp_path: Path) -> None:

@@ -23,11 +23,13 @@ def _state(rng: np.random.Generator, b: int = 3) -> tuple[np.ndarray, np.ndarray
 
 def _residual_along_rollout(dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(rope rows of ID, their scale ‖M_rr q̈_r‖, joint rows of ID, the reported torques) at
-    t = 0.1…0.4 s, with q̈ by central differences of the recorded q̇ (step dt)."""
+    seven times, with q̈ by central differences of the recorded q̇ (step dt)."""
     theta = sim.sample_theta(2, rng=4)
     r = sim.simulate(theta, dt=dt, record_every=1)
     every = int(round(0.05 / dt))
-    k = np.arange(2 * every, 8 * every + 1, every)
+    # t = 0.11 ... 0.41 s, off the θ segment boundaries (0.125, 0.25, 0.375 s), where the third
+    # derivative of the joint path jumps and a central difference of q̇ is only first order
+    k = np.arange(2 * every, 8 * every + 1, every) + int(round(0.01 / dt))
     q, qd = r.q[:, k], r.qd[:, k]
     qdd = (r.qd[:, k + 1] - r.qd[:, k - 1]) / (2 * dt)
     flat = lambda x: x.reshape(-1, 20)  # noqa: E731
@@ -39,14 +41,15 @@ def _residual_along_rollout(dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def test_rope_rows_vanish_along_simulated_trajectories() -> None:
     coarse, scale, joint_tau, torque = _residual_along_rollout(1e-3)
-    fine, _, _, _ = _residual_along_rollout(5e-4)
+    fine, _, fine_joint_tau, fine_torque = _residual_along_rollout(5e-4)
     rel = np.linalg.norm(coarse, axis=-1) / scale
     assert rel.max() < 1e-2, rel
     # the residual is the O(dt²) error of the differenced accelerations: halving dt cuts it ~4×
     ratio = np.linalg.norm(coarse) / np.linalg.norm(fine)
     assert 3.0 < ratio < 5.0, ratio
-    # the joint rows are the torques that realise the prescribed joint motion
-    np.testing.assert_allclose(joint_tau, torque, rtol=0, atol=1e-3 * np.abs(torque).max())
+    # the joint rows are the torques the simulator reports, to the same second-order error
+    gap, fine_gap = np.abs(joint_tau - torque).max(), np.abs(fine_joint_tau - fine_torque).max()
+    assert gap < 1e-3 * np.abs(torque).max() and 3.0 < gap / fine_gap < 5.0, (gap, fine_gap)
 
 
 def test_acceleration_derivative_is_the_mass_matrix() -> None:

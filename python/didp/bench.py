@@ -6,6 +6,7 @@ Commands::
     python -m didp.bench wellposed  [--out runs/wellposed] [--n 2000] # SPEC §3.2 study + ω_f sweep
     python -m didp.bench train-speed [--sizes 4x128 ...] [--batch 128]  # training samples/s per size
     python -m didp.bench runs RUN [RUN ...]                              # a table of training runs
+    python -m didp.bench evals DIR [DIR ...]                             # a table of evaluations
     python -m didp.bench paper-tables --data DIR --runs DIR [--n-goals 1000]  # the paper's 4 tables
 
 ``wellposed`` writes ``report.md``, ``report.json`` and PNG figures into ``--out`` and prints the
@@ -401,6 +402,33 @@ def print_runs(rows: list[dict[str, Any]]) -> None:
               "trajectories of the test split), 10 DDIM steps, no adaptation, EMA weights")
 
 
+# ----------------------------------------------------------------------------------------------
+# evals: a table of evaluations
+
+
+def print_evals(dirs: list[Path]) -> list[dict[str, Any]]:
+    """One Markdown row per `didp.eval` output directory (its metrics.json)."""
+    rows = []
+    print("| evaluation | goals | executed mean | median | < 10 / 5 / 2 / 1 cm | predicted mean "
+          "| < 10 / 5 / 2 / 1 cm | s / goal |")
+    print("|---|---|---|---|---|---|---|---|")
+    for d in dirs:
+        f = d / "metrics.json"
+        if not f.is_file():
+            continue
+        m = json.loads(f.read_text())
+        rows.append(m)
+        ex, pr = m["executed"], m["predicted"]
+
+        def succ(s: dict[str, Any]) -> str:
+            return " / ".join(f"{s['success'][k]:.3f}" for k in ("10cm", "5cm", "2cm", "1cm"))
+
+        pred = (f"{1e3 * pr['mean_m']:.1f} mm | {succ(pr)}" if pr else "– | –")
+        print(f"| {d.name} | {m['n_goals']} | {1e3 * ex['mean_m']:.1f} mm | "
+              f"{1e3 * ex['median_m']:.1f} mm | {succ(ex)} | {pred} | {m['seconds_per_goal']:.3f} |")
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m didp.bench", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -433,6 +461,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", type=Path, default=Path("runs/paper-tables"))
+    p = sub.add_parser("evals", help="a table of evaluations (their metrics.json)")
+    p.add_argument("dirs", type=Path, nargs="+")
     p = sub.add_parser("runs", help="a table of training runs (their metrics.jsonl)")
     p.add_argument("runs", type=Path, nargs="+")
     args = parser.parse_args(argv)
@@ -441,6 +471,9 @@ def main(argv: list[str] | None = None) -> int:
 
         print(paper_tables(args.data, args.runs, args.out, args.n_goals, args.n_goals_full,
                            args.seed, args.threads))
+        return 0
+    if args.command == "evals":
+        print_evals(args.dirs)
         return 0
     if args.command == "runs":
         rows = [summarize_run(r) for r in args.runs if (r / "metrics.jsonl").is_file()]

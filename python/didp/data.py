@@ -438,10 +438,12 @@ class Normalizer:
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write to a safetensors file (atomically: temporary name, then rename)."""
+        from didp.atomic import commit, tmp_name
+
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
+        tmp = tmp_name(path)
         save_file(self.tensors(), str(tmp), metadata=self.metadata())
-        os.replace(tmp, path)
+        commit(tmp, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Normalizer:

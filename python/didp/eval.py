@@ -4,6 +4,12 @@
 
     python -m didp.eval --data data/whip-paper --run checkpoints/didp-cpu-full-il --out runs/eval/il
     python -m didp.eval --data data/whip-paper --run RUN --tta head --priors ddp,kbc --out runs/eval/il-tta
+    python -m didp.eval --data data/whip-paper --policy nearest+refine --samples 4 --out runs/eval/nn-refine
+
+Policies: ``didp`` (a trained run's samples, optionally adapted at test time), ``nearest`` (the θ
+of the training trajectory whose goal is nearest), and either followed by ``+refine`` (the
+proposal refined in the simulator with exact derivatives, :mod:`didp.refine`; a DIDP joint path
+is projected onto θ first).
 
 The goals are the first ``--n-goals`` of the split, in index order, so every policy is judged on
 the same goals. Every headline number is *executed*: the joint path of the prediction (its two
@@ -44,15 +50,19 @@ class EvalResult(dict):
     """metrics.json's content plus the per-goal arrays (``arrays``)."""
 
 
-def load_goals(data: str | os.PathLike[str], split: str, n_goals: int) -> np.ndarray:
-    """The first ``n_goals`` goals (n, 3) [m] of a split, in index order."""
+def load_goals(data: str | os.PathLike[str], split: str, n_goals: int, offset: int = 0
+               ) -> np.ndarray:
+    """Goals (n, 3) [m] ``offset`` … ``offset + n_goals − 1`` of a split, in index order (the
+    benchmark's goal set has offset 0; a tuning set should not)."""
     from didp.data import WhipDataset
 
     ds = WhipDataset(data, split=split)
-    if not 1 <= n_goals <= len(ds):
-        raise ValueError(f"--n-goals: expected an integer in [1, {len(ds)}] (the {split} split's "
-                         f"size), got {n_goals}")
-    return ds.goals()[:n_goals].astype(np.float64)
+    if not 0 <= offset < len(ds):
+        raise ValueError(f"--goal-offset: expected an integer in [0, {len(ds)}), got {offset}")
+    if not 1 <= n_goals <= len(ds) - offset:
+        raise ValueError(f"--n-goals: expected an integer in [1, {len(ds) - offset}] (the {split} "
+                         f"split's size less the offset), got {n_goals}")
+    return ds.goals()[offset:offset + n_goals].astype(np.float64)
 
 
 def _didp_sample(goals: np.ndarray, run: str | os.PathLike[str], tcfg: Any, ddim_steps: int,
@@ -188,10 +198,10 @@ def _table(m: dict[str, Any]) -> str:
 
 def report_markdown(m: dict[str, Any], command: str) -> str:
     return "\n".join([
-        f"# Evaluation: {m['policy']} ({m['run']})", "",
+        f"# Evaluation: {m['policy']}" + (f" ({m['run']})" if m.get("run") else ""), "",
         f"{m['n_goals']} goals, executed in the simulator; {m['diverged']} diverged executions "
-        f"(failures at every threshold); {m['seconds_per_goal'] * 1e3:.1f} ms per goal for sampling"
-        " and adaptation.", "",
+        f"(failures at every threshold); {m['seconds_per_goal'] * 1e3:.1f} ms per goal to propose "
+        "(sample, adapt, look up, refine).", "",
         _table(m), "",
         "```", command, "```", "",
         "![executed distances](distance_hist.png)", "",
@@ -322,11 +332,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", choices=POLICIES, default="didp")
     p.add_argument("--n-goals", type=int, default=1000)
     p.add_argument("--split", choices=("test", "train"), default="test")
+    p.add_argument("--goal-offset", type=int, default=0,
+                   help="skip this many goals of the split (tune on goals outside the reported set)")
     p.add_argument("--tta", choices=("none", "head", "full"), default="none")
-    p.add_argument("--priors", default="ddp,kbc", help="comma-separated: ddp, kbc")
+    p.add_argument("--priors", default="ddp,kbc", help="comma-separated: ddp, kbc, dyn")
     p.add_argument("--tta-lr", type=float, default=None)
     p.add_argument("--tta-steps", type=int, default=None, help="gradient steps per denoising step")
     p.add_argument("--tta-w-kbc", type=float, default=None)
+    p.add_argument("--tta-w-dyn", type=float, default=None)
+    p.add_argument("--tta-rows", choices=("all", "joints", "rope"), default=None,
+                   help="which output rows of the head adapt (head mode)")
     p.add_argument("--samples", type=int, default=1,
                    help="starts per goal for +refine: DIDP samples or nearest θ (default 1)")
     p.add_argument("--refine-iters", type=int, default=None, help="LM evaluations per start")
@@ -343,10 +358,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = "python -m didp.eval " + " ".join(shlex.quote(a) for a in
                                                 (argv if argv is not None else sys.argv[1:]))
     try:
-        goals = load_goals(args.data, args.split, args.n_goals)
+        goals = load_goals(args.data, args.split, args.n_goals, args.goal_offset)
         priors = [p for p in args.priors.split(",") if p] if args.tta != "none" else []
         opts = {k: v for k, v in (("lr", args.tta_lr), ("steps", args.tta_steps),
-                                  ("w_kbc", args.tta_w_kbc)) if v is not None}
+                                  ("w_kbc", args.tta_w_kbc), ("w_dyn", args.tta_w_dyn),
+                                  ("rows", args.tta_rows)) if v is not None}
         ropts = {} if args.refine_iters is None else {"max_iter": args.refine_iters}
         res = evaluate(goals, policy=args.policy, run=args.run, data=args.data, tta=args.tta,
                        priors=priors or ("ddp", "kbc"), ddim_steps=args.ddim_steps,

@@ -48,6 +48,7 @@ class RefineConfig:
     lam0: float = 1e-3  # initial damping (relative to trace(J Jᵀ)/3)
     starts: int = 1  # proposals tried per goal, in order, while the goal has not converged
     threads: int | None = None
+    progress: bool = True  # a progress bar over the iterations (batches of more than one goal)
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
@@ -89,8 +90,16 @@ def _lm(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: Any
     err = np.where(np.isfinite(err), err, np.inf)
     evals = np.ones(b, dtype=np.int64)
     lam = np.full(b, cfg.lam0)
+    bar = None
+    if cfg.progress and b > 1:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.max_iter, initial=1, desc="refine", unit="iter", leave=False)
     for _ in range(cfg.max_iter - 1):
         active = np.flatnonzero((err > cfg.tol) & np.isfinite(err))
+        if bar is not None:
+            bar.set_postfix(active=int(active.size), refresh=False)
+            bar.update(1)
         if active.size == 0:
             break
         j, r = jac[active], (tip - goals)[active]
@@ -109,6 +118,8 @@ def _lm(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: Any
         jac[acc] = t_jac[ok].reshape(-1, 3, 8)
         lam[acc] /= 3.0
         lam[rej] *= 4.0
+    if bar is not None:
+        bar.close()
     return theta, tip, err, evals
 
 

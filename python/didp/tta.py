@@ -63,6 +63,7 @@ class TTAConfig:
     w_dyn: float = 1e-4  # weight of L_dyn (squared rope generalised forces)
     dyn_stride: int = 5  # L_dyn at every dyn_stride-th interior frame (its tangents cost most)
     chunk: int = 64  # goals adapted together in "full" mode (memory: a model copy per goal)
+    rows: str = "all"  # head mode: which output rows of the head adapt: all, joints or rope
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -78,6 +79,8 @@ class TTAConfig:
             raise ValueError(f"steps: expected an integer >= 0, got {self.steps!r}")
         if not isinstance(self.dyn_stride, int) or self.dyn_stride < 1:
             raise ValueError(f"dyn_stride: expected an integer >= 1, got {self.dyn_stride!r}")
+        if self.rows not in ("all", "joints", "rope"):
+            raise ValueError(f"rows: expected 'all', 'joints' or 'rope', got {self.rows!r}")
         if not isinstance(self.chunk, int) or self.chunk < 1:
             raise ValueError(f"chunk: expected an integer >= 1, got {self.chunk!r}")
 
@@ -119,6 +122,9 @@ class _HeadAdapter:
         self.opt = _optimizer([self.weight, self.bias], cfg)
         self.features: torch.Tensor | None = None
         self.guidance = policy._guidance(None)
+        d = self.bias.shape[-1]
+        frozen = {"all": [], "joints": list(range(2, d)), "rope": [0, 1]}[cfg.rows]
+        self.frozen = torch.tensor(frozen, dtype=torch.long) if frozen else None
 
     def apply(self, features: torch.Tensor) -> torch.Tensor:
         return torch.baddbmm(self.bias[:, None, :], features, self.weight)
@@ -134,6 +140,10 @@ class _HeadAdapter:
             loss = tta_loss(self.policy, self.apply(self.features), self.goal_m, self.cfg)
             self.opt.zero_grad(set_to_none=True)
             loss.sum().backward()
+            if self.frozen is not None:  # a zero gradient leaves Adam's and SGD's update at zero
+                assert self.weight.grad is not None and self.bias.grad is not None
+                self.weight.grad[..., self.frozen] = 0.0
+                self.bias.grad[..., self.frozen] = 0.0
             self.opt.step()
         with torch.no_grad():
             return self.apply(self.features)
