@@ -96,7 +96,7 @@ def test_deterministic_and_thread_independent(dataset: Path, tiny_run: Path, eva
 
 def test_bad_arguments(dataset: Path, tiny_run: Path, tmp_path: Path,
                        capsys: pytest.CaptureFixture) -> None:
-    assert didp_eval.main(["--data", str(dataset), "--out", str(tmp_path / "x")]) == 2
+    assert didp_eval.main(["--data", str(dataset), "--n-goals", "2", "--out", str(tmp_path / "x")]) == 2
     assert "--run: expected a run" in capsys.readouterr().err
     assert didp_eval.main(["--data", str(dataset), "--run", str(tiny_run), "--n-goals", "999",
                            "--out", str(tmp_path / "x")]) == 2

@@ -104,3 +104,33 @@ fn torque_mode_replays_the_prescribed_torques() {
         assert!(d < 5e-3, "frame {k}: tip differs by {d} m");
     }
 }
+
+#[test]
+fn inverse_dynamics_batch_and_its_jacobian() {
+    let model = WhipModel::whip20();
+    let n = model.ndof();
+    let b = 2;
+    let at = |k: usize, scale: f64| -> Vec<f64> { (0..b * n).map(|i| scale * ((i * 7 + k * 13) as f64 * 0.37).sin()).collect() };
+    let (q, qd, qdd) = (at(0, 0.3), at(1, 2.0), at(2, 20.0));
+    let tau = batch::inverse_dynamics(&model, &q, &qd, &qdd, Some(2)).unwrap();
+    let (tau2, jac) = batch::inverse_dynamics_jacobian(&model, &q, &qd, &qdd, Some(1)).unwrap();
+    assert_eq!(tau.len(), b * n);
+    assert_eq!(jac.len(), b * n * 3 * n);
+    for (a, c) in tau.iter().zip(&tau2) {
+        assert!((a - c).abs() <= 1e-12 * a.abs().max(1.0));
+    }
+    // ID is linear in q̈ with the mass matrix as its coefficient.
+    let mass = batch::mass_matrix(&model, &q, None).unwrap();
+    let scale = mass.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    for s in 0..b {
+        for r in 0..n {
+            for c in 0..n {
+                let d = jac[(s * n + r) * 3 * n + 2 * n + c] - mass[(s * n + r) * n + c];
+                assert!(d.abs() <= 1e-10 * scale, "sample {s}, row {r}, column {c}: {d}");
+            }
+        }
+    }
+    // Bad input names the argument.
+    let err = batch::inverse_dynamics(&model, &q, &qd[..n], &qdd, None).unwrap_err();
+    assert!(err.to_string().contains("qd"), "{err}");
+}
