@@ -4,7 +4,13 @@ DIDP policy.
 Submodules:
 
 - :mod:`didp.sim`: the simulator (NumPy in, NumPy out): models, rollouts, Jacobians.
-- :mod:`didp.fk`: differentiable tip forward kinematics for torch (imports torch).
+- :mod:`didp.fk`: differentiable tip forward kinematics and inverse dynamics for torch (imports
+  torch).
+- :mod:`didp.datagen`, :mod:`didp.data`: the benchmark dataset.
+- :mod:`didp.train`, :mod:`didp.policy`, :mod:`didp.tta`: the DIDP policy (``model``,
+  ``diffusion``, ``losses``): training, sampling, test-time adaptation (import torch).
+- :mod:`didp.eval`, :mod:`didp.refine`, :mod:`didp.metrics`: evaluation executed in the
+  simulator, baselines and refinement with exact derivatives.
 - :mod:`didp.quickstart`: ``python -m didp.quickstart``, a small demo.
 
 Errors raised by the simulator derive from :class:`GvsError`; :class:`ShapeError` and
