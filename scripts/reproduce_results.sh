@@ -31,6 +31,6 @@ for ck in "$CK"/didp-cpu-*; do
     fi
 done
 if [ -d "$CK/didp-cpu-full-il" ]; then
-    run didp+refine-200 --policy didp+refine --run "$CK/didp-cpu-full-il" --samples 4 --n-goals 200
+    run didp+refine --policy didp+refine --run "$CK/didp-cpu-full-il" --samples 4
 fi
 python -m didp.bench paper-tables --data "$DATA" --runs "$CK" --n-goals "$N" --out "$OUT/paper-tables"
