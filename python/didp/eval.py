@@ -25,7 +25,6 @@ same tips), ``report.md`` and figures.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shlex
 import sys
@@ -65,15 +64,13 @@ def load_goals(data: str | os.PathLike[str], split: str, n_goals: int, offset: i
     return ds.goals()[offset:offset + n_goals].astype(np.float64)
 
 
-def _didp_sample(goals: np.ndarray, run: str | os.PathLike[str], tcfg: Any, ddim_steps: int,
-                 seed: int, batch: int) -> tuple[np.ndarray, Any]:
-    from didp.policy import Policy
+def _didp_sample(goals: np.ndarray, policy: Any, tcfg: Any, ddim_steps: int, seed: int,
+                 batch: int) -> np.ndarray:
     from didp.tta import adapt_sample
 
-    policy = Policy.load(run)
     parts = [adapt_sample(policy, goals[lo:lo + batch], tcfg, ddim_steps=ddim_steps,
                           seed=seed + lo) for lo in range(0, len(goals), batch)]
-    return np.concatenate(parts), policy
+    return np.concatenate(parts)
 
 
 def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[str] | None = None,
@@ -113,15 +110,18 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         if run is None:
             raise ValueError(f"--run: expected a run or checkpoint folder for --policy {policy}, "
                              "got none")
-        draws = [_didp_sample(goals, run, tcfg, ddim_steps, seed + 1000 * k, batch)
+        from didp.policy import Policy
+
+        pol = Policy.load(run)
+        draws = [_didp_sample(goals, pol, tcfg, ddim_steps, seed + 1000 * k, batch)
                  for k in range(samples if refined else 1)]
-        q, pol = draws[0]
+        q = draws[0]
         frame_dt = pol.frame_dt
         settings.update({"tta": asdict(tcfg) | {"priors": list(tcfg.priors)},
                          "space": pol.space, "samples": len(draws)})
         if refined:
             times = np.arange(q.shape[1]) * frame_dt
-            theta = np.stack([refine_mod.project_to_theta(d[0][:, :, :2], times) for d in draws],
+            theta = np.stack([refine_mod.project_to_theta(d[:, :, :2], times) for d in draws],
                              axis=1)
     else:
         from didp.data import WhipDataset

@@ -126,7 +126,7 @@ def paper_tables(data: str | os.PathLike[str], runs: str | os.PathLike[str],
     out, runs = Path(out), Path(runs)
     out.mkdir(parents=True, exist_ok=True)
     done: dict[str, dict[str, Any] | None] = {}
-    lines = [f"# The paper's tables, executed in the simulator", "",
+    lines = ["# The paper's tables, executed in the simulator", "",
              f"Goals: the first {n_goals} of the test split of `{data}` (Table 4's full "
              f"adaptation: the first {n_goals_full}). Distances in metres, 10 DDIM steps, seed "
              f"{seed}. **executed**: the joint path run in the simulator; **predicted**: the tip of "
@@ -150,7 +150,7 @@ def paper_tables(data: str | os.PathLike[str], runs: str | os.PathLike[str],
             secs = f" {m['seconds_per_goal']:.3f} |" if with_time else ""
             lines.append(f"| {row.label} | {m['n_goals']} | executed | "
                          + " | ".join(_fmt(m["executed"])) + " |" + secs)
-            lines.append(f"| | | predicted | " + " | ".join(_fmt(m["predicted"])) + " |"
+            lines.append("| | | predicted | " + " | ".join(_fmt(m["predicted"])) + " |"
                          + (" |" if with_time else ""))
             if row.paper:
                 dist, succ = PAPER[row.paper]
