@@ -160,3 +160,58 @@ def test_didp_refined_on_joint_knots_replays(dataset: Path, tiny_run: Path, tmp_
     assert np.nanmean(k.arrays["distance"]) < np.nanmean(plain.arrays["distance"])
     with pytest.raises(ValueError, match="--refine-space knots: expected --policy didp"):
         didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, refine_space="knots")
+
+
+def test_further_rounds_of_proposals_only_help_unconverged_goals(dataset: Path, tiny_run: Path
+                                                                 ) -> None:
+    goals = didp_eval.load_goals(dataset, "test", 4)
+    opts = {"max_iter": 1}  # one evaluation per start: no goal converges, every goal goes on
+    one = didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, threads=1, samples=2,
+                             refine_options=opts)
+    two = didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, threads=1, samples=2,
+                             rounds=2, refine_options=opts)
+    assert np.all(two.arrays["distance"] <= one.arrays["distance"])
+    assert two["settings"]["rounds"] == 2
+    # the second round's proposals are the 3rd and 4th nearest θ: with them alone, the goals
+    # that the second round improved land where the two-round evaluation says
+    near = didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, threads=1, samples=4,
+                              refine_options=opts)
+    assert np.all(near.arrays["distance"] <= two.arrays["distance"] + 1e-15)
+    assert (two["settings"]["refine"]["iterations_mean"]
+            == 2 * one["settings"]["refine"]["iterations_mean"])
+    d = didp_eval.evaluate(goals[:2], policy="didp+refine", run=tiny_run, threads=1, samples=2,
+                           rounds=3, refine_options=opts)
+    d1 = didp_eval.evaluate(goals[:2], policy="didp+refine", run=tiny_run, threads=1, samples=2,
+                            refine_options=opts)
+    assert np.all(d.arrays["distance"] <= d1.arrays["distance"])
+    with pytest.raises(ValueError, match="--rounds: expected an integer >= 1, and 1 unless"):
+        didp_eval.evaluate(goals, policy="nearest", data=dataset, rounds=2)
+
+
+def test_merged_refine_results_keep_the_better_goal() -> None:
+    from didp.refine import RefineResult
+
+    def res(err: list[float], start: list[int]) -> RefineResult:
+        n = len(err)
+        return RefineResult(np.full((n, 2, 4), err[0]), np.zeros((n, 3)), np.array(err),
+                            np.ones(n, dtype=np.int64), np.array(start), 1.0, screen_rollouts=n)
+
+    a = res([0.1, 0.2, 0.3], [0, 1, 0])
+    b = res([0.05, 0.5], [1, 0])  # refines goals 0 and 2 again
+    m = a.merged(np.array([0, 2]), b, start_offset=2)
+    np.testing.assert_array_equal(m.error, [0.05, 0.2, 0.3])
+    np.testing.assert_array_equal(m.start, [3, 1, 0])
+    np.testing.assert_array_equal(m.evaluations, [2, 1, 2])
+    assert m.seconds == 2.0 and m.screen_rollouts == 5
+    np.testing.assert_array_equal(a.error, [0.1, 0.2, 0.3])  # unchanged
+
+
+def test_rounds_are_logged(dataset: Path) -> None:
+    goals = didp_eval.load_goals(dataset, "test", 3)
+    r = didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, threads=1, samples=1,
+                           rounds=2, refine_options={"max_iter": 1})
+    log = r["settings"]["refine"]["by_round"]
+    assert len(log) == 2 and log[0]["above_tolerance"] == 3  # one evaluation: nobody converges
+    assert log[1]["seconds_per_goal"] >= log[0]["seconds_per_goal"]
+    assert log[1]["within_1cm"] >= log[0]["within_1cm"]
+    assert log[1]["within_1cm"] == r["executed"]["success"]["1cm"]

@@ -216,6 +216,15 @@ class WhipDataset:
         return _torch_dataset_class()(base, dtype)
 
 
+def theta_frames(theta: Any) -> Any:
+    """θ (…, 2, 4) [joint, set point] as the θ learning space's frames (…, 4, 2) [set point,
+    joint], and back: the transpose of the last two axes is its own inverse. A torch tensor stays
+    a tensor (a view); anything else becomes a NumPy array."""
+    if type(theta).__module__.split(".")[0] == "torch":
+        return theta.transpose(-1, -2)
+    return np.swapaxes(np.asarray(theta), -1, -2)
+
+
 _TORCH_CLASS: Any = None
 
 
@@ -361,6 +370,21 @@ class Normalizer:
                 "dataset_seed": str(dataset.meta["config"]["seed"]),
                 "n_trajectories": str(len(dataset))}
         return cls(stats, mode=mode, eps=eps, info=info)
+
+    def with_arrays(self, arrays: dict[str, np.ndarray]) -> Normalizer:
+        """A copy that also normalises each ``arrays[name]`` (n, …, D), fitted on it over every
+        axis but the last (for fields that are not stored in this layout, such as θ as frames:
+        :func:`theta_frames`)."""
+        stats = dict(self.stats)
+        for name, x in arrays.items():
+            x = np.asarray(x, dtype=np.float64)
+            m = RunningMoments(axes=tuple(range(x.ndim - 1)))
+            m.add(x)
+            if m.mean is None:
+                raise ValueError(f"arrays[{name!r}]: expected data, got an empty array")
+            stats[name] = {"mean": m.mean, "std": m.std, "min": m.min, "max": m.max,
+                           "count": np.array([m.count], dtype=np.float64)}
+        return Normalizer(stats, mode=self.mode, eps=self.eps, info=self.info)
 
     def affine(self, field: str) -> tuple[np.ndarray, np.ndarray]:
         """(shift, scale) of `field`: normalised = (x − shift) / scale."""

@@ -83,8 +83,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
              priors: Sequence[str] = ("ddp", "kbc"), ddim_steps: int = 10, seed: int = 0,
              threads: int | None = None, tta_options: dict[str, Any] | None = None,
              refine_options: dict[str, Any] | None = None, samples: int = 1,
-             starts: int | None = None, refine_space: str = "theta", knot_every: int = 5,
-             batch: int = 1000) -> EvalResult:
+             starts: int | None = None, rounds: int = 1, refine_space: str = "theta",
+             knot_every: int = 5, batch: int = 1000) -> EvalResult:
     """Propose (sample, adapt, look up) and possibly refine trajectories for ``goals``, execute
     them in the simulator and summarise.
 
@@ -93,7 +93,9 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     nearest goal; needs ``data``), or either with ``+refine`` (:mod:`didp.refine`; the DIDP joint
     path is projected onto θ first; ``samples`` DIDP samples or nearest θ are the proposals,
     ordered by their executed error, and the best ``starts`` of them (default: all) are refined in
-    turn until one converges). ``refine_space="knots"`` (DIDP only) refines instead the joint path
+    turn until one converges; a goal still above the refinement's tolerance after that gets a
+    fresh set of ``samples`` proposals, up to ``rounds`` sets in all: new DIDP samples, or the
+    next nearest θ). ``refine_space="knots"`` (DIDP only) refines instead the joint path
     itself, as spline knots at every ``knot_every``-th frame, of the sample that lands nearest.
     """
     import torch
@@ -115,6 +117,11 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     if starts is not None and not 1 <= starts <= samples:
         raise ValueError(f"--starts: expected an integer in [1, --samples = {samples}], got "
                          f"{starts}")
+    if not isinstance(rounds, int) or rounds < 1 or (rounds > 1 and not refined):
+        raise ValueError(f"--rounds: expected an integer >= 1, and 1 unless the policy refines, "
+                         f"got {rounds} for --policy {policy}")
+    if rounds > 1 and refine_space == "knots":
+        raise ValueError(f"--rounds: expected 1 with --refine-space knots (one start), got {rounds}")
     rcfg = refine_mod.RefineConfig(threads=threads, **{"starts": starts or samples,
                                                        **(refine_options or {})})
     settings: dict[str, Any] = {"ddim_steps": ddim_steps, "seed": seed, "threads": threads,
@@ -123,23 +130,45 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     q = None
     theta = None
     frame_dt = 0.01
-    if base == "didp":
+    if base == "didp":  # a θ-space run proposes θ, the others trajectories
         if run is None:
             raise ValueError(f"--run: expected a run or checkpoint folder for --policy {policy}, "
                              "got none")
         from didp.policy import Policy
 
         pol = Policy.load(run)
-        draws = [sample_policy(goals, pol, tcfg, ddim_steps, seed + 1000 * k, batch)
-                 for k in range(samples if refined else 1)]
-        q = draws[0]
+        if pol.space == "theta" and (tcfg.active or refine_space == "knots"):
+            raise ValueError(f"--run {run}: a θ-space policy proposes set points, expected --tta "
+                             f"none and --refine-space theta, got --tta {tta}, --refine-space "
+                             f"{refine_space}")
         frame_dt = pol.frame_dt
+
+        def didp_draws(rows: np.ndarray, r: int) -> list[np.ndarray]:
+            """Round r's samples for the goals ``rows`` (round 0: all goals)."""
+            return [sample_policy(goals[rows], pol, tcfg, ddim_steps,
+                                  seed + 1000 * (r * samples + k), batch)
+                    for k in range(samples if refined else 1)]
+
+        def as_thetas(draws: list[np.ndarray]) -> np.ndarray:
+            """(n, K, 2, 4): θ samples as they are, joint paths projected onto θ."""
+            if pol.space == "theta":
+                return np.stack(draws, axis=1)
+            times = np.arange(draws[0].shape[1]) * frame_dt
+            return np.stack([refine_mod.project_to_theta(d[:, :, :2], times) for d in draws],
+                            axis=1)
+
+        draws = didp_draws(np.arange(len(goals)), 0)
+        q = draws[0]
         settings.update({"tta": asdict(tcfg) | {"priors": list(tcfg.priors)},
                          "space": pol.space, "samples": len(draws)})
-        if refined and refine_space == "theta":
-            times = np.arange(q.shape[1]) * frame_dt
-            theta = np.stack([refine_mod.project_to_theta(d[:, :, :2], times) for d in draws],
-                             axis=1)
+
+        def more_proposals(rows: np.ndarray, r: int) -> np.ndarray:
+            return as_thetas(didp_draws(rows, r))
+
+        if pol.space == "theta":  # the samples are θ (B, 2, 4): executed with sim.simulate
+            theta, q = np.stack(draws, axis=1), None
+        elif refined and refine_space == "theta":
+            theta = as_thetas(draws)
         elif refined:  # knots: the sample that lands nearest, its path at every knot_every-th frame
             landed = np.stack([np.linalg.norm(execute_joint_paths(
                 np.ascontiguousarray(d[:, :, :2]), frame_dt, threads=threads)[0] - goals, axis=1)
@@ -154,11 +183,19 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
             raise ValueError("--data: expected the dataset whose train split is looked up")
         train = WhipDataset(data, split="train")
         k = samples if refined else 1
-        theta = refine_mod.nearest_thetas(goals, train.goals(), train.thetas(), k=k)
+        train_goals, train_thetas = train.goals(), train.thetas()
+        theta = refine_mod.nearest_thetas(goals, train_goals, train_thetas, k=k)
         frame_dt = float(train.t[1] - train.t[0])
         settings["starts"] = k
+
+        def more_proposals(rows: np.ndarray, r: int) -> np.ndarray:
+            """Round r's proposals: the r-th next ``samples`` nearest θ."""
+            near = refine_mod.nearest_thetas(goals[rows], train_goals, train_thetas,
+                                             k=(r + 1) * samples)
+            return near[:, r * samples:]
     seconds_proposal = time.perf_counter() - t0
     refine_info = None
+    by_round: list[dict[str, Any]] | None = None  # θ refinement: the state after each round
     knot_times = np.arange(51 if q is None else q.shape[1]) * frame_dt
     if refined and refine_space == "knots":
         knot_times = knot_times[::knot_every]
@@ -168,12 +205,29 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     elif refined:
         assert theta is not None
         res_r = refine_mod.refine(theta, goals, rcfg)
+
+        def round_record() -> dict[str, Any]:  # where the goals stand after a round
+            err = res_r.error
+            return {"seconds_per_goal": (time.perf_counter() - t0) / len(goals),
+                    "above_tolerance": int(np.sum(~(err <= rcfg.tol))),
+                    "within_1cm": float(np.mean(err < SUCCESS_THRESHOLDS_M["1cm"]))}
+
+        by_round = [round_record()]
+        for r in range(1, rounds):
+            todo = np.flatnonzero(~(res_r.error <= rcfg.tol))
+            if todo.size == 0:
+                break
+            again = refine_mod.refine(more_proposals(todo, r), goals[todo], rcfg)
+            res_r = res_r.merged(todo, again, start_offset=r * theta.shape[1])
+            by_round.append(round_record())
+        settings["rounds"] = rounds
         theta = res_r.theta
     if refined:
         refine_info = {"iterations_mean": float(res_r.evaluations.mean()),
                        "iterations_max": int(res_r.evaluations.max()),
                        "seconds_per_goal": res_r.seconds_per_goal,
                        "screen_rollouts": res_r.screen_rollouts,
+                       "by_round": by_round,
                        "config": asdict(rcfg)}
     elif theta is not None:
         theta = theta[:, 0]
@@ -405,6 +459,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--starts", type=int, default=None,
                    help="how many of the proposals, best executed first, are refined in turn "
                         "(default: all of them)")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="sets of --samples proposals for a goal that the refinement has not "
+                        "brought within its tolerance yet (default 1)")
     p.add_argument("--refine-iters", type=int, default=None, help="LM evaluations per start")
     p.add_argument("--refine-space", choices=("theta", "knots"), default="theta",
                    help="didp+refine: refine θ fitted to the joint path (default) or the path's "
@@ -432,7 +489,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                        priors=priors or ("ddp", "kbc"), ddim_steps=args.ddim_steps,
                        seed=args.seed, threads=args.threads, tta_options=opts,
                        refine_options=ropts, samples=args.samples,
-                       starts=args.starts, refine_space=args.refine_space)
+                       starts=args.starts, rounds=args.rounds, refine_space=args.refine_space)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

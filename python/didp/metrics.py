@@ -14,7 +14,7 @@ import numpy as np
 
 from didp import sim
 
-__all__ = ["SUCCESS_THRESHOLDS_M", "distance_summary", "execute_joint_paths",
+__all__ = ["SUCCESS_THRESHOLDS_M", "distance_summary", "execute_joint_paths", "execute_thetas",
            "simulate_joint_paths"]
 
 # Success thresholds [m], keyed as in metrics.json.
@@ -48,6 +48,16 @@ def execute_joint_paths(joint_path: np.ndarray, frame_dt: float,
     r = simulate_joint_paths(joint_path, frame_dt, model, dt=dt, threads=threads)
     tips = np.where(r.ok[:, None], r.tip[:, -1], np.nan)
     return tips, np.asarray(r.ok, dtype=bool)
+
+
+def execute_thetas(theta: np.ndarray, model: sim.WhipModel | None = None, *,
+                   threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Run set points θ (B, 2, 4) [rad] through the simulator (``sim.simulate``); returns the
+    rope tips at T (B, 3) [m] (NaN where diverged) and the success flags ``ok`` (B,)."""
+    r = sim.simulate(np.ascontiguousarray(theta, dtype=np.float64), model, record_every=500,
+                     threads=threads)
+    ok = np.asarray(r.ok, dtype=bool)
+    return np.where(ok[:, None], r.tip[:, -1], np.nan), ok
 
 
 def distance_summary(distances: np.ndarray, ok: np.ndarray | None = None) -> dict[str, Any]:

@@ -8,6 +8,9 @@
     Q = policy.sample(goals, ddim_steps=10, seed=0)          # (B, 51, dim) float64 [rad, modes]
     joint_path = Q[:, :, :2]                                  # what the simulator executes
 
+    theta_policy = Policy.load("checkpoints/didp-cpu-theta-il") # the θ learning space
+    theta = theta_policy.sample(goals)                       # (B, 2, 4) set points: sim.simulate(theta)
+
 A policy directory holds ``config.json`` (the model, training and dataset identity),
 ``normalizer.safetensors`` (a :class:`didp.data.Normalizer` of ``q``, ``qd`` and ``goal``) and
 ``model.safetensors`` (the EMA weights). Loading needs neither the dataset nor the training code,
@@ -31,7 +34,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from didp.atomic import commit, tmp_name, write_json_atomic
-from didp.data import Normalizer
+from didp.data import Normalizer, theta_frames
 from didp.diffusion import DiffusionSchedule, Hook, ddim_sample
 from didp.model import Denoiser, ModelConfig
 
@@ -102,8 +105,9 @@ class Policy:
         self.frame_dt = float(config["frame_dt"])
         self.schedule = DiffusionSchedule(int(config["n_train_steps"]))
         self.device = torch.device(device)
+        field = "theta_frames" if self.space == "theta" else "q"
         self._q_shift, self._q_scale = (torch.as_tensor(a[: self.dim], dtype=torch.float64)
-                                        for a in normalizer.affine("q"))
+                                        for a in normalizer.affine(field))
         self._g_shift, self._g_scale = (torch.as_tensor(a, dtype=torch.float64)
                                         for a in normalizer.affine("goal"))
         self.model.to(self.device)
@@ -121,7 +125,8 @@ class Policy:
 
     @property
     def space(self) -> str:
-        """"full" (the 20 coordinates) or "kinematic" (the two joints)."""
+        """"full" (the 20 coordinates at 51 frames), "kinematic" (the two joints at 51 frames) or
+        "theta" (the set points θ: 4 frames of the two joints)."""
         return str(self.config["space"])
 
     @property
@@ -215,8 +220,24 @@ class Policy:
                hook: Hook | None = None, guidance: float | None = None) -> Any:
         """Trajectories for ``goals`` (B, 3) [m]: (B, N, dim) in physical units, float64 —
         a NumPy array for NumPy input, a torch tensor (CPU) for torch input. ``guidance`` is the
-        classifier-free guidance scale (default: the run's recommendation, 1 when it has none)."""
+        classifier-free guidance scale (default: the run's recommendation, 1 when it has none).
+
+        A θ-space policy returns set points θ (B, 2, 4) [rad] in the simulator's layout
+        (``sim.simulate(theta)`` executes them), clipped to the benchmark's θ bounds
+        (``sim.THETA_LOW`` … ``sim.THETA_HIGH``, docs/benchmark.md)."""
         x = self.sample_normalized(goals, ddim_steps=ddim_steps, seed=seed, hook=hook,
                                    guidance=guidance)
         q = self.to_physical(x.detach()).cpu().to(torch.float64)
+        if self.space == "theta":
+            q = self.theta_from_frames(q)
         return q if isinstance(goals, torch.Tensor) else q.numpy()
+
+    @staticmethod
+    def theta_from_frames(q: torch.Tensor) -> torch.Tensor:
+        """θ-space frames (B, 4, 2) [rad, physical] → θ (B, 2, 4), within the benchmark's bounds."""
+        from didp.sim import THETA_HIGH, THETA_LOW
+
+        theta = theta_frames(q)
+        lo = torch.as_tensor(THETA_LOW, dtype=theta.dtype)[:, None]
+        hi = torch.as_tensor(THETA_HIGH, dtype=theta.dtype)[:, None]
+        return torch.minimum(torch.maximum(theta, lo), hi).contiguous()

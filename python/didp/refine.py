@@ -85,6 +85,21 @@ class RefineResult:
     def seconds_per_goal(self) -> float:
         return self.seconds / max(len(self.error), 1)
 
+    def merged(self, rows: np.ndarray, other: RefineResult, start_offset: int = 0
+               ) -> RefineResult:
+        """This result with ``other`` (a refinement of the goals ``rows`` from further
+        proposals, whose start indices count from ``start_offset``) folded in: per goal the
+        lower error wins; evaluations, time and screening rollouts add up."""
+        theta, tip, error = self.theta.copy(), self.tip.copy(), self.error.copy()
+        evaluations, start = self.evaluations.copy(), self.start.copy()
+        better = other.error < error[rows]
+        won = rows[better]
+        theta[won], tip[won], error[won] = other.theta[better], other.tip[better], other.error[better]
+        start[won] = other.start[better] + start_offset
+        evaluations[rows] += other.evaluations
+        return RefineResult(theta, tip, error, evaluations, start, self.seconds + other.seconds,
+                            self.screen_rollouts + other.screen_rollouts)
+
 
 # (x (n, P), the goals' rows (n,)) -> (tip(T) (n, 3) [m], d tip/dx (n, 3, P))
 TipAndJacobian = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]

@@ -4,6 +4,7 @@
 
     python -m didp.train --data data/whip-paper --out runs/full-il                  # cpu preset, full/IL
     python -m didp.train --data data/whip-paper --out runs/kin-il --space kinematic
+    python -m didp.train --data data/whip-paper --out runs/theta-il --space theta --preset cpu-theta
     python -m didp.train --data data/whip-paper --out runs/full-to --strategy to
     python -m didp.train --data data/whip-paper --out runs/full-ilto --strategy il+to --init runs/full-il
     python -m didp.train --out runs/full-il --resume                                # continue after a stop
@@ -11,7 +12,8 @@
 
 Objective (paper §3.2; units in ``docs/training.md``), per strategy:
 
-- ``il``: L_diff = λ_Q ‖Q − Q̂0‖² + λ_Qd ‖Q̇ − dQ̂0/dt‖²;
+- ``il``: L_diff = λ_Q ‖Q − Q̂0‖² + λ_Qd ‖Q̇ − dQ̂0/dt‖² (in the θ space, whose "frames" are the
+  four set points of the two joints, only λ_Q ‖θ − θ̂0‖²: θ has no velocity);
 - ``to``: λ_pos L_pos, with L_pos = ‖FK(Q̂0 at the last frame) − goal‖ [m] (from scratch);
 - ``il+to``: L_diff + λ_pos L_pos, fine-tuning an ``il`` run (``--init RUN``).
 
@@ -44,7 +46,7 @@ from safetensors.torch import save_file
 
 from didp import losses
 from didp.atomic import commit, tmp_name, write_json_atomic
-from didp.data import DatasetError, Normalizer, WhipDataset, load_meta
+from didp.data import DatasetError, Normalizer, WhipDataset, load_meta, theta_frames
 from didp.diffusion import DiffusionSchedule
 from didp.model import Denoiser, ModelConfig
 from didp.policy import (CONFIG_FILE, MODEL_FILE, NORMALIZER_FILE, RUN_FORMAT,
@@ -56,7 +58,11 @@ __all__ = ["PRESETS", "TrainConfig", "TrainError", "main", "train"]
 STATE_FILE = "state.safetensors"
 METRICS_FILE = "metrics.jsonl"
 STATUS_FILE = "status.json"
-SPACES = {"full": 20, "kinematic": 2}
+# Learning space → coordinates per frame. "full": [q1, q2, 18 rope modes] at 51 frames;
+# "kinematic": the two joints at 51 frames; "theta": the set points θ (2, 4) as 4 frames of the two
+# joints (didp.data.theta_frames), from which the simulator's actuation makes the joint path.
+SPACES = {"full": 20, "kinematic": 2, "theta": 2}
+THETA_HORIZON = 4  # set points per joint: the θ space's frames
 STRATEGIES = ("il", "to", "il+to")
 
 
@@ -74,7 +80,7 @@ class TrainConfig:
     """Everything that determines a training run (saved in ``config.json``)."""
 
     preset: str = "cpu"
-    space: str = "full"  # "full" (20 coordinates) or "kinematic" (the two joints)
+    space: str = "full"  # "full" (20 coordinates), "kinematic" (the two joints) or "theta"
     strategy: str = "il"  # "il", "to" or "il+to"
     steps: int = 10_000  # optimiser steps
     batch_size: int = 128  # global batch (split over ranks under torchrun)
@@ -111,10 +117,10 @@ class TrainConfig:
             raise bad("space", f"one of {sorted(SPACES)}")
         if self.strategy not in STRATEGIES:
             raise bad("strategy", f"one of {list(STRATEGIES)}")
-        if self.strategy != "il" and self.space == "kinematic":
+        if self.strategy != "il" and self.space != "full":
             raise TrainError(f"--strategy {self.strategy}: expected --space full (L_pos needs the "
-                             "rope state, which the kinematic space does not predict), got "
-                             "--space kinematic")
+                             f"rope state, which the {self.space} space does not predict), got "
+                             f"--space {self.space}")
         for name in ("steps", "batch_size", "val_size", "val_goals", "eval_every", "log_every"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -137,6 +143,10 @@ class TrainConfig:
         if self.model.dim != SPACES[self.space]:
             raise TrainError(f"model.dim: expected {SPACES[self.space]} for --space {self.space}, "
                              f"got {self.model.dim}")
+        if (self.space == "theta") != (self.model.horizon == THETA_HORIZON):
+            want = f"{THETA_HORIZON}" if self.space == "theta" else "the frames of the data (51)"
+            raise TrainError(f"model.horizon: expected {want} for --space {self.space}, got "
+                             f"{self.model.horizon}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -155,7 +165,9 @@ class TrainConfig:
 
 
 # Named sizes. Every value is a default that a flag overrides. `finetune` replaces the listed
-# values for --strategy il+to, which starts from a trained run and needs far fewer steps.
+# values for --strategy il+to, which starts from a trained run and needs far fewer steps; `theta`
+# replaces them for --space theta, whose 4-frame samples cost a tenth of a trajectory's
+# (docs/training.md measures both).
 PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {  # seconds: for tests
         "model": {"n_layer": 1, "n_head": 2, "n_emb": 32},
@@ -167,6 +179,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "model": {"n_layer": 4, "n_head": 4, "n_emb": 128, "goal_fourier": 6},
         "steps": 8_000, "batch_size": 128, "warmup_steps": 500, "lr": 1e-3, "val_goals": 256,
         "finetune": {"steps": 1_500, "warmup_steps": 100, "lr": 1e-4},
+        "theta": {"steps": 10_000, "batch_size": 512},
     },
     "paper": {  # the paper's size, for a GPU
         "model": {"n_layer": 8, "n_head": 4, "n_emb": 256, "goal_fourier": 6},
@@ -182,10 +195,13 @@ def config_from_preset(preset: str, space: str = "full", strategy: str = "il",
     """The preset's values, its fine-tuning values for il+to, then ``overrides`` (None ignored)."""
     if preset not in PRESETS:
         raise TrainError(f"--preset: expected one of {sorted(PRESETS)}, got {preset!r}")
-    p = {k: v for k, v in PRESETS[preset].items() if k not in ("model", "finetune")}
+    p = {k: v for k, v in PRESETS[preset].items() if k not in ("model", "finetune", "theta")}
     if strategy == "il+to":
         p.update(PRESETS[preset]["finetune"])
-    model = {**PRESETS[preset]["model"], "dim": SPACES.get(space, 20),
+    theta = PRESETS[preset].get("theta", {}) if space == "theta" else {}
+    p.update({k: v for k, v in theta.items() if k != "model"})
+    model = {**PRESETS[preset]["model"], **theta.get("model", {}), "dim": SPACES.get(space, 20),
+             **({"horizon": THETA_HORIZON} if space == "theta" else {}),
              **{k: v for k, v in (model_overrides or {}).items() if v is not None}}
     try:
         model_cfg = ModelConfig(**model)
@@ -221,8 +237,8 @@ def ema_decay(cfg: TrainConfig, step: int) -> float:
 class TrainingData:
     """The train split (and the held-out trajectories) as float32 tensors in memory."""
 
-    q: torch.Tensor  # (n, N, D) normalised
-    qd: torch.Tensor  # (n, N, D) physical
+    q: torch.Tensor  # (n, N, D) normalised (the θ space: θ as frames (n, 4, 2))
+    qd: torch.Tensor  # (n, N, D) physical ((n, 0) in the θ space, which has no velocity)
     goal: torch.Tensor  # (n, 3) physical [m]
     val_q: torch.Tensor
     val_qd: torch.Tensor
@@ -240,6 +256,11 @@ def dataset_identity(data: str | os.PathLike[str]) -> dict[str, Any]:
             "seed": meta["config"]["seed"], "n_train": meta["split"]["n_train"]}
 
 
+def space_field(space: str) -> str:
+    """The normaliser's field of a learning space's frames."""
+    return "theta_frames" if space == "theta" else "q"
+
+
 def load_training_data(data: str | os.PathLike[str], cfg: TrainConfig,
                        normalizer: Normalizer | None = None) -> TrainingData:
     try:
@@ -248,17 +269,24 @@ def load_training_data(data: str | os.PathLike[str], cfg: TrainConfig,
     except (DatasetError, FileNotFoundError, OSError) as e:
         raise TrainError(f"--data: expected a dataset made by didp.datagen, got {str(data)!r} "
                          f"({e})") from e
+    theta_space = cfg.space == "theta"
     if normalizer is None:
         normalizer = Normalizer.fit(train, fields=("q", "qd", "goal"))
+        if theta_space:
+            normalizer = normalizer.with_arrays({"theta_frames": theta_frames(train.thetas())})
     d = cfg.model.dim
     n = len(train) if cfg.n_train is None else min(cfg.n_train, len(train))
     if len(test) == 0:
         raise TrainError(f"--data: expected a test split for the held-out loss, {data} has none")
-    q_shift, q_scale = normalizer.affine("q")
+    q_shift, q_scale = normalizer.affine(space_field(cfg.space))
 
     def load(ds: WhipDataset, lo: int, hi: int) -> tuple[torch.Tensor, ...]:
-        q = ds.array("q")[lo:hi, :, :d]
-        qd = ds.array("qd")[lo:hi, :, :d]
+        if theta_space:
+            q = theta_frames(ds.thetas()[lo:hi])
+            qd = np.zeros((q.shape[0], 0))
+        else:
+            q = ds.array("q")[lo:hi, :, :d]
+            qd = ds.array("qd")[lo:hi, :, :d]
         g = ds.goals()[lo:hi]
         qn = (q - q_shift[:d]) / q_scale[:d]
         return tuple(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
@@ -286,9 +314,10 @@ class Objective:
         self.cfg = cfg
         d = cfg.model.dim
         self.h = frame_dt
-        shift, scale = normalizer.affine("q")
+        shift, scale = normalizer.affine(space_field(cfg.space))
         self.q_shift = torch.as_tensor(shift[:d], dtype=torch.float32, device=device)
         self.q_scale = torch.as_tensor(scale[:d], dtype=torch.float32, device=device)
+        self.has_velocity = cfg.space != "theta"
         self.qd_scale = torch.as_tensor(normalizer.affine("qd")[1][:d], dtype=torch.float32,
                                         device=device)
         g_shift, g_scale = normalizer.affine("goal")
@@ -314,8 +343,9 @@ class Objective:
         terms: dict[str, torch.Tensor] = {}
         if cfg.strategy in ("il", "il+to"):
             terms["loss_q"] = losses.trajectory_loss(x0_hat, x0, self.row_weight)
-            terms["loss_qd"] = losses.velocity_loss(self.physical(x0_hat), qd, self.h,
-                                                    self.qd_scale)
+            if self.has_velocity:
+                terms["loss_qd"] = losses.velocity_loss(self.physical(x0_hat), qd, self.h,
+                                                        self.qd_scale)
         if cfg.strategy in ("to", "il+to"):
             q_final = self.physical(x0_hat[:, -1, :])
             dist = losses.tip_distance(q_final, goal)
@@ -496,7 +526,7 @@ def _heldout(cfg: TrainConfig, ema: Denoiser, objective: Objective, data: Traini
              device: torch.device, threads: int | None) -> dict[str, float]:
     """Held-out loss (fixed diffusion steps and noise) and the predicted / executed distances of
     10-step DDIM samples for the first ``val_goals`` held-out goals."""
-    from didp.metrics import execute_joint_paths
+    from didp.metrics import execute_joint_paths, execute_thetas
 
     ema.eval()
     out: dict[str, float] = {}
@@ -530,7 +560,10 @@ def _heldout(cfg: TrainConfig, ema: Denoiser, objective: Objective, data: Traini
             if cfg.space == "full":
                 tip = losses.tip_distance(torch.from_numpy(q[:, -1]), goals.double()).numpy()
                 out[f"val_predicted_mean_m{suffix}"] = float(np.mean(tip))
-            tips, ok = execute_joint_paths(q[:, :, :2], data.frame_dt, threads=threads)
+            if cfg.space == "theta":  # the policy's output is θ (B, 2, 4)
+                tips, ok = execute_thetas(q, threads=threads)
+            else:
+                tips, ok = execute_joint_paths(q[:, :, :2], data.frame_dt, threads=threads)
             dist = np.linalg.norm(tips - goals.numpy(), axis=1)
             out[f"val_executed_mean_m{suffix}"] = (float(np.nanmean(dist)) if ok.any()
                                                    else float("nan"))
@@ -635,15 +668,16 @@ def measure_throughput(model_cfg: ModelConfig, batch_size: int, steps: int = 20,
     trajectories of the benchmark's shape (the cost does not depend on the values)."""
     d, n = model_cfg.dim, model_cfg.horizon
     stats = {f: {"mean": np.zeros(k), "std": np.ones(k), "min": -np.ones(k), "max": np.ones(k)}
-             for f, k in (("q", 20), ("qd", 20), ("goal", 3))}
-    cfg = TrainConfig(preset="cpu", space="full" if d == 20 else "kinematic", model=model_cfg,
-                      batch_size=batch_size)
+             for f, k in (("q", 20), ("qd", 20), ("goal", 3), ("theta_frames", 2))}
+    space = "theta" if n == THETA_HORIZON else ("full" if d == 20 else "kinematic")
+    cfg = TrainConfig(preset="cpu", space=space, model=model_cfg, batch_size=batch_size)
     objective = Objective(cfg, Normalizer(stats), 0.01, torch.device("cpu"))
     torch.manual_seed(0)
     model, ema = Denoiser(model_cfg), Denoiser(model_cfg)
     ema.requires_grad_(False)
     opt = torch.optim.AdamW(model.optimizer_groups(cfg.weight_decay), lr=cfg.lr)
-    x0, qd = torch.randn(batch_size, n, d), torch.randn(batch_size, n, d)
+    x0 = torch.randn(batch_size, n, d)
+    qd = torch.randn(batch_size, n, d) if space != "theta" else torch.zeros(batch_size, 0)
     goal = torch.randn(batch_size, 3)
     t0 = 0.0
     for k in range(warmup + steps):
@@ -770,10 +804,12 @@ def train(data: str | os.PathLike[str] | None, out: str | os.PathLike[str], cfg:
     }
     if is_main:
         run.mkdir(parents=True, exist_ok=True)
-        with torch.no_grad():
-            phys = td.q[:2048].to(device) * objective.q_scale + objective.q_shift
-            floor = losses.velocity_floor(phys, td.qd[:2048].to(device), td.frame_dt,
-                                          objective.qd_scale)
+        floor = None
+        if objective.has_velocity:
+            with torch.no_grad():
+                phys = td.q[:2048].to(device) * objective.q_scale + objective.q_shift
+                floor = losses.velocity_floor(phys, td.qd[:2048].to(device), td.frame_dt,
+                                              objective.qd_scale)
         config_doc["velocity_floor"] = floor
         if not resume:
             td.normalizer.save(run / NORMALIZER_FILE)
@@ -789,8 +825,9 @@ def train(data: str | os.PathLike[str] | None, out: str | os.PathLike[str], cfg:
               f"{model.n_parameters():,} parameters, {td.q.shape[0]:,} trajectories, "
               f"batch {cfg.batch_size}, steps {step} → {cfg.steps}, device {device}, "
               f"{torch.get_num_threads()} threads, world {world}", flush=True)
-        print(f"[train] floor of the Q̇ term (true Q against its own Q̇, "
-              f"{min(2048, td.q.shape[0])} trajectories): {floor:.3e}", flush=True)
+        if floor is not None:
+            print(f"[train] floor of the Q̇ term (true Q against its own Q̇, "
+                  f"{min(2048, td.q.shape[0])} trajectories): {floor:.3e}", flush=True)
 
     order = BatchOrder(td.q.shape[0], cfg.batch_size, cfg.seed)
     shape = (cfg.batch_size, cfg.model.horizon, cfg.model.dim)

@@ -208,6 +208,9 @@ def adapt_sample(policy: Policy, goals: Any, cfg: TTAConfig | None = None, *,
     cfg = cfg or TTAConfig()
     if not cfg.active and x_T is None:
         return policy.sample(goals, ddim_steps=ddim_steps, seed=seed)
+    if policy.space == "theta":
+        raise ValueError(f"tta mode: expected 'none' for a θ-space policy (its priors act on "
+                         f"trajectory frames, and θ is executed exactly), got {cfg.mode!r}")
     needs_rope = [p for p in cfg.priors if p in ("ddp", "dyn")]
     if needs_rope and not policy.predicts_rope:
         raise ValueError(f"priors: {needs_rope} need a policy that predicts the rope state "

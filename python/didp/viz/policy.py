@@ -62,7 +62,8 @@ class PolicyTrajectory:
     Attributes:
         goal: (3,) [m].
         t: (N,) frame times [s].
-        q: (N, dim) the prediction (dim = 20 full space, 2 kinematic space).
+        q: (N, dim) the prediction (dim = 20 full space, 2 kinematic space; for a θ-space policy
+            the joint path its set points prescribe).
         predicted_arm: (N, m + 1, 3) the arm along the predicted joint path.
         predicted_points: (N, P, 3) the predicted rope, or None for a kinematic-space policy.
         executed: the executed rollout (one sample, every simulator step recorded).
@@ -151,7 +152,12 @@ def policy_trajectory(run: str | os.PathLike[str], goal: np.ndarray, *, tta: str
     model = sim.default_model()  # what eval executes with
     dt = 1e-3
     stride = int(round(pol.frame_dt / dt))
-    executed = simulate_joint_paths(q[None, :, :2], pol.frame_dt, dt=dt, record_every=1)
+    if pol.space == "theta":  # set points θ (2, 4): executed by the simulator's own actuation
+        executed = sim.simulate(q[None], model, dt=dt, record_every=1)
+        frames = np.arange(0, executed.q.shape[1], stride) * dt
+        q = sim.theta_joint_path(q[None], frames, model)[0, :, :, 0]
+    else:
+        executed = simulate_joint_paths(q[None, :, :2], pol.frame_dt, dt=dt, record_every=1)
     full = np.zeros((len(q), model.ndof))
     full[:, : q.shape[1]] = q
     label = f"{Path(run).name} ({pol.space} space" + (f", TTA {tta})" if tta != "none" else ")")
@@ -162,7 +168,7 @@ def policy_trajectory(run: str | os.PathLike[str], goal: np.ndarray, *, tta: str
         executed=executed, stride=stride, label=label)
 
 
-NO_ROPE = "kinematic-space policy:\nno predicted rope"
+NO_ROPE = "this policy predicts\nno rope state"
 
 
 def _panel(fig: Figure, traj: PolicyTrajectory, row: int, position: tuple[int, int, int],
