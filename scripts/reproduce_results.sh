@@ -4,7 +4,9 @@
 #   scripts/reproduce_results.sh [DATA] [OUT]        (defaults: data/whip-paper, runs/paper-tables)
 # That is `python -m didp.bench paper-tables`: the paper's four tables and the baselines, each
 # row an ordinary `python -m didp.eval` run in OUT/ROW (its report.md has the exact command),
-# reused when it already finished with the same settings. The dataset comes from
+# reused when it already finished with the same settings; then the README's two rows beyond the
+# tables (the θ-space policy, and DIDP + refine with three rounds of proposals), each skipped
+# when OUT/NAME/metrics.json exists. The dataset comes from
 # `python -m didp.datagen --out data/whip-paper --preset paper`.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -14,3 +16,12 @@ OUT="${2:-runs/paper-tables}"
 source "${DIDP_VENV:-$ROOT/.venv}/bin/activate"
 python -m didp.bench paper-tables --data "$DATA" --runs "$ROOT/checkpoints" \
     --n-goals "${N_GOALS:-1000}" --threads "${THREADS:-2}" --out "$OUT"
+N="${N_GOALS:-1000}"
+extra() {  # NAME, then didp.eval options
+    local name="$1"; shift
+    [ -f "$OUT/$name/metrics.json" ] || python -m didp.eval --data "$DATA" --n-goals "$N" \
+        --threads "${THREADS:-2}" --out "$OUT/$name" "$@"
+}
+extra theta-il --run "$ROOT/checkpoints/didp-cpu-theta-il"
+extra full-refine-rounds3 --policy didp+refine --run "$ROOT/checkpoints/didp-cpu-full-il" \
+    --samples 8 --starts 4 --rounds 3

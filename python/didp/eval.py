@@ -9,17 +9,17 @@
 Policies: ``didp`` (a trained run's samples, optionally adapted at test time), ``nearest`` (the θ
 of the training trajectory whose goal is nearest), and either followed by ``+refine`` (the
 proposal refined in the simulator with exact derivatives, :mod:`didp.refine`; a DIDP joint path
-is projected onto θ first).
+is projected onto θ first). A run of the θ learning space samples θ itself.
 
 The goals are the first ``--n-goals`` of the split, in index order, so every policy is judged on
 the same goals. Every headline number is *executed*: the joint path of the prediction (its two
-joint rows at the frame times) is run through ``sim.simulate_joints``, and the rope tip at T is
-compared with the goal. The *predicted* distance (the tip of the prediction's own final
+joint rows at the frame times) is run through ``sim.simulate_joints``, or a θ through
+``sim.simulate``, and the rope tip at T is compared with the goal. The *predicted* distance (the tip of the prediction's own final
 configuration, through the FK) is reported beside it for policies that predict the rope.
 
 ``--out`` receives ``metrics.json``, ``results.parquet`` (one row per goal), ``paths.safetensors``
-(the exact joint paths that were executed: replaying them with ``sim.simulate_joints`` gives the
-same tips), ``report.md`` and figures.
+(the exact joint paths that were executed, and θ where a θ was executed: replaying them with
+``sim.simulate_joints`` or ``sim.simulate`` gives the same tips), ``report.md`` and figures.
 """
 
 from __future__ import annotations
@@ -38,7 +38,8 @@ import numpy as np
 
 from didp import sim
 from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
-from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary, execute_joint_paths
+from didp.metrics import (SUCCESS_THRESHOLDS_M, distance_summary, execute_joint_paths,
+                          execute_thetas)
 
 __all__ = ["EvalResult", "cached_evaluation", "evaluate", "load_goals", "main", "sample_policy",
            "write_outputs"]
@@ -237,9 +238,7 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         ok = np.asarray(r.ok, dtype=bool)
         tips = np.where(ok[:, None], r.tip[:, -1], np.nan)
     elif theta is not None:
-        r = sim.simulate(theta, record_every=500, threads=threads)
-        ok = np.asarray(r.ok, dtype=bool)
-        tips = np.where(ok[:, None], r.tip[:, -1], np.nan)
+        tips, ok = execute_thetas(theta, threads=threads)
         joint_path = sim.theta_joint_path(theta, knot_times)[..., 0]
     else:
         assert q is not None

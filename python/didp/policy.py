@@ -39,13 +39,19 @@ from didp.diffusion import DiffusionSchedule, Hook, ddim_sample
 from didp.model import Denoiser, ModelConfig
 
 __all__ = ["CONFIG_FILE", "MODEL_FILE", "NORMALIZER_FILE", "Policy", "PolicyError",
-           "read_config", "save_weights"]
+           "read_config", "save_weights", "space_field"]
 
 CONFIG_FILE = "config.json"
 MODEL_FILE = "model.safetensors"
 NORMALIZER_FILE = "normalizer.safetensors"
 RUN_FORMAT = "didp-run"
 RUN_FORMAT_VERSION = 1
+
+
+def space_field(space: str) -> str:
+    """The normaliser's field that holds a learning space's frames ("theta_frames" for the θ
+    space, :func:`didp.data.theta_frames`; "q" for the others)."""
+    return "theta_frames" if space == "theta" else "q"
 
 
 class PolicyError(ValueError):
@@ -105,9 +111,8 @@ class Policy:
         self.frame_dt = float(config["frame_dt"])
         self.schedule = DiffusionSchedule(int(config["n_train_steps"]))
         self.device = torch.device(device)
-        field = "theta_frames" if self.space == "theta" else "q"
         self._q_shift, self._q_scale = (torch.as_tensor(a[: self.dim], dtype=torch.float64)
-                                        for a in normalizer.affine(field))
+                                        for a in normalizer.affine(space_field(self.space)))
         self._g_shift, self._g_scale = (torch.as_tensor(a, dtype=torch.float64)
                                         for a in normalizer.affine("goal"))
         self.model.to(self.device)

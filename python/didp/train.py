@@ -4,7 +4,7 @@
 
     python -m didp.train --data data/whip-paper --out runs/full-il                  # cpu preset, full/IL
     python -m didp.train --data data/whip-paper --out runs/kin-il --space kinematic
-    python -m didp.train --data data/whip-paper --out runs/theta-il --space theta --preset cpu-theta
+    python -m didp.train --data data/whip-paper --out runs/theta-il --space theta
     python -m didp.train --data data/whip-paper --out runs/full-to --strategy to
     python -m didp.train --data data/whip-paper --out runs/full-ilto --strategy il+to --init runs/full-il
     python -m didp.train --out runs/full-il --resume                                # continue after a stop
@@ -51,7 +51,7 @@ from didp.diffusion import DiffusionSchedule
 from didp.model import Denoiser, ModelConfig
 from didp.policy import (CONFIG_FILE, MODEL_FILE, NORMALIZER_FILE, RUN_FORMAT,
                          RUN_FORMAT_VERSION, Policy, PolicyError, load_weights, read_config,
-                         save_weights)
+                         save_weights, space_field)
 
 __all__ = ["PRESETS", "TrainConfig", "TrainError", "main", "train"]
 
@@ -254,11 +254,6 @@ def dataset_identity(data: str | os.PathLike[str]) -> dict[str, Any]:
     return {"path": str(data), "model_hash": meta.get("model_hash"),
             "simulator_fingerprint": meta.get("simulator_fingerprint"),
             "seed": meta["config"]["seed"], "n_train": meta["split"]["n_train"]}
-
-
-def space_field(space: str) -> str:
-    """The normaliser's field of a learning space's frames."""
-    return "theta_frames" if space == "theta" else "q"
 
 
 def load_training_data(data: str | os.PathLike[str], cfg: TrainConfig,
