@@ -67,12 +67,24 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def train_tiny(dataset: Path, tmp_path_factory: pytest.TempPathFactory, name: str,
+               **over: object) -> Path:
+    """A new run NAME of the `tiny` preset (``tiny_config(**over)``) on `dataset`, one thread."""
+    from didp import train
+
+    run = tmp_path_factory.mktemp("runs") / name
+    train.train(dataset, run, tiny_config(**over), runtime=train.Runtime(threads=1, progress=False))
+    return run
+
+
+def run_metrics(run: Path) -> list[dict[str, Any]]:
+    """The records of a run's metrics.jsonl."""
+    import json
+
+    return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+
+
 @pytest.fixture(scope="session")
 def tiny_run(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 60-step full/IL run of the tiny preset on `dataset`."""
-    from didp import train
-
-    run = tmp_path_factory.mktemp("runs") / "tiny"
-    train.train(dataset, run, tiny_config(steps=60, eval_every=20),
-                runtime=train.Runtime(threads=1, progress=False))
-    return run
+    return train_tiny(dataset, tmp_path_factory, "tiny", steps=60, eval_every=20)

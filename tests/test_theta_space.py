@@ -19,21 +19,14 @@ from didp import sim, train
 from didp.data import Normalizer, WhipDataset, theta_frames
 from didp.policy import Policy
 
-from conftest import tiny_config
+from conftest import run_metrics, tiny_config, train_tiny
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
-def _metrics(run: Path) -> list[dict]:
-    return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
-
-
 @pytest.fixture(scope="module")
 def theta_run(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run = tmp_path_factory.mktemp("runs") / "theta"
-    train.train(dataset, run, tiny_config(space="theta", steps=60, eval_every=20),
-                runtime=train.Runtime(threads=1, progress=False))
-    return run
+    return train_tiny(dataset, tmp_path_factory, "theta", space="theta", steps=60, eval_every=20)
 
 
 def test_theta_frames_is_its_own_inverse() -> None:
@@ -48,7 +41,7 @@ def test_theta_frames_is_its_own_inverse() -> None:
 
 
 def test_theta_run_learns_and_logs_executed_distances(theta_run: Path) -> None:
-    rec = _metrics(theta_run)
+    rec = run_metrics(theta_run)
     val = [r["val_loss"] for r in rec if "val_loss" in r]
     assert len(val) == 4 and val[-1] < 0.8 * val[0]
     assert "loss_qd" not in rec[1] and "loss_q" in rec[1]
@@ -77,7 +70,7 @@ def test_logged_executed_distance_is_the_policys(dataset: Path, theta_run: Path)
     held_out = held_out.astype(np.float64)
     theta = Policy.load(theta_run).sample(held_out, ddim_steps=10, seed=cfg.seed)
     tips = sim.simulate(theta, record_every=500).tip[:, -1]
-    logged = _metrics(theta_run)[-1]["val_executed_mean_m"]
+    logged = run_metrics(theta_run)[-1]["val_executed_mean_m"]
     assert np.mean(np.linalg.norm(tips - held_out, axis=1)) == pytest.approx(logged, rel=1e-12)
 
 

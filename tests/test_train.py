@@ -22,7 +22,7 @@ import torch
 from didp import train
 from didp.policy import Policy, PolicyError
 
-from conftest import tiny_config
+from conftest import run_metrics, tiny_config
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
@@ -35,12 +35,8 @@ def _rt() -> train.Runtime:
     return train.Runtime(threads=1, progress=False)
 
 
-def _metrics(run: Path) -> list[dict]:
-    return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
-
-
 def test_tiny_run_lowers_its_heldout_loss(tiny_run: Path) -> None:
-    val = [r["val_loss"] for r in _metrics(tiny_run) if "val_loss" in r]
+    val = [r["val_loss"] for r in run_metrics(tiny_run) if "val_loss" in r]
     assert len(val) == 4  # steps 0 (untrained), 20, 40, 60
     assert val[-1] < 0.8 * val[0]
     status = json.loads((tiny_run / "status.json").read_text())
@@ -54,7 +50,7 @@ def test_run_directory_contents(tiny_run: Path) -> None:
     cfg = json.loads((tiny_run / "config.json").read_text())
     assert cfg["dataset"]["model_hash"] and cfg["dataset"]["simulator_fingerprint"]
     assert cfg["velocity_floor"] > 0  # the rope modes are not resolved by 10 ms frames
-    rec = _metrics(tiny_run)
+    rec = run_metrics(tiny_run)
     assert all("step" in r and "loss" in r for r in rec)
     assert {"loss_q", "loss_qd", "lr", "samples_per_s"} <= set(rec[1])
     assert {"val_loss", "val_predicted_mean_m", "val_executed_mean_m"} <= set(rec[-1])
@@ -98,8 +94,8 @@ def test_resume_repeats_the_uninterrupted_run(dataset: Path, tmp_path: Path) -> 
     assert json.loads((part / "status.json").read_text())["state"] == "interrupted"
     train.train(None, part, None, resume=True, runtime=_rt())
     drop = ("samples_per_s", "elapsed_s")
-    a = [{k: v for k, v in r.items() if k not in drop} for r in _metrics(full)]
-    b = [{k: v for k, v in r.items() if k not in drop} for r in _metrics(part)]
+    a = [{k: v for k, v in r.items() if k not in drop} for r in run_metrics(full)]
+    b = [{k: v for k, v in r.items() if k not in drop} for r in run_metrics(part)]
     assert a == b
     sa, sb = (train.load_state(r / "state.safetensors")[0] for r in (full, part))
     assert sa.keys() == sb.keys()
@@ -111,7 +107,7 @@ def test_il_to_finetunes_from_an_il_run(dataset: Path, tiny_run: Path, tmp_path:
     run = tmp_path / "ilto"
     train.train(dataset, run, _cfg(strategy="il+to", steps=10, eval_every=10), init=tiny_run,
                 runtime=_rt())
-    rec = _metrics(run)
+    rec = run_metrics(run)
     assert all("loss_pos" in r and "loss_q" in r for r in rec)
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["init"] == str(tiny_run) and cfg["strategy"] == "il+to"
@@ -120,13 +116,13 @@ def test_il_to_finetunes_from_an_il_run(dataset: Path, tiny_run: Path, tmp_path:
 def test_to_and_kinematic_runs(dataset: Path, tmp_path: Path) -> None:
     train.train(dataset, tmp_path / "to", _cfg(strategy="to", steps=10, eval_every=10),
                 runtime=_rt())
-    rec = _metrics(tmp_path / "to")
+    rec = run_metrics(tmp_path / "to")
     assert "loss_pos" in rec[0] and "loss_q" not in rec[0]
     train.train(dataset, tmp_path / "kin", _cfg(space="kinematic", steps=10, eval_every=10),
                 runtime=_rt())
     p = Policy.load(tmp_path / "kin")
     assert p.sample(np.zeros((2, 3))).shape == (2, 51, 2) and not p.predicts_rope
-    assert "val_predicted_mean_m" not in _metrics(tmp_path / "kin")[-1]
+    assert "val_predicted_mean_m" not in run_metrics(tmp_path / "kin")[-1]
 
 
 def test_bad_requests_are_refused(dataset: Path, tiny_run: Path, tmp_path: Path) -> None:

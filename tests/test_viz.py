@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import tiny_config
+from conftest import train_tiny
 from PIL import Image
 
 from didp import eval as didp_eval
@@ -37,12 +37,7 @@ def _fails(argv: list[str], capsys: pytest.CaptureFixture, *fragments: str) -> N
 
 @pytest.fixture(scope="module")
 def kinematic_run(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from didp import train
-
-    run = tmp_path_factory.mktemp("runs") / "kin"
-    train.train(dataset, run, tiny_config(space="kinematic", steps=5, eval_every=5),
-                runtime=train.Runtime(threads=1, progress=False))
-    return run
+    return train_tiny(dataset, tmp_path_factory, "kin", space="kinematic", steps=5, eval_every=5)
 
 
 @pytest.fixture(scope="module")

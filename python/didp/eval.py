@@ -14,8 +14,9 @@ is projected onto θ first). A run of the θ learning space samples θ itself.
 The goals are the first ``--n-goals`` of the split, in index order, so every policy is judged on
 the same goals. Every headline number is *executed*: the joint path of the prediction (its two
 joint rows at the frame times) is run through ``sim.simulate_joints``, or a θ through
-``sim.simulate``, and the rope tip at T is compared with the goal. The *predicted* distance (the tip of the prediction's own final
-configuration, through the FK) is reported beside it for policies that predict the rope.
+``sim.simulate``, and the rope tip at T is compared with the goal. The *predicted* distance (the
+tip of the prediction's own final configuration, through the FK) is reported beside it for
+policies that predict the rope.
 
 ``--out`` receives ``metrics.json``, ``results.parquet`` (one row per goal), ``paths.safetensors``
 (the exact joint paths that were executed, and θ where a θ was executed: replaying them with
@@ -167,7 +168,7 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
             return as_thetas(didp_draws(rows, r))
 
         if pol.space == "theta":  # the samples are θ (B, 2, 4): executed with sim.simulate
-            theta, q = np.stack(draws, axis=1), None
+            theta, q = as_thetas(draws), None
         elif refined and refine_space == "theta":
             theta = as_thetas(draws)
         elif refined:  # knots: the sample that lands nearest, its path at every knot_every-th frame
@@ -207,15 +208,17 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         assert theta is not None
         res_r = refine_mod.refine(theta, goals, rcfg)
 
+        def unconverged() -> np.ndarray:  # goals above the tolerance (a NaN error counts)
+            return np.flatnonzero(~(res_r.error <= rcfg.tol))
+
         def round_record() -> dict[str, Any]:  # where the goals stand after a round
-            err = res_r.error
             return {"seconds_per_goal": (time.perf_counter() - t0) / len(goals),
-                    "above_tolerance": int(np.sum(~(err <= rcfg.tol))),
-                    "within_1cm": float(np.mean(err < SUCCESS_THRESHOLDS_M["1cm"]))}
+                    "above_tolerance": int(unconverged().size),
+                    "within_1cm": float(np.mean(res_r.error < SUCCESS_THRESHOLDS_M["1cm"]))}
 
         by_round = [round_record()]
         for r in range(1, rounds):
-            todo = np.flatnonzero(~(res_r.error <= rcfg.tol))
+            todo = unconverged()
             if todo.size == 0:
                 break
             again = refine_mod.refine(more_proposals(todo, r), goals[todo], rcfg)
