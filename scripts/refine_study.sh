@@ -20,14 +20,23 @@ study() {  # NAME ARGS...
     echo "[refine-study] $name: $*"
     python -m didp.eval "${common[@]}" "$@" --out "$OUT/$name" > /dev/null
 }
+# The first studies were measured with an exact Jacobian at every trial point, 8 per start.
+exact=(--refine-jacobian exact --refine-iters 8)
 # DIDP proposals: θ fitted to the joint path, against the path's own spline knots
-study didp-theta-s4 --policy didp+refine --run "$RUN" --samples 4
-study didp-knots-s4 --policy didp+refine --run "$RUN" --samples 4 --refine-space knots
+study didp-theta-s4 --policy didp+refine --run "$RUN" --samples 4 "${exact[@]}"
+study didp-knots-s4 --policy didp+refine --run "$RUN" --samples 4 --refine-space knots "${exact[@]}"
 # how many proposals and how many of them refined
-study didp-theta-s8-k4 --policy didp+refine --run "$RUN" --samples 8 --starts 4
-study nearest-s1 --policy nearest+refine
-study nearest-s4 --policy nearest+refine --samples 4
-study nearest-s8-k4 --policy nearest+refine --samples 8 --starts 4
+study didp-theta-s8-k4 --policy didp+refine --run "$RUN" --samples 8 --starts 4 "${exact[@]}"
+study nearest-s1 --policy nearest+refine "${exact[@]}"
+study nearest-s4 --policy nearest+refine --samples 4 "${exact[@]}"
+study nearest-s8-k4 --policy nearest+refine --samples 8 --starts 4 "${exact[@]}"
 # the iteration budget per start
-study nearest-s4-iter16 --policy nearest+refine --samples 4 --refine-iters 16
+study nearest-s4-iter16 --policy nearest+refine --samples 4 --refine-jacobian exact --refine-iters 16
+# The Jacobian at the trial points: exact, or secant updates between exact ones (the default);
+# 300 goals, 2 threads, three rounds of 8 DIDP samples (the later options override `common`).
+jac=(--policy didp+refine --run "$RUN" --samples 8 --starts 4 --rounds 3 --n-goals 300 --threads 2)
+study jac-exact "${jac[@]}" "${exact[@]}"
+study jac-broyden-half "${jac[@]}" --refine-iters 8 --refine-rollouts 16 --refine-refresh-above 0.5
+study jac-broyden-iter8 "${jac[@]}" --refine-iters 8 --refine-rollouts 16
+study jac-broyden "${jac[@]}"
 python -m didp.bench evals "$OUT"/*

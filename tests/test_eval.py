@@ -165,7 +165,8 @@ def test_didp_refined_on_joint_knots_replays(dataset: Path, tiny_run: Path, tmp_
 def test_further_rounds_of_proposals_only_help_unconverged_goals(dataset: Path, tiny_run: Path
                                                                  ) -> None:
     goals = didp_eval.load_goals(dataset, "test", 4)
-    opts = {"max_iter": 1}  # one evaluation per start: no goal converges, every goal goes on
+    # one exact evaluation per start and no step: no goal converges, every goal goes on
+    opts = {"max_iter": 1, "jacobian": "exact"}
     one = didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, threads=1, samples=2,
                              refine_options=opts)
     two = didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, threads=1, samples=2,
@@ -209,9 +210,29 @@ def test_merged_refine_results_keep_the_better_goal() -> None:
 def test_rounds_are_logged(dataset: Path) -> None:
     goals = didp_eval.load_goals(dataset, "test", 3)
     r = didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, threads=1, samples=1,
-                           rounds=2, refine_options={"max_iter": 1})
+                           rounds=2, refine_options={"max_iter": 1, "jacobian": "exact"})
     log = r["settings"]["refine"]["by_round"]
     assert len(log) == 2 and log[0]["above_tolerance"] == 3  # one evaluation: nobody converges
     assert log[1]["seconds_per_goal"] >= log[0]["seconds_per_goal"]
     assert log[1]["within_1cm"] >= log[0]["within_1cm"]
     assert log[1]["within_1cm"] == r["executed"]["success"]["1cm"]
+
+
+def test_refinement_options_from_the_command_line(dataset: Path, tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    common = ["--data", str(dataset), "--policy", "nearest+refine", "--n-goals", "2",
+              "--no-figures", "--threads", "1"]
+    assert didp_eval.main(common + ["--refine-jacobian", "exact", "--refine-iters", "2",
+                                    "--out", str(tmp_path / "exact")]) == 0
+    ref = json.loads((tmp_path / "exact" / "metrics.json").read_text())["settings"]["refine"]
+    assert ref["config"]["jacobian"] == "exact" and ref["config"]["max_iter"] == 2
+    assert ref["iterations_max"] <= 2 and ref["trial_rollouts_mean"] == 0
+    assert didp_eval.main(common + ["--refine-rollouts", "3", "--out", str(tmp_path / "b")]) == 0
+    ref = json.loads((tmp_path / "b" / "metrics.json").read_text())["settings"]["refine"]
+    assert ref["config"]["jacobian"] == "broyden" and ref["trial_rollouts_mean"] <= 3
+    capsys.readouterr()
+    assert didp_eval.main(common + ["--refine-refresh-above", "2", "--out",
+                                    str(tmp_path / "bad")]) == 2
+    assert "refresh_above: expected a share in (0, 1], got 2.0" in capsys.readouterr().err

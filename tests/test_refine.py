@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from didp import sim
-from didp.refine import (RefineConfig, joint_path_basis, nearest_thetas, project_to_theta,
-                         refine, refine_joint_knots, screen_order)
+from didp.refine import (RefineConfig, broyden_update, joint_path_basis, nearest_thetas,
+                         project_to_theta, refine, refine_joint_knots, screen_order)
 
 
 @pytest.fixture(scope="module")
@@ -24,10 +24,11 @@ def reachable() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return theta, goals, np.clip(start, lo, hi)
 
 
-def test_refinement_lowers_the_executed_error(reachable) -> None:
+@pytest.mark.parametrize("jacobian", ["broyden", "exact"])
+def test_refinement_lowers_the_executed_error(reachable, jacobian: str) -> None:
     theta, goals, start = reachable
     before = np.linalg.norm(sim.simulate(start, record_every=500).tip[:, -1] - goals, axis=1)
-    res = refine(start, goals, RefineConfig(max_iter=6, threads=1))
+    res = refine(start, goals, RefineConfig(max_iter=6, jacobian=jacobian, threads=1))
     after = np.linalg.norm(sim.simulate(res.theta, record_every=500).tip[:, -1] - goals, axis=1)
     np.testing.assert_allclose(after, res.error, rtol=0, atol=1e-12)  # reported = executed
     assert np.all(after < before) and np.all(after < 1e-3), (before, after)
@@ -78,6 +79,36 @@ def test_screening_refines_the_proposal_that_lands_nearest_first(reachable) -> N
     assert np.all(plain.start == 0) and plain.screen_rollouts == 0
 
 
+def test_broyden_update_satisfies_the_secant_condition() -> None:
+    rng = np.random.default_rng(7)
+    jac, d, dtip = rng.normal(size=(4, 3, 8)), rng.normal(size=(4, 8)), rng.normal(size=(4, 3))
+    new = broyden_update(jac, d, dtip)
+    np.testing.assert_allclose(np.einsum("nkp,np->nk", new, d), dtip, rtol=0, atol=1e-12)
+    other = rng.normal(size=(4, 8))
+    other -= (np.einsum("np,np->n", other, d) / np.einsum("np,np->n", d, d))[:, None] * d
+    np.testing.assert_allclose(np.einsum("nkp,np->nk", new, other),
+                               np.einsum("nkp,np->nk", jac, other), rtol=0, atol=1e-12)
+    # a zero step or a diverged trial leaves J as it was
+    d[0], dtip[1] = 0.0, np.nan
+    kept = broyden_update(jac, d, dtip)
+    np.testing.assert_array_equal(kept[:2], jac[:2])
+
+
+def test_broyden_refinement_converges_with_fewer_jacobian_evaluations(reachable) -> None:
+    theta, goals, start = reachable
+    cfg = RefineConfig(max_iter=6, jacobian="broyden", threads=1)
+    res = refine(start, goals, cfg)
+    assert np.all(res.error < cfg.tol), res.error
+    exact = refine(start, goals, RefineConfig(max_iter=6, jacobian="exact", threads=1))
+    assert res.evaluations.sum() < exact.evaluations.sum(), (res.evaluations, exact.evaluations)
+    assert np.all(res.trial_rollouts >= 1) and np.all(res.trial_rollouts <= cfg.max_rollouts)
+    assert np.all(exact.trial_rollouts == 0)
+    for i in range(len(goals)):  # batched = per goal
+        one = refine(start[i:i + 1], goals[i:i + 1], cfg)
+        np.testing.assert_array_equal(one.theta[0], res.theta[i])
+        assert one.trial_rollouts[0] == res.trial_rollouts[i]
+
+
 def test_joint_knot_refinement_lowers_the_executed_error(reachable) -> None:
     theta, _, _ = reachable
     times = np.arange(11) * 0.05  # coarse knots every 50 ms
@@ -126,3 +157,7 @@ def test_bad_arguments() -> None:
         refine(np.zeros((2, 2, 4)), np.zeros((2, 3)), RefineConfig(starts=2))
     with pytest.raises(ValueError, match="max_iter: expected an integer >= 1"):
         RefineConfig(max_iter=0)
+    with pytest.raises(ValueError, match="jacobian: expected 'exact' or 'broyden', got 'adjoint'"):
+        RefineConfig(jacobian="adjoint")
+    with pytest.raises(ValueError, match="max_rollouts: expected an integer >= 1"):
+        RefineConfig(max_rollouts=0)

@@ -231,6 +231,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
                        "iterations_max": int(res_r.evaluations.max()),
                        "seconds_per_goal": res_r.seconds_per_goal,
                        "screen_rollouts": res_r.screen_rollouts,
+                       "trial_rollouts_mean": (None if res_r.trial_rollouts is None else
+                                               float(res_r.trial_rollouts.mean())),
                        "by_round": by_round,
                        "config": asdict(rcfg)}
     elif theta is not None:
@@ -411,11 +413,16 @@ def cached_evaluation(out: str | os.PathLike[str], key: dict[str, Any], command:
     """``metrics.json`` of ``out`` if an earlier evaluation with the same ``key`` (any JSON-able
     description of its settings) finished there; otherwise :func:`evaluate` (``goals`` and
     ``evaluate_kwargs``), :func:`write_outputs` and the new metrics. Lets long jobs that run many
-    evaluations (the paper's tables, the quickstart) be rerun without redoing finished ones."""
+    evaluations (the paper's tables, the quickstart) be rerun without redoing finished ones.
+    The refinement's default settings are part of the key, so a change of them is never served
+    from an older cache."""
     import json
 
+    from didp.refine import RefineConfig
+
     out = Path(out)
-    key = _jsonable(key)
+    defaults = {k: v for k, v in asdict(RefineConfig()).items() if k not in ("threads", "progress")}
+    key = _jsonable({**key, "refine_defaults": defaults})
     cache = out / "metrics.json"
     if cache.is_file():
         m = json.loads(cache.read_text())
@@ -464,7 +471,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--rounds", type=int, default=1,
                    help="sets of --samples proposals for a goal that the refinement has not "
                         "brought within its tolerance yet (default 1)")
-    p.add_argument("--refine-iters", type=int, default=None, help="LM evaluations per start")
+    p.add_argument("--refine-iters", type=int, default=None,
+                   help="Jacobian evaluations per start (default 4)")
+    p.add_argument("--refine-jacobian", choices=("exact", "broyden"), default=None,
+                   help="broyden (default): plain rollouts at the LM trial points and secant "
+                        "updates of the Jacobian between exact ones; exact: a Jacobian at every "
+                        "trial point")
+    p.add_argument("--refine-rollouts", type=int, default=None,
+                   help="trial rollouts per start with --refine-jacobian broyden (default 12)")
+    p.add_argument("--refine-refresh-above", type=float, default=None,
+                   help="with --refine-jacobian broyden, an accepted step that leaves more than "
+                        "this share of the error gets the exact Jacobian (default 1: never)")
     p.add_argument("--refine-space", choices=("theta", "knots"), default="theta",
                    help="didp+refine: refine θ fitted to the joint path (default) or the path's "
                         "spline knots at every 5th frame")
@@ -486,7 +503,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         opts = {k: v for k, v in (("lr", args.tta_lr), ("steps", args.tta_steps),
                                   ("w_kbc", args.tta_w_kbc), ("w_dyn", args.tta_w_dyn),
                                   ("rows", args.tta_rows)) if v is not None}
-        ropts = {} if args.refine_iters is None else {"max_iter": args.refine_iters}
+        ropts = {k: v for k, v in (("max_iter", args.refine_iters),
+                                   ("jacobian", args.refine_jacobian),
+                                   ("max_rollouts", args.refine_rollouts),
+                                   ("refresh_above", args.refine_refresh_above)) if v is not None}
         res = evaluate(goals, policy=args.policy, run=args.run, data=args.data, tta=args.tta,
                        priors=priors or ("ddp", "kbc"), ddim_steps=args.ddim_steps,
                        seed=args.seed, threads=args.threads, tta_options=opts,

@@ -8,16 +8,26 @@ tangents through the RK4 rollout (``sim.rollout_jacobian``; no finite difference
     δ = −Jᵀ (J Jᵀ + λ s I)⁻¹ r,   s = trace(J Jᵀ) / 3,   θ' = clip(θ + δ, bounds)
 
 (the minimum-norm damped step: J is 3 × 8, so J Jᵀ is the small system). A step is accepted when
-it lowers ‖r‖, and then λ is divided by 3; a rejected step multiplies λ by 4. Each goal stops
-when ‖r‖ < ``tol``, or after ``max_iter`` evaluations. With several starts per goal (``starts``),
-a goal that has not converged from its first start is refined again from the next one, and the
-best result is kept. With ``screen`` (the default), the starts are first ordered by their own
-executed error, one plain rollout each (about a tenth of a Jacobian evaluation), so the refinement
-begins from the proposal that already lands nearest. The θ bounds are those of the benchmark's sampling box (docs/benchmark.md):
-θ[0, :] ∈ [−π, π], θ[1, :] ∈ [−π/2, π/4].
+it lowers ‖r‖, and then λ is divided by 3; a rejected step multiplies λ by 4.
 
-Everything is batched over goals: one ``rollout_jacobian`` call per iteration for all the goals
-that are still active. ``refine_joint_knots`` runs the same method on a joint path's spline knots
+A Jacobian evaluation (one rollout carrying 8 tangents) costs about 8 plain rollouts. So by
+default (``jacobian="broyden"``) a trial point costs one plain rollout: the exact J is evaluated
+at the start, carried along accepted steps by Broyden's rank-one secant update
+J ← J + (Δtip − J δ) δᵀ / (δᵀ δ), and evaluated exactly again where a step on an updated J fails
+(or, with ``refresh_above`` < 1, where an accepted one leaves more than that share of the error).
+The residual is always the exact executed one, so the method stops at the same tolerance; only
+the model of the map between exact Jacobians is a secant one. ``jacobian="exact"`` evaluates J at
+every trial point. Each goal stops when ‖r‖ < ``tol``, or after ``max_iter`` Jacobian
+evaluations or (secant updates) ``max_rollouts`` trial rollouts.
+
+With several starts per goal (``starts``), a goal that has not converged from its first start is
+refined again from the next one, and the best result is kept. With ``screen`` (the default), the
+starts are first ordered by their own executed error, one plain rollout each, so the refinement
+begins from the proposal that already lands nearest. The θ bounds are those of the benchmark's
+sampling box (docs/benchmark.md): θ[0, :] ∈ [−π, π], θ[1, :] ∈ [−π/2, π/4].
+
+Everything is batched over goals: one batched simulator call per iteration for all the goals that
+are still active (plus one for the goals whose exact J is evaluated again). ``refine_joint_knots`` runs the same method on a joint path's spline knots
 instead of θ (d tip(T)/d knots from ``sim.rollout_jacobian_joints``); docs/refine.md compares the
 two for DIDP proposals.
 """
@@ -34,7 +44,7 @@ import numpy as np
 
 from didp import sim
 
-__all__ = ["RefineConfig", "RefineResult", "joint_path_basis", "nearest_thetas",
+__all__ = ["RefineConfig", "RefineResult", "broyden_update", "joint_path_basis", "nearest_thetas",
            "project_to_theta", "refine", "refine_joint_knots", "screen_order"]
 
 
@@ -48,7 +58,11 @@ def _bounds() -> tuple[np.ndarray, np.ndarray]:
 class RefineConfig:
     """Settings of the refinement (defaults measured in docs/refine.md)."""
 
-    max_iter: int = 8  # Jacobian evaluations per start
+    max_iter: int = 4  # Jacobian evaluations per start
+    jacobian: str = "broyden"  # secant updates between exact J; "exact": J at every trial point
+    max_rollouts: int = 12  # trial rollouts per start ("broyden" only)
+    refresh_above: float = 1.0  # "broyden": an accepted step that leaves more than this share
+    #                             of the error gets the exact J at its new point (1: never)
     tol: float = 2e-4  # stop a goal when its executed error is below this [m]
     lam0: float = 1e-3  # initial damping (relative to trace(J Jᵀ)/3)
     starts: int = 1  # proposals tried per goal, in order, while the goal has not converged
@@ -59,6 +73,13 @@ class RefineConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
+        if self.jacobian not in ("exact", "broyden"):
+            raise ValueError(f"jacobian: expected 'exact' or 'broyden', got {self.jacobian!r}")
+        if not isinstance(self.max_rollouts, int) or self.max_rollouts < 1:
+            raise ValueError(f"max_rollouts: expected an integer >= 1, got {self.max_rollouts!r}")
+        if not 0.0 < self.refresh_above <= 1.0:
+            raise ValueError(f"refresh_above: expected a share in (0, 1], got "
+                             f"{self.refresh_above!r}")
         if not isinstance(self.starts, int) or self.starts < 1:
             raise ValueError(f"starts: expected an integer >= 1, got {self.starts!r}")
         if not (math.isfinite(self.tol) and self.tol > 0):
@@ -71,7 +92,8 @@ class RefineConfig:
 class RefineResult:
     """Per goal: the refined θ (B, 2, 4), its tip (B, 3) [m], executed error (B,) [m], Jacobian
     evaluations (B,), the start it came from (B,: the index into the proposals as given), and the
-    wall time of the whole call [s], screening rollouts included."""
+    wall time of the whole call [s], screening rollouts included, and the plain rollouts at trial
+    points per goal (B,: zero with ``jacobian="exact"``)."""
 
     theta: np.ndarray
     tip: np.ndarray
@@ -80,6 +102,7 @@ class RefineResult:
     start: np.ndarray
     seconds: float
     screen_rollouts: int = 0  # plain rollouts spent ordering the proposals
+    trial_rollouts: np.ndarray | None = None  # plain rollouts at trial points, per goal
 
     @property
     def seconds_per_goal(self) -> float:
@@ -97,69 +120,132 @@ class RefineResult:
         theta[won], tip[won], error[won] = other.theta[better], other.tip[better], other.error[better]
         start[won] = other.start[better] + start_offset
         evaluations[rows] += other.evaluations
+        trials = None
+        if self.trial_rollouts is not None or other.trial_rollouts is not None:
+            trials = np.zeros(len(error), dtype=np.int64)
+            trials += 0 if self.trial_rollouts is None else self.trial_rollouts
+            trials[rows] += 0 if other.trial_rollouts is None else other.trial_rollouts
         return RefineResult(theta, tip, error, evaluations, start, self.seconds + other.seconds,
-                            self.screen_rollouts + other.screen_rollouts)
+                            self.screen_rollouts + other.screen_rollouts, trials)
 
 
 # (x (n, P), the goals' rows (n,)) -> (tip(T) (n, 3) [m], d tip/dx (n, 3, P))
 TipAndJacobian = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+# (x (n, P), the goals' rows (n,)) -> tip(T) (n, 3) [m], one plain rollout each
+TipOnly = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def _finite_error(tip: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    err = np.linalg.norm(tip - goals, axis=1)
+    return np.where(np.isfinite(err), err, np.inf)
+
+
+def _damped_step(jac: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """The minimum-norm LM step −Jᵀ (J Jᵀ + λ s I)⁻¹ r for J (n, 3, P), r (n, 3), λ (n,)."""
+    jjt = jac @ jac.transpose(0, 2, 1)
+    scale = np.trace(jjt, axis1=1, axis2=2)[:, None, None] / 3.0
+    damped = jjt + (lam[:, None, None] * scale + 1e-12) * np.eye(3)
+    return -(jac.transpose(0, 2, 1) @ np.linalg.solve(damped, r[:, :, None]))[:, :, 0]
+
+
+def broyden_update(jac: np.ndarray, d: np.ndarray, dtip: np.ndarray) -> np.ndarray:
+    """Broyden's rank-one secant update J + (Δtip − J d) dᵀ / (dᵀd) of J (n, 3, P) for steps
+    d (n, P) that moved the tip by Δtip (n, 3): the updated J maps d onto Δtip exactly and agrees
+    with J on every direction orthogonal to d. A zero step or a diverged rollout leaves J."""
+    dd = np.einsum("np,np->n", d, d)
+    ok = (dd > 0) & np.isfinite(dtip).all(axis=1)
+    miss = dtip - np.einsum("nkp,np->nk", jac, d)
+    upd = np.where(ok[:, None, None],
+                   miss[:, :, None] * d[:, None, :] / np.where(ok, dd, 1.0)[:, None, None], 0.0)
+    return jac + upd
 
 
 def _lm(x: np.ndarray, goals: np.ndarray, cfg: RefineConfig, tip_and_jacobian: TipAndJacobian,
-        lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        tip_only: TipOnly, lo: np.ndarray, hi: np.ndarray
+        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """LM on the parameters x (B, P) within [lo, hi] (P,) for goals (B, 3), all goals at once;
     ``tip_and_jacobian(x, rows)`` gives tip(T) (n, 3) and d tip/dx (n, 3, P) for the parameters
-    x (n, P) of the goals ``rows``. Returns (x, tip, error, evaluations)."""
+    x (n, P) of the goals ``rows``, ``tip_only`` the tip alone. Returns (x, tip, error, Jacobian
+    evaluations, trial rollouts).
+
+    ``cfg.jacobian == "exact"``: every trial point is a Jacobian evaluation. ``"broyden"``: a
+    trial is a plain rollout (about 1/8 of the cost), after which J is carried to the trial point
+    by Broyden's secant update; the exact J is evaluated again where a step fails on an updated
+    J, and where an accepted step leaves more than ``cfg.refresh_above`` of the error."""
+    exact_mode = cfg.jacobian == "exact"
     x = np.clip(np.array(x, dtype=np.float64), lo, hi)
     b = x.shape[0]
     tip, jac = tip_and_jacobian(x, np.arange(b))
-    err = np.linalg.norm(tip - goals, axis=1)
-    err = np.where(np.isfinite(err), err, np.inf)
+    err = _finite_error(tip, goals)
     evals = np.ones(b, dtype=np.int64)
+    rollouts = np.zeros(b, dtype=np.int64)
     lam = np.full(b, cfg.lam0)
+    exact = np.ones(b, dtype=bool)  # jac is the exact Jacobian at x
+    budget = cfg.max_iter - 1 if exact_mode else cfg.max_rollouts
     bar = None
     if cfg.progress and b > 1:
         from tqdm import tqdm
 
-        bar = tqdm(total=cfg.max_iter, initial=1, desc="refine", unit="iter", leave=False)
-    for _ in range(cfg.max_iter - 1):
-        active = np.flatnonzero((err > cfg.tol) & np.isfinite(err))
+        bar = tqdm(total=budget, desc="refine", unit="iter", leave=False)
+    for _ in range(budget):
+        live = (err > cfg.tol) & np.isfinite(err)
+        if not exact_mode:
+            live &= rollouts < cfg.max_rollouts
+        active = np.flatnonzero(live)
         if bar is not None:
             bar.set_postfix(active=int(active.size), refresh=False)
             bar.update(1)
         if active.size == 0:
             break
-        j, r = jac[active], (tip - goals)[active]
-        jjt = j @ j.transpose(0, 2, 1)
-        scale = np.trace(jjt, axis1=1, axis2=2)[:, None, None] / 3.0
-        damped = jjt + (lam[active, None, None] * scale + 1e-12) * np.eye(3)
-        step = -(j.transpose(0, 2, 1) @ np.linalg.solve(damped, r[:, :, None]))[:, :, 0]
-        trial = np.clip(x[active] + step, lo, hi)
-        t_tip, t_jac = tip_and_jacobian(trial, active)
-        t_err = np.linalg.norm(t_tip - goals[active], axis=1)
-        t_err = np.where(np.isfinite(t_err), t_err, np.inf)
-        evals[active] += 1
+        j = jac[active]
+        trial = np.clip(x[active] + _damped_step(j, (tip - goals)[active], lam[active]), lo, hi)
+        if exact_mode:
+            t_tip, t_jac = tip_and_jacobian(trial, active)
+            evals[active] += 1
+        else:
+            t_tip = tip_only(trial, active)
+            rollouts[active] += 1
+            t_jac = broyden_update(j, trial - x[active], t_tip - tip[active])
+        t_err = _finite_error(t_tip, goals[active])
         ok = t_err < err[active]
+        poor = ok & (t_err > cfg.refresh_above * err[active])
         acc, rej = active[ok], active[~ok]
         x[acc], tip[acc], err[acc], jac[acc] = trial[ok], t_tip[ok], t_err[ok], t_jac[ok]
         lam[acc] /= 3.0
-        lam[rej] *= 4.0
+        if exact_mode:
+            lam[rej] *= 4.0
+            continue
+        # A failed step on an updated J is retried on the exact J, while the budget of
+        # Jacobian evaluations lasts; on the exact J (or with no budget left), with more damping.
+        exact[acc] = False
+        can = evals < cfg.max_iter
+        retry = rej[~exact[rej] & can[rej]]
+        lam[np.setdiff1d(rej, retry)] *= 4.0
+        stale = np.concatenate([retry, active[poor & can[active] & (t_err > cfg.tol)]])
+        if stale.size:
+            jac[stale] = tip_and_jacobian(x[stale], stale)[1]
+            evals[stale] += 1
+            exact[stale] = True
     if bar is not None:
         bar.close()
-    return x, tip, err, evals
+    return x, tip, err, evals, rollouts
 
 
 def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: Any
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """LM from θ (B, 2, 4): (θ, tip, error, evaluations)."""
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """LM from θ (B, 2, 4): (θ, tip, error, Jacobian evaluations, trial rollouts)."""
     def tip_and_jacobian(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         tip, jac = sim.rollout_jacobian(x.reshape(-1, 2, 4), model, threads=cfg.threads)
         return tip, jac.reshape(-1, 3, 8)
 
+    def tip_only(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        return sim.simulate(x.reshape(-1, 2, 4), model, record_every=500,
+                            threads=cfg.threads).tip[:, -1]
+
     lo, hi = _bounds()
-    x, tip, err, evals = _lm(theta.reshape(-1, 8), goals, cfg, tip_and_jacobian, lo.ravel(),
-                             hi.ravel())
-    return x.reshape(-1, 2, 4), tip, err, evals
+    x, *rest = _lm(theta.reshape(-1, 8), goals, cfg, tip_and_jacobian, tip_only, lo.ravel(),
+                   hi.ravel())
+    return (x.reshape(-1, 2, 4), *rest)
 
 
 def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = None,
@@ -189,20 +275,23 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     best_tip = np.full((b, 3), np.nan)
     best_err = np.full(b, np.inf)
     evals = np.zeros(b, dtype=np.int64)
+    rollouts = np.zeros(b, dtype=np.int64)
     start = np.zeros(b, dtype=np.int64)
     todo = np.arange(b)
     for k in range(cfg.starts):
         if todo.size == 0:
             break
-        th, tip, err, ev = _lm_theta(p[todo, k], goals[todo], cfg, model)
+        th, tip, err, ev, ro = _lm_theta(p[todo, k], goals[todo], cfg, model)
         evals[todo] += ev
+        rollouts[todo] += ro
         better = err < best_err[todo]
         idx = todo[better]
         best_theta[idx], best_tip[idx], best_err[idx] = th[better], tip[better], err[better]
         start[idx] = order[idx, k]
         todo = todo[best_err[todo] > cfg.tol]
     return RefineResult(best_theta, best_tip, best_err, evals, start, time.perf_counter() - t0,
-                        screen_rollouts=b * n_prop if cfg.screen and n_prop > 1 else 0)
+                        screen_rollouts=b * n_prop if cfg.screen and n_prop > 1 else 0,
+                        trial_rollouts=rollouts)
 
 
 def refine_joint_knots(knot_times: np.ndarray, joint_knots: np.ndarray, goals: np.ndarray,
@@ -228,15 +317,20 @@ def refine_joint_knots(knot_times: np.ndarray, joint_knots: np.ndarray, goals: n
         tip, jac = sim.rollout_jacobian_joints(kt, full, model, threads=cfg.threads)
         return tip, jac[:, :, 1:].reshape(len(x), 3, -1)
 
+    def tip_only(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        full = np.concatenate([first[rows], x.reshape(len(x), -1, 2)], axis=1)
+        return sim.simulate_joints(kt, full, model, record_every=500,
+                                   threads=cfg.threads).tip[:, -1]
+
     lo_j, hi_j = np.asarray(sim.THETA_LOW, dtype=np.float64), np.asarray(sim.THETA_HIGH,
                                                                        dtype=np.float64)
     n_free = len(kt) - 1
     lo, hi = np.tile(lo_j, n_free), np.tile(hi_j, n_free)
-    x, tip, err, evals = _lm(knots[:, 1:].reshape(len(goals), -1), goals, cfg,
-                             tip_and_jacobian, lo, hi)
+    x, tip, err, evals, rollouts = _lm(knots[:, 1:].reshape(len(goals), -1), goals, cfg,
+                                       tip_and_jacobian, tip_only, lo, hi)
     refined = np.concatenate([first, x.reshape(len(goals), n_free, 2)], axis=1)
     return RefineResult(refined, tip, err, evals, np.zeros(len(goals), dtype=np.int64),
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, trial_rollouts=rollouts)
 
 
 def screen_order(proposals: np.ndarray, goals: np.ndarray, model: Any = None,
