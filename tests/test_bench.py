@@ -61,3 +61,27 @@ def test_tables_of_runs_and_evaluations(tiny_run: Path, dataset: Path, tmp_path:
     capsys.readouterr()
     assert bench.main(["evals", str(tmp_path / "near")]) == 0
     assert "| near | 2 |" in capsys.readouterr().out
+
+
+def test_sampling_study_selects_among_the_same_samples(tiny_run: Path, dataset: Path,
+                                                       tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    rows = bench.bench_sampling(tiny_run, dataset, 3, 0, [10, 2], [1, 3], threads=1)
+    by = {r.pop("setting"): r for r in rows}
+    # one sample with 10 DDIM steps is the first of the K: best of 1 is that sample either way
+    assert by["best of 1 by predicted tip"] == by["1 sample, 10 DDIM steps"]
+    assert by["best of 1 by executed tip"] == by["1 sample, 10 DDIM steps"]
+    assert all(r["diverged"] == 0 for r in by.values())
+    assert (by["best of 3 by executed tip"]["executed_mean_m"]
+            <= by["best of 3 by predicted tip"]["executed_mean_m"])
+    assert (by["best of 3 by predicted tip"]["predicted_mean_m"]
+            <= by["best of 3 by executed tip"]["predicted_mean_m"])
+    assert "correlation of predicted and executed distance" in capsys.readouterr().out
+    path = tmp_path / "s.json"
+    assert bench.main(["sampling", "--run", str(tiny_run), "--data", str(dataset), "--n-goals",
+                       "2", "--goal-offset", "0", "--ddim-steps", "2", "--best-of", "2",
+                       "--threads", "1", "--json", str(path)]) == 0
+    assert path.is_file()
+    assert bench.main(["sampling", "--run", str(tiny_run), "--data", str(dataset),
+                       "--best-of", "0"]) == 2
+    assert "--best-of: expected integers >= 1, got [0]" in capsys.readouterr().err

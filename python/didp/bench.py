@@ -8,6 +8,7 @@ Commands::
     python -m didp.bench runs RUN [RUN ...]                              # a table of training runs
     python -m didp.bench evals DIR [DIR ...]                             # a table of evaluations
     python -m didp.bench paper-tables --data DIR --runs DIR [--n-goals 1000]  # the paper's 4 tables
+    python -m didp.bench sampling --run RUN --data DIR                   # DDIM steps, best of K samples
 
 ``wellposed`` writes ``report.md``, ``report.json`` and PNG figures into ``--out`` and prints the
 report. It measures, for θ drawn from the benchmark's box (fixed seeds):
@@ -413,8 +414,9 @@ def print_evals(dirs: list[Path]) -> list[dict[str, Any]]:
 
     rows = []
     print("| evaluation | goals | executed mean | median | < 10 / 5 / 2 / 1 cm | < 2 mm | "
-          "predicted mean | < 10 / 5 / 2 / 1 cm | Jacobian evals / goal | s / goal |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "predicted mean | < 10 / 5 / 2 / 1 cm | Jacobian evals / goal | trial rollouts / goal | "
+          "s / goal |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for d in dirs:
         f = d / "metrics.json"
         if not f.is_file():
@@ -434,9 +436,76 @@ def print_evals(dirs: list[Path]) -> list[dict[str, Any]]:
             within_2mm = f"{float((np.nan_to_num(dist, nan=np.inf) < 2e-3).mean()):.3f}"
         ref = m.get("settings", {}).get("refine")
         evals = f"{ref['iterations_mean']:.1f}" if ref else "–"
+        trials = (f"{ref['trial_rollouts_mean']:.1f}" if ref and
+                  ref.get("trial_rollouts_mean") is not None else "–")
         print(f"| {d.name} | {m['n_goals']} | {1e3 * ex['mean_m']:.1f} mm | "
-              f"{1e3 * ex['median_m']:.1f} mm | {succ(ex)} | {within_2mm} | {pred} | {evals} | "
+              f"{1e3 * ex['median_m']:.1f} mm | {succ(ex)} | {within_2mm} | {pred} | {evals} | {trials} | "
               f"{m['seconds_per_goal']:.3f} |")
+    return rows
+
+
+def bench_sampling(run: Path, data: Path, n_goals: int, goal_offset: int,
+                   ddim_steps: list[int], best_of: list[int], seed: int = 0,
+                   threads: int | None = None) -> list[dict[str, Any]]:
+    """What test-time sampling choices buy a trajectory policy, on held-out goals: the executed
+    distance of its samples against the number of DDIM steps, and that of the best of K samples
+    per goal (seeds seed + 1000 k, as ``didp.eval`` draws them), picked by their **predicted**
+    tip (the FK of the sample's own final configuration: no simulator) or by their **executed**
+    tip (one rollout each: the order in which refinement takes them). Prints a table; returns
+    its rows (distances in metres)."""
+    from didp.eval import load_goals
+    from didp.metrics import distance_summary, execute_joint_paths
+    from didp.policy import Policy
+
+    pol = Policy.load(run)
+    if pol.space != "full":
+        raise ValueError(f"--run {run}: expected a full-space policy (its samples predict the "
+                         f"rope, so they have a predicted tip), got space {pol.space!r}")
+    if not best_of or min(best_of) < 1:
+        raise ValueError(f"--best-of: expected integers >= 1, got {best_of}")
+    goals = load_goals(data, "test", n_goals, goal_offset)
+
+    def distances(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(predicted, executed) distances (B,) of trajectories q (B, N, 20); NaN: diverged."""
+        predicted = np.linalg.norm(sim.tip_pose(q[:, -1], threads=threads)[:, :3, 3] - goals,
+                                   axis=1)
+        tips, _ = execute_joint_paths(np.ascontiguousarray(q[:, :, :2]), pol.frame_dt,
+                                      threads=threads)
+        return predicted, np.linalg.norm(tips - goals, axis=1)
+
+    def summary(label: str, predicted: np.ndarray, executed: np.ndarray) -> dict[str, Any]:
+        ex = distance_summary(executed)  # as didp.eval: the mean over what did not diverge
+        return {"setting": label, "predicted_mean_m": float(np.nanmean(predicted)),
+                "executed_mean_m": ex["mean_m"], "executed_median_m": ex["median_m"],
+                "executed_within_10cm": ex["success"]["10cm"], "diverged": ex["diverged"]}
+
+    rows = []
+    for steps in ddim_steps:
+        q = pol.sample(goals, ddim_steps=steps, seed=seed)
+        rows.append(summary(f"1 sample, {steps} DDIM steps", *distances(q)))
+    k_max = max(best_of)
+    pred, ex = map(np.array, zip(*(distances(pol.sample(goals, seed=seed + 1000 * k))
+                                   for k in range(k_max))))  # (K, B) each
+    ex_inf = np.nan_to_num(ex, nan=np.inf)
+    cols = np.arange(len(goals))
+    for k in sorted(set(best_of)):
+        by_pred = np.argmin(np.nan_to_num(pred[:k], nan=np.inf), axis=0)
+        rows.append(summary(f"best of {k} by predicted tip", pred[:k][by_pred, cols],
+                            ex[:k][by_pred, cols]))
+        by_exec = np.argmin(ex_inf[:k], axis=0)
+        rows.append(summary(f"best of {k} by executed tip", pred[:k][by_exec, cols],
+                            ex[:k][by_exec, cols]))
+    finite = np.isfinite(ex)
+    corr = float(np.corrcoef(pred[finite], ex[finite])[0, 1])
+    print(f"{run}: {len(goals)} test goals from index {goal_offset}, seed {seed}")
+    print("| setting | predicted mean | executed mean | median | < 10 cm |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['setting']} | {1e3 * r['predicted_mean_m']:.1f} mm | "
+              f"{1e3 * r['executed_mean_m']:.1f} mm | {1e3 * r['executed_median_m']:.1f} mm | "
+              f"{r['executed_within_10cm']:.3f} |")
+    print(f"correlation of predicted and executed distance over the {k_max} × {len(goals)} "
+          f"samples (10 DDIM steps): {corr:.2f}")
     return rows
 
 
@@ -472,6 +541,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", type=Path, default=Path("runs/paper-tables"))
+    p = sub.add_parser("sampling", help="a policy's executed distance against DDIM steps and "
+                                        "best-of-K sample selection")
+    p.add_argument("--run", type=Path, required=True, help="a full-space run or checkpoint")
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--n-goals", type=int, default=256)
+    p.add_argument("--goal-offset", type=int, default=2000,
+                   help="first test goal (default: outside the reported first 1,000)")
+    p.add_argument("--ddim-steps", type=int, nargs="+", default=[10, 25, 100])
+    p.add_argument("--best-of", type=int, nargs="+", default=[2, 4, 8, 16])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--json", type=Path, default=None, help="also write the rows here")
     p = sub.add_parser("evals", help="a table of evaluations (their metrics.json)")
     p.add_argument("dirs", type=Path, nargs="+")
     p = sub.add_parser("runs", help="a table of training runs (their metrics.jsonl)")
@@ -485,6 +566,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "evals":
         print_evals(args.dirs)
+        return 0
+    if args.command == "sampling":
+        try:
+            rows = bench_sampling(args.run, args.data, args.n_goals, args.goal_offset,
+                                  args.ddim_steps, args.best_of, args.seed, args.threads)
+        except (ValueError, OSError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if args.json:
+            args.json.write_text(json.dumps(rows, indent=2))
         return 0
     if args.command == "runs":
         rows = [summarize_run(r) for r in args.runs if (r / "metrics.jsonl").is_file()]
