@@ -22,11 +22,11 @@ deletes ``--out`` first):
 5. **report**: ``index.md``, a table of the results with the command of every row, and figures
    (training curves, distance histograms, a predicted-vs-executed trajectory).
 
-What to expect with the defaults (2 cores, 9 min 44 s): the short run's DIDP trajectories land
-about 26 cm from their goals when executed, the nearest training θ about 4.5 cm (a small dataset
-covers the workspace sparsely), and refinement brings lookup to about 0.5 mm and DIDP to a few
-millimetres. A
-policy trained on the full 55,000-trajectory benchmark is in ``checkpoints/`` (see the README).
+What to expect with the defaults (2 cores, about 10 minutes): the short run's DIDP trajectories
+land about 26 cm from their goals when executed, the nearest training θ about 4.5 cm (a small
+dataset covers the workspace sparsely), and refinement brings lookup to about 0.4 mm and DIDP to
+a few millimetres. A policy trained on the full 55,000-trajectory benchmark is in
+``checkpoints/`` (see the README).
 """
 
 from __future__ import annotations
