@@ -52,14 +52,17 @@ def test_output_and_feature_shapes(dim: int) -> None:
         assert torch.equal(model.head(feats), out)
 
 
-@pytest.mark.parametrize("cond_in_frames", [True, False])
+@pytest.mark.parametrize(("cond_in_frames", "film"), [(True, False), (False, False),
+                                                      (True, True)])
 @pytest.mark.parametrize("goal_fourier", [0, 4])
-def test_causal_mask(cond_in_frames: bool, goal_fourier: int) -> None:
+def test_causal_mask(cond_in_frames: bool, film: bool, goal_fourier: int) -> None:
     """Changing frame k of x_t leaves output frames < k bit-for-bit unchanged and changes frames
     k and later."""
     cfg = replace(TINY, cond_in_frames=cond_in_frames, goal_fourier=goal_fourier, p_drop_emb=0.1,
-                  p_drop_attn=0.1)
+                  p_drop_attn=0.1, film=film)
     model = build(cfg)  # eval(): dropout off
+    for lin in model.film or []:  # FiLM starts as the identity: make it act
+        torch.nn.init.normal_(lin.weight, std=0.1)
     x_t, t, goal = inputs(cfg)
     with torch.no_grad():
         ref = model(x_t, t, goal)
@@ -91,6 +94,22 @@ def test_goal_and_time_matter(goal_fourier: int) -> None:
         out = model(x_t, other_t, goal)
         assert torch.equal(out[:2], ref[:2])
         assert (out[2] - ref[2]).abs().max().item() > 1e-4
+
+
+def test_film_starts_as_the_identity_and_then_carries_the_goal() -> None:
+    """Zero-initialised FiLM leaves the trunk what it is without FiLM (the layers run one by one
+    equal nn.TransformerDecoder's forward); once trained, the goal acts through it."""
+    cfg = replace(TINY, film=True)
+    model = build(cfg)
+    x_t, t, goal = inputs(cfg)
+    with torch.no_grad():
+        with_film = model(x_t, t, goal)
+        film, model.film = model.film, None
+        torch.testing.assert_close(model(x_t, t, goal), with_film, rtol=1e-6, atol=1e-6)
+        model.film = film
+        torch.nn.init.normal_(film[0].weight, std=0.1)
+        assert (model(x_t, t, goal) - with_film).abs().max().item() > 1e-4
+    assert build(TINY).film is None
 
 
 def test_goal_matters_without_cond_in_frames() -> None:

@@ -19,11 +19,12 @@ network never sees metres or radians.
   features computed once.
 - Self-attention is causal: output frame i depends on input frames 0..i only (and on the memory).
 
-Two choices beyond the reference architecture (measured in ``docs/training.md``): the goal can
+Choices beyond the reference architecture (measured in ``docs/training.md``): the goal can
 enter through random-free Fourier features (``goal_fourier`` octaves, so that the network can
 represent goal → trajectory maps that vary quickly with the goal), and the conditioning (time +
 goal embedding) can also be added to every frame token (``cond_in_frames``), not only offered as
-cross-attention memory.
+cross-attention memory. A third, ``film``, scales and shifts the frame tokens by the conditioning
+before every decoder layer (FiLM; zero-initialised, so the model starts as without it).
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ class ModelConfig:
     goal_dim: int = 3  # goal position [x, y, z] (normalised)
     goal_fourier: int = 0  # Fourier octaves of the goal (0: the goal enters linearly)
     cond_in_frames: bool = True  # also add the time + goal embedding to every frame token
+    film: bool = False  # before every decoder layer, scale and shift the frame tokens by the
+    #                     time + goal embedding (FiLM, zero-initialised: the identity at start)
     p_uncond: float = 0.0  # training: share of samples whose goal is replaced by a learned null
     #                        goal, so the model also learns p(Q) (classifier-free guidance)
 
@@ -138,6 +141,9 @@ class Denoiser(nn.Module):
             d_model=c.n_emb, nhead=c.n_head, dim_feedforward=4 * c.n_emb, dropout=c.p_drop_attn,
             activation="gelu", batch_first=True, norm_first=True)
         self.decoder = nn.TransformerDecoder(layer, num_layers=c.n_layer)
+        # FiLM: per layer, cond (B, E) -> (scale, shift) (B, 2E); applied as h (1 + scale) + shift
+        self.film = (nn.ModuleList(nn.Linear(c.n_emb, 2 * c.n_emb) for _ in range(c.n_layer))
+                     if c.film else None)
         mask = torch.triu(torch.full((c.horizon, c.horizon), float("-inf")), diagonal=1)
         self.register_buffer("causal_mask", mask, persistent=False)
         self.ln_f = nn.LayerNorm(c.n_emb)
@@ -145,6 +151,9 @@ class Denoiser(nn.Module):
         self.apply(self._init_weights)
         nn.init.normal_(self.pos_emb, std=0.02)
         nn.init.normal_(self.cond_pos_emb, std=0.02)
+        for lin in self.film or []:
+            nn.init.zeros_(lin.weight)
+            nn.init.zeros_(lin.bias)
 
     @staticmethod
     def _init_weights(m: nn.Module) -> None:
@@ -190,7 +199,14 @@ class Denoiser(nn.Module):
         if self.config.cond_in_frames:
             h = h + (time_tok + goal_tok)[:, None, :]
         h = self.drop(h)
-        h = self.decoder(h, memory, tgt_mask=self.causal_mask, tgt_is_causal=True)
+        if self.film is None:
+            h = self.decoder(h, memory, tgt_mask=self.causal_mask, tgt_is_causal=True)
+        else:
+            cond = nn.functional.silu(time_tok + goal_tok)
+            for layer, film in zip(self.decoder.layers, self.film):
+                scale, shift = film(cond)[:, None, :].chunk(2, dim=-1)
+                h = layer(h * (1.0 + scale) + shift, memory, tgt_mask=self.causal_mask,
+                          tgt_is_causal=True)
         return self.ln_f(h)
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor | int, goal: torch.Tensor,

@@ -999,6 +999,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--p-drop-attn", type=float)
     m.add_argument("--goal-fourier", type=int)
     m.add_argument("--cond-in-frames", type=int, choices=(0, 1))
+    m.add_argument("--film", type=int, choices=(0, 1),
+                   help="FiLM the frame tokens by time + goal before every layer (default 0)")
     m.add_argument("--p-uncond", type=float, help="share of goals dropped in training "
                    "(classifier-free guidance; default 0)")
     r = p.add_argument_group("runtime (never changes the result)")
@@ -1022,7 +1024,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     model_over = {"n_layer": args.n_layer, "n_head": args.n_head, "n_emb": args.n_emb,
                   "p_drop_emb": args.p_drop_emb, "p_drop_attn": args.p_drop_attn,
                   "goal_fourier": args.goal_fourier, "p_uncond": args.p_uncond,
-                  "cond_in_frames": None if args.cond_in_frames is None else bool(args.cond_in_frames)}
+                  "cond_in_frames": None if args.cond_in_frames is None else bool(args.cond_in_frames),
+                  "film": None if args.film is None else bool(args.film)}
     over = {k: getattr(args, k) for k in (
         "steps", "batch_size", "lr", "warmup_steps", "min_lr_ratio", "weight_decay", "grad_clip",
         "lambda_q", "lambda_qd", "lambda_pos", "joint_weight", "n_train", "val_size", "val_goals",
