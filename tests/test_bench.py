@@ -66,11 +66,14 @@ def test_tables_of_runs_and_evaluations(tiny_run: Path, dataset: Path, tmp_path:
 def test_sampling_study_selects_among_the_same_samples(tiny_run: Path, dataset: Path,
                                                        tmp_path: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
-    rows = bench.bench_sampling(tiny_run, dataset, 3, 0, [10, 2], [1, 3], threads=1)
+    rows = bench.bench_sampling(tiny_run, dataset, 3, 0, [10, 2], [1, 3], threads=1,
+                                temperatures=[1.0, 0.0])
     by = {r.pop("setting"): r for r in rows}
     # one sample with 10 DDIM steps is the first of the K: best of 1 is that sample either way
     assert by["best of 1 by predicted tip"] == by["1 sample, 10 DDIM steps"]
     assert by["best of 1 by executed tip"] == by["1 sample, 10 DDIM steps"]
+    assert by["1 sample, temperature 1"] == by["1 sample, 10 DDIM steps"]
+    assert by["1 sample, temperature 0"] != by["1 sample, 10 DDIM steps"]
     assert all(r["diverged"] == 0 for r in by.values())
     assert (by["best of 3 by executed tip"]["executed_mean_m"]
             <= by["best of 3 by predicted tip"]["executed_mean_m"])

@@ -252,6 +252,27 @@ def test_seed_reproducible(schedule: DiffusionSchedule) -> None:
     torch.testing.assert_close(firsts[0], ref.float(), rtol=0, atol=0)
 
 
+def test_temperature_scales_the_initial_noise(schedule: DiffusionSchedule, raises_naming) -> None:
+    """x_T is the seeded noise times the temperature: 1 is the default bit for bit, 0 one
+    deterministic path whatever the seed; a negative temperature is refused."""
+    starts: list[torch.Tensor] = []
+
+    def sample(seed: int, **kw: float) -> torch.Tensor:
+        def hook(k: int, x_t: torch.Tensor, x0_hat: torch.Tensor) -> None:
+            if k == 0:
+                starts.append(x_t.clone())
+
+        return ddim_sample(lambda x, t: x * 0.5, schedule, SHAPE, n_steps=5,
+                           generator=torch.Generator().manual_seed(seed), hook=hook, **kw)
+
+    assert torch.equal(sample(3, temperature=1.0), sample(3))
+    sample(3, temperature=0.5)
+    torch.testing.assert_close(starts[2], 0.5 * starts[0], rtol=0, atol=0)
+    assert torch.equal(sample(3, temperature=0.0), sample(4, temperature=0.0))
+    with raises_naming(ValueError, "temperature", "-0.5"):
+        ddim_sample(lambda x, t: x, schedule, SHAPE, temperature=-0.5)
+
+
 def test_given_x_T_shape_checked(schedule: DiffusionSchedule, raises_naming) -> None:
     """An x_T of the wrong shape is rejected with a ValueError naming x_T."""
     with raises_naming(ValueError, "x_T"):

@@ -8,7 +8,7 @@ Commands::
     python -m didp.bench runs RUN [RUN ...]                              # a table of training runs
     python -m didp.bench evals DIR [DIR ...]                             # a table of evaluations
     python -m didp.bench paper-tables --data DIR --runs DIR [--n-goals 1000]  # the paper's 4 tables
-    python -m didp.bench sampling --run RUN --data DIR                   # DDIM steps, best of K samples
+    python -m didp.bench sampling --run RUN --data DIR                   # DDIM steps, temperature, best of K
 
 ``wellposed`` writes ``report.md``, ``report.json`` and PNG figures into ``--out`` and prints the
 report. It measures, for θ drawn from the benchmark's box (fixed seeds):
@@ -446,9 +446,11 @@ def print_evals(dirs: list[Path]) -> list[dict[str, Any]]:
 
 def bench_sampling(run: Path, data: Path, n_goals: int, goal_offset: int,
                    ddim_steps: list[int], best_of: list[int], seed: int = 0,
-                   threads: int | None = None) -> list[dict[str, Any]]:
+                   threads: int | None = None, temperatures: list[float] | None = None
+                   ) -> list[dict[str, Any]]:
     """What test-time sampling choices buy a trajectory policy, on held-out goals: the executed
-    distance of its samples against the number of DDIM steps, and that of the best of K samples
+    distance of its samples against the number of DDIM steps and the sampling temperature (the
+    scale of the initial noise), and that of the best of K samples
     per goal (seeds seed + 1000 k, as ``didp.eval`` draws them), picked by their **predicted**
     tip (the FK of the sample's own final configuration: no simulator) or by their **executed**
     tip (one rollout each: the order in which refinement takes them). Prints a table; returns
@@ -483,6 +485,9 @@ def bench_sampling(run: Path, data: Path, n_goals: int, goal_offset: int,
     for steps in ddim_steps:
         q = pol.sample(goals, ddim_steps=steps, seed=seed)
         rows.append(summary(f"1 sample, {steps} DDIM steps", *distances(q)))
+    for tau in temperatures or []:
+        q = pol.sample(goals, seed=seed, temperature=tau)
+        rows.append(summary(f"1 sample, temperature {tau:g}", *distances(q)))
     k_max = max(best_of)
     pred, ex = map(np.array, zip(*(distances(pol.sample(goals, seed=seed + 1000 * k))
                                    for k in range(k_max))))  # (K, B) each
@@ -549,6 +554,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--goal-offset", type=int, default=2000,
                    help="first test goal (default: outside the reported first 1,000)")
     p.add_argument("--ddim-steps", type=int, nargs="+", default=[10, 25, 100])
+    p.add_argument("--temperatures", type=float, nargs="*", default=[0.6, 0.4, 0.0],
+                   help="scales of the initial noise to try (10 DDIM steps; 1 is the default)")
     p.add_argument("--best-of", type=int, nargs="+", default=[2, 4, 8, 16])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
@@ -570,7 +577,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "sampling":
         try:
             rows = bench_sampling(args.run, args.data, args.n_goals, args.goal_offset,
-                                  args.ddim_steps, args.best_of, args.seed, args.threads)
+                                  args.ddim_steps, args.best_of, args.seed, args.threads,
+                                  args.temperatures)
         except (ValueError, OSError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2

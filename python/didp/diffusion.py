@@ -89,19 +89,25 @@ def ddim_sample(denoise: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
                 schedule: DiffusionSchedule, shape: tuple[int, ...], *, n_steps: int = 10,
                 generator: torch.Generator | None = None, x_T: torch.Tensor | None = None,
                 hook: Hook | None = None, spacing: str = "trailing",
-                dtype: torch.dtype = torch.float32,
+                temperature: float = 1.0, dtype: torch.dtype = torch.float32,
                 device: torch.device | str = "cpu") -> torch.Tensor:
     """Sample x0 (``shape``) by S = ``n_steps`` deterministic DDIM steps.
 
     ``denoise(x_t, t)`` returns x̂0 for x_t (B, …) at the integer step tensor t (B,). The initial
     noise x_T is drawn from ``generator`` (on the CPU, so a seed gives the same noise on every
-    device) unless given. ``hook(step, x_t, x̂0)`` is called after every prediction and may
+    device) and scaled by ``temperature`` (1: the distribution the model was trained to invert;
+    below 1 trades diversity for the samples nearer the mode; 0: one deterministic path), unless
+    given. ``hook(step, x_t, x̂0)`` is called after every prediction and may
     return a replacement x̂0 (test-time adaptation plugs in there); the returned sample is the
     x̂0 of the last step, after its hook.
     """
+    if not (math.isfinite(temperature) and temperature >= 0):
+        raise ValueError(f"temperature: expected a finite number >= 0, got {temperature!r}")
     if x_T is None:
-        x_T = torch.randn(shape, generator=generator, dtype=torch.float64).to(device=device,
-                                                                             dtype=dtype)
+        x_T = torch.randn(shape, generator=generator, dtype=torch.float64)
+        if temperature != 1.0:
+            x_T = temperature * x_T
+        x_T = x_T.to(device=device, dtype=dtype)
     elif tuple(x_T.shape) != tuple(shape):
         raise ValueError(f"x_T: expected shape {tuple(shape)}, got {tuple(x_T.shape)}")
     else:

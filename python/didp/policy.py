@@ -211,7 +211,8 @@ class Policy:
 
     def sample_normalized(self, goals: Any, *, ddim_steps: int = 10, seed: int = 0,
                           hook: Hook | None = None, grad: bool = False,
-                          guidance: float | None = None) -> torch.Tensor:
+                          guidance: float | None = None, temperature: float = 1.0
+                          ) -> torch.Tensor:
         """Q̂ in normalised units (B, N, dim), in the policy's dtype and on its device."""
         g = self.normalize_goal(self._goals(goals))
         gen = torch.Generator().manual_seed(int(seed))
@@ -219,19 +220,21 @@ class Policy:
         with torch.set_grad_enabled(grad or hook is not None):
             return ddim_sample(self.denoiser(g, guidance), self.schedule, shape,
                                n_steps=ddim_steps, generator=gen, hook=hook,
-                               device=self.device, dtype=self.dtype)
+                               temperature=temperature, device=self.device, dtype=self.dtype)
 
     def sample(self, goals: Any, *, ddim_steps: int = 10, seed: int = 0,
-               hook: Hook | None = None, guidance: float | None = None) -> Any:
+               hook: Hook | None = None, guidance: float | None = None,
+               temperature: float = 1.0) -> Any:
         """Trajectories for ``goals`` (B, 3) [m]: (B, N, dim) in physical units, float64 —
         a NumPy array for NumPy input, a torch tensor (CPU) for torch input. ``guidance`` is the
-        classifier-free guidance scale (default: the run's recommendation, 1 when it has none).
+        classifier-free guidance scale (default: the run's recommendation, 1 when it has none);
+        ``temperature`` scales the initial noise (default 1; ``didp.diffusion.ddim_sample``).
 
         A θ-space policy returns set points θ (B, 2, 4) [rad] in the simulator's layout
         (``sim.simulate(theta)`` executes them), clipped to the benchmark's θ bounds
         (``sim.THETA_LOW`` … ``sim.THETA_HIGH``, docs/benchmark.md)."""
         x = self.sample_normalized(goals, ddim_steps=ddim_steps, seed=seed, hook=hook,
-                                   guidance=guidance)
+                                   guidance=guidance, temperature=temperature)
         q = self.to_physical(x.detach()).cpu().to(torch.float64)
         if self.space == "theta":
             q = self.theta_from_frames(q)
