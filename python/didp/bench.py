@@ -439,8 +439,8 @@ def print_evals(dirs: list[Path]) -> list[dict[str, Any]]:
         trials = (f"{ref['trial_rollouts_mean']:.1f}" if ref and
                   ref.get("trial_rollouts_mean") is not None else "–")
         print(f"| {d.name} | {m['n_goals']} | {1e3 * ex['mean_m']:.1f} mm | "
-              f"{1e3 * ex['median_m']:.1f} mm | {succ(ex)} | {within_2mm} | {pred} | {evals} | {trials} | "
-              f"{m['seconds_per_goal']:.3f} |")
+              f"{1e3 * ex['median_m']:.1f} mm | {succ(ex)} | {within_2mm} | {pred} | {evals} | "
+              f"{trials} | {m['seconds_per_goal']:.3f} |")
     return rows
 
 
@@ -450,11 +450,11 @@ def bench_sampling(run: Path, data: Path, n_goals: int, goal_offset: int,
                    ) -> list[dict[str, Any]]:
     """What test-time sampling choices buy a trajectory policy, on held-out goals: the executed
     distance of its samples against the number of DDIM steps and the sampling temperature (the
-    scale of the initial noise), and that of the best of K samples
-    per goal (seeds seed + 1000 k, as ``didp.eval`` draws them), picked by their **predicted**
-    tip (the FK of the sample's own final configuration: no simulator) or by their **executed**
-    tip (one rollout each: the order in which refinement takes them). Prints a table; returns
-    its rows (distances in metres)."""
+    scale of the initial noise), and that of the best of K samples per goal (seeds
+    seed + 1000 k, as ``didp.eval`` draws them), picked by their **predicted** tip (the FK of the
+    sample's own final configuration: no simulator) or by their **executed** tip (one rollout
+    each: the order in which refinement takes them). Prints a table; returns its rows (distances
+    in metres)."""
     from didp.eval import load_goals
     from didp.metrics import distance_summary, execute_joint_paths
     from didp.policy import Policy
@@ -546,8 +546,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", type=Path, default=Path("runs/paper-tables"))
-    p = sub.add_parser("sampling", help="a policy's executed distance against DDIM steps and "
-                                        "best-of-K sample selection")
+    p = sub.add_parser("sampling", help="a policy's executed distance against DDIM steps, "
+                                        "temperature and best-of-K sample selection")
     p.add_argument("--run", type=Path, required=True, help="a full-space run or checkpoint")
     p.add_argument("--data", type=Path, required=True)
     p.add_argument("--n-goals", type=int, default=256)
