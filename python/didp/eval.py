@@ -231,8 +231,7 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
                        "iterations_max": int(res_r.evaluations.max()),
                        "seconds_per_goal": res_r.seconds_per_goal,
                        "screen_rollouts": res_r.screen_rollouts,
-                       "trial_rollouts_mean": (None if res_r.trial_rollouts is None else
-                                               float(res_r.trial_rollouts.mean())),
+                       "trial_rollouts_mean": float(res_r.trial_rollouts.mean()),
                        "by_round": by_round,
                        "config": asdict(rcfg)}
     elif theta is not None:

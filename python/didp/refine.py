@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from didp import sim
+from didp.metrics import execute_thetas
 
 __all__ = ["RefineConfig", "RefineResult", "broyden_update", "joint_path_basis", "nearest_thetas",
            "project_to_theta", "refine", "refine_joint_knots", "screen_order"]
@@ -102,7 +103,11 @@ class RefineResult:
     start: np.ndarray
     seconds: float
     screen_rollouts: int = 0  # plain rollouts spent ordering the proposals
-    trial_rollouts: np.ndarray | None = None  # plain rollouts at trial points, per goal
+    trial_rollouts: np.ndarray | None = None  # plain rollouts at trial points, per goal (None: 0)
+
+    def __post_init__(self) -> None:
+        if self.trial_rollouts is None:
+            self.trial_rollouts = np.zeros(len(self.error), dtype=np.int64)
 
     @property
     def seconds_per_goal(self) -> float:
@@ -120,11 +125,8 @@ class RefineResult:
         theta[won], tip[won], error[won] = other.theta[better], other.tip[better], other.error[better]
         start[won] = other.start[better] + start_offset
         evaluations[rows] += other.evaluations
-        trials = None
-        if self.trial_rollouts is not None or other.trial_rollouts is not None:
-            trials = np.zeros(len(error), dtype=np.int64)
-            trials += 0 if self.trial_rollouts is None else self.trial_rollouts
-            trials[rows] += 0 if other.trial_rollouts is None else other.trial_rollouts
+        trials = np.array(self.trial_rollouts)
+        trials[rows] += other.trial_rollouts
         return RefineResult(theta, tip, error, evaluations, start, self.seconds + other.seconds,
                             self.screen_rollouts + other.screen_rollouts, trials)
 
@@ -239,8 +241,7 @@ def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: An
         return tip, jac.reshape(-1, 3, 8)
 
     def tip_only(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        return sim.simulate(x.reshape(-1, 2, 4), model, record_every=500,
-                            threads=cfg.threads).tip[:, -1]
+        return execute_thetas(x.reshape(-1, 2, 4), model, threads=cfg.threads)[0]
 
     lo, hi = _bounds()
     x, *rest = _lm(theta.reshape(-1, 8), goals, cfg, tip_and_jacobian, tip_only, lo.ravel(),
@@ -341,9 +342,8 @@ def screen_order(proposals: np.ndarray, goals: np.ndarray, model: Any = None,
     b, k = proposals.shape[:2]
     lo, hi = _bounds()
     flat = np.clip(proposals.reshape(b * k, 2, 4), lo, hi)
-    r = sim.simulate(flat, model, record_every=500, threads=threads)
-    err = np.linalg.norm(r.tip[:, -1].reshape(b, k, 3) - goals[:, None], axis=2)
-    err = np.where(np.isfinite(err), err, np.inf)
+    tips = execute_thetas(flat, model, threads=threads)[0]  # NaN where diverged
+    err = _finite_error(tips, np.repeat(goals, k, axis=0)).reshape(b, k)
     return np.argsort(err, axis=1, kind="stable")
 
 
