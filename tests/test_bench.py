@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from didp import bench
+from didp import bench, sim
 
 
 def test_wellposed_writes_a_complete_report(tmp_path: Path) -> None:
@@ -32,7 +32,9 @@ def test_sim_benchmark_reports_rates(tmp_path: Path, capsys: pytest.CaptureFixtu
     r = json.loads(path.read_text())
     assert r["threads_1"]["rollouts_per_second"] > 0 and r["threads_2"]["rollouts_per_second"] > 0
     assert r["tangent_cost_ratio"] > 1.0  # 8 dual tangents cannot be cheaper than the plain rollout
-    assert "rollouts/s" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "rollouts/s" in printed
+    assert r["simd"] == sim.simd_level() and f"simulator kernels: {r['simd']}" in printed
 
 
 def test_bad_sizes_are_refused() -> None:

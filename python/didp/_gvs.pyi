@@ -176,3 +176,9 @@ def rollout_jacobian_joints(
     threads: int | None = None,
 ) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, K, m), status
     ...
+
+SIMD_ENV: str  # "GVS_SIMD": the environment variable that caps the instruction set
+SIMD_SETTINGS: list[str]  # its values, wide to narrow: ["avx512", "avx2", "baseline"]
+
+def simd_level() -> str:  # "avx512", "avx2" or "baseline": what the kernels dispatch to
+    ...

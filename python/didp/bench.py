@@ -67,7 +67,8 @@ def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
     """Times `sim.simulate` on a batch of θ (0.5 s, dt 1 ms, 51 frames) on 1 and 2 threads."""
     theta = sim.sample_theta(batch, seed)
     sim.simulate(theta[:2], record_every=10)  # warm-up (page faults, thread pools)
-    results: dict[str, Any] = {"batch": batch, "repeat": repeat, "machine": _machine()}
+    results: dict[str, Any] = {"batch": batch, "repeat": repeat, "machine": _machine(),
+                               "simd": sim.simd_level()}
     for threads in (1, 2):
         best = float("inf")
         for _ in range(repeat):
@@ -91,6 +92,8 @@ def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
 
 def print_sim(r: dict[str, Any]) -> None:
     print(f"machine: {r['machine']}")
+    print(f"simulator kernels: {r['simd']} (the widest instruction set of this CPU unless "
+          f"GVS_SIMD caps it; figures vary by CPU)")
     print(f"batch {r['batch']} θ-rollouts (T = 0.5 s, dt = 1 ms, 51 frames), best of {r['repeat']}:")
     for threads in (1, 2):
         x = r[f"threads_{threads}"]

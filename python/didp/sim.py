@@ -16,6 +16,11 @@ non-finite or out-of-domain values and bad model descriptions, ``TypeError`` for
 wrong kind; each message names the argument, what was expected and what was given. The GIL is
 released while the core computes, and results do not depend on ``threads``.
 
+The kernels run the widest SIMD instruction set the CPU has (AVX-512, else AVX2 with FMA, else
+the baseline); :func:`simd_level` says which. The environment variable ``GVS_SIMD`` (``avx512``,
+``avx2`` or ``baseline``, read once per process) caps it, to run an AVX2-only CPU's path on a
+wider one. The two FMA paths give the same bits; the baseline differs at rounding level.
+
 Example::
 
     import numpy as np
@@ -32,6 +37,7 @@ import hashlib
 import json
 import math
 import numbers
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -57,6 +63,7 @@ __all__ = [
     "sample_theta",
     "simulate",
     "simulate_joints",
+    "simd_level",
     "simulate_torques",
     "theta_joint_path",
     "tip_jacobian",
@@ -71,6 +78,25 @@ F64 = npt.NDArray[np.float64]
 THETA_LOW = np.array([-math.pi, -math.pi / 2])
 #: Upper bounds of the θ sampling distribution (docs/benchmark.md), per joint row [rad].
 THETA_HIGH = np.array([math.pi, math.pi / 4])
+
+
+def _check_simd_setting() -> None:
+    """Rejects a ``GVS_SIMD`` that names no instruction set, before any kernel runs (the core
+    would ignore it silently)."""
+    value = os.environ.get(_gvs.SIMD_ENV)
+    if value is not None and value.strip().lower() not in _gvs.SIMD_SETTINGS:
+        raise InvalidValueError(f"{_gvs.SIMD_ENV}: expected {', '.join(_gvs.SIMD_SETTINGS[:-1])} "
+                                f"or {_gvs.SIMD_SETTINGS[-1]} (or unset), got {value!r}")
+
+
+_check_simd_setting()
+
+
+def simd_level() -> str:
+    """The instruction set the simulator's kernels dispatch to in this process: ``"avx512"``,
+    ``"avx2"`` or ``"baseline"`` (the widest the CPU has, unless ``GVS_SIMD`` caps it)."""
+    return _gvs.simd_level()
+
 
 # ---------------------------------------------------------------------------------------------
 # Argument conversion
@@ -320,6 +346,14 @@ class WhipModel:
     @property
     def name(self) -> str:
         return self._native.name
+
+    @property
+    def reach(self) -> float:
+        """An upper bound [m] on the tip's distance from the base joint's origin: the links'
+        lengths plus the rope's (1.7 m for whip20; the rope's length is its arc length, exact
+        for an unstretchable rod and a bound for any rod that does not stretch beyond it)."""
+        d = self.to_dict()
+        return float(sum(j["link_length"] for j in d["joints"]) + d["rope"]["length"])
 
     @property
     def ndof(self) -> int:

@@ -38,7 +38,7 @@ pub mod model;
 pub mod rnea;
 pub mod rollout;
 pub mod scalar;
-mod simd;
+pub mod simd;
 pub mod tangent;
 
 pub use batch::RolloutBatch;

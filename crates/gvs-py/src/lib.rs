@@ -16,6 +16,13 @@ mod simulate;
 
 use pyo3::prelude::*;
 
+/// The instruction set the simulator's kernels dispatch to in this process: "avx512", "avx2" or
+/// "baseline" (the widest the CPU has, unless the environment variable `GVS_SIMD` caps it).
+#[pyfunction]
+fn simd_level() -> &'static str {
+    gvs_core::simd::simd_level_name()
+}
+
 /// Native core of didp: the GVS whip simulator (use `didp.sim`).
 #[pymodule]
 fn _gvs(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -36,6 +43,9 @@ fn _gvs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(jacobian::tip_log_error, m)?)?;
     m.add_function(wrap_pyfunction!(jacobian::rollout_jacobian_theta, m)?)?;
     m.add_function(wrap_pyfunction!(jacobian::rollout_jacobian_joints, m)?)?;
+    m.add_function(wrap_pyfunction!(simd_level, m)?)?;
+    m.add("SIMD_ENV", gvs_core::simd::SIMD_ENV)?;
+    m.add("SIMD_SETTINGS", gvs_core::simd::SIMD_SETTINGS.to_vec())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
