@@ -19,14 +19,21 @@ and nothing is unpickled.
 The sampler works in normalised units; a ``hook(step, x_t, x0_hat)`` passed to ``sample`` sees
 normalised tensors (``to_physical`` / ``to_normalized`` convert) and may return a replacement
 x̂0, which is how test-time adaptation plugs in.
+
+Sampling on the CPU runs torch on one thread (:func:`one_torch_thread`): on some CPUs torch's
+threaded matrix products split their sums by the thread count, and the rope amplifies those
+last bits into millimetres at the tip, so a policy's samples would otherwise depend on
+``--threads``. With one thread they are the same bits for any thread count on a given machine
+(different CPUs, e.g. AVX2 and AVX-512 ones, may still differ in the last bits).
 """
 
 from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -36,16 +43,32 @@ from safetensors.torch import load_file, save_file
 from didp.atomic import commit, tmp_name, write_json_atomic
 from didp.data import Normalizer, theta_frames
 from didp.diffusion import DiffusionSchedule, Hook, ddim_sample
+from didp.goals import warn_outside_extent
 from didp.model import Denoiser, ModelConfig
 
 __all__ = ["CONFIG_FILE", "MODEL_FILE", "NORMALIZER_FILE", "Policy", "PolicyError",
-           "read_config", "save_weights", "space_field"]
+           "one_torch_thread", "read_config", "save_weights", "space_field"]
 
 CONFIG_FILE = "config.json"
 MODEL_FILE = "model.safetensors"
 NORMALIZER_FILE = "normalizer.safetensors"
 RUN_FORMAT = "didp-run"
 RUN_FORMAT_VERSION = 1
+
+
+@contextmanager
+def one_torch_thread(device: torch.device | str = "cpu") -> Iterator[None]:
+    """Runs torch's CPU kernels on one thread inside the block (and restores the thread count
+    after), so that what it computes does not depend on the thread count; a no-op for CUDA."""
+    if torch.device(device).type != "cpu" or torch.get_num_threads() == 1:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def space_field(space: str) -> str:
@@ -189,6 +212,11 @@ class Policy:
             raise ValueError(f"goals: expected shape (B, 3), got {tuple(g.shape)}")
         if not torch.isfinite(g).all():
             raise ValueError("goals: expected finite values, got NaN or inf")
+        goal_stats = self.normalizer.stats.get("goal")
+        if goal_stats is not None:
+            warn_outside_extent(g.detach().cpu().double().numpy(), goal_stats["min"],
+                                goal_stats["max"], "the goals this policy was trained on",
+                                stacklevel=5)  # the caller of sample()
         return g.to(device=self.device, dtype=self.dtype)
 
     @property
@@ -217,7 +245,7 @@ class Policy:
         g = self.normalize_goal(self._goals(goals))
         gen = torch.Generator().manual_seed(int(seed))
         shape = (g.shape[0], self.horizon, self.dim)
-        with torch.set_grad_enabled(grad or hook is not None):
+        with torch.set_grad_enabled(grad or hook is not None), one_torch_thread(self.device):
             return ddim_sample(self.denoiser(g, guidance), self.schedule, shape,
                                n_steps=ddim_steps, generator=gen, hook=hook,
                                temperature=temperature, device=self.device, dtype=self.dtype)

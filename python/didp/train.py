@@ -34,6 +34,7 @@ import os
 import signal
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -549,8 +550,11 @@ def _heldout(cfg: TrainConfig, ema: Denoiser, objective: Objective, data: Traini
                                                "space": cfg.space}, device)
         scales = [1.0] + (list(GUIDANCE_PROBES) if cfg.model.p_uncond > 0 else [])
         for scale in scales:
-            q = policy.sample(goals.numpy().astype(np.float64), ddim_steps=10, seed=cfg.seed,
-                              guidance=scale)
+            with warnings.catch_warnings():  # held-out goals may lie a little outside the
+                # training goals' box: that is what a held-out set is for, not news
+                warnings.filterwarnings("ignore", message=".*outside the goals this policy")
+                q = policy.sample(goals.numpy().astype(np.float64), ddim_steps=10,
+                                  seed=cfg.seed, guidance=scale)
             suffix = "" if scale == 1.0 else f"_g{scale:g}"
             if cfg.space == "full":
                 tip = losses.tip_distance(torch.from_numpy(q[:, -1]), goals.double()).numpy()

@@ -41,7 +41,7 @@ import torch
 
 from didp import losses
 from didp.diffusion import ddim_sample
-from didp.policy import Policy
+from didp.policy import Policy, one_torch_thread
 
 __all__ = ["PRIORS", "TTAConfig", "adapt_sample"]
 
@@ -203,9 +203,15 @@ def adapt_sample(policy: Policy, goals: Any, cfg: TTAConfig | None = None, *,
     The initial noise is drawn from ``seed`` as :meth:`Policy.sample` draws it (so "none" and an
     adaptation start from the same noise), unless ``x_T`` (B, N, D) is given. Batched: all goals
     adapt at once, each with its own weights; the result for a goal does not depend on the other
-    goals in the batch (up to the rounding of batched matrix products).
+    goals in the batch (up to the rounding of batched matrix products). On the CPU, torch runs
+    on one thread (:func:`didp.policy.one_torch_thread`), so the thread count never changes it.
     """
-    cfg = cfg or TTAConfig()
+    with one_torch_thread(policy.device):
+        return _adapt_sample(policy, goals, cfg or TTAConfig(), ddim_steps, seed, x_T)
+
+
+def _adapt_sample(policy: Policy, goals: Any, cfg: TTAConfig, ddim_steps: int, seed: int,
+                  x_T: torch.Tensor | None) -> np.ndarray:
     if not cfg.active and x_T is None:
         return policy.sample(goals, ddim_steps=ddim_steps, seed=seed)
     if policy.space == "theta":
