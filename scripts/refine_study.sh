@@ -4,7 +4,8 @@
 # (docs/refine.md):
 #   scripts/refine_study.sh RUN [DATA] [OUT]   (defaults: data/whip-paper, runs/refine-study)
 # N_GOALS (default 100) sets the number of goals, THREADS (default 1) the threads; a finished
-# setting is not run again.
+# setting is not run again. Every study names its proposals and rounds, so the policies' defaults
+# (4 nearest θ; 8 DIDP samples, best 4 refined, 3 rounds) do not change what it measures.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 RUN="${1:?usage: refine_study.sh RUN [DATA] [OUT]}"
@@ -23,11 +24,11 @@ study() {  # NAME ARGS...
 # The first studies were measured with an exact Jacobian at every trial point, 8 per start.
 exact=(--refine-jacobian exact --refine-iters 8)
 # DIDP proposals: θ fitted to the joint path, against the path's own spline knots
-study didp-theta-s4 --policy didp+refine --run "$RUN" --samples 4 "${exact[@]}"
+study didp-theta-s4 --policy didp+refine --run "$RUN" --samples 4 --rounds 1 "${exact[@]}"
 study didp-knots-s4 --policy didp+refine --run "$RUN" --samples 4 --refine-space knots "${exact[@]}"
 # how many proposals and how many of them refined
-study didp-theta-s8-k4 --policy didp+refine --run "$RUN" --samples 8 --starts 4 "${exact[@]}"
-study nearest-s1 --policy nearest+refine "${exact[@]}"
+study didp-theta-s8-k4 --policy didp+refine --run "$RUN" --samples 8 --starts 4 --rounds 1 "${exact[@]}"
+study nearest-s1 --policy nearest+refine --samples 1 "${exact[@]}"
 study nearest-s4 --policy nearest+refine --samples 4 "${exact[@]}"
 study nearest-s8-k4 --policy nearest+refine --samples 8 --starts 4 "${exact[@]}"
 # the iteration budget per start

@@ -5,7 +5,8 @@
 # That is `python -m didp.bench paper-tables`: the paper's four tables and the baselines, each
 # row an ordinary `python -m didp.eval` run in OUT/ROW (its report.md has the exact command),
 # reused when it already finished with the same settings; then the README's two rows beyond the
-# tables (the θ-space policy, and DIDP + refine with three rounds of proposals), each skipped
+# tables (the θ-space policy, and DIDP + refine at its default: 8 samples, the best 4 refined,
+# three rounds of proposals), each skipped
 # when OUT/NAME/metrics.json exists. The dataset comes from
 # `python -m didp.datagen --out data/whip-paper --preset paper`.
 set -euo pipefail
@@ -23,5 +24,4 @@ extra() {  # NAME, then didp.eval options
         --threads "${THREADS:-2}" --out "$OUT/$name" "$@"
 }
 extra theta-il --run "$ROOT/checkpoints/didp-cpu-theta-il"
-extra full-refine-rounds3 --policy didp+refine --run "$ROOT/checkpoints/didp-cpu-full-il" \
-    --samples 8 --starts 4 --rounds 3
+extra full-refine-rounds3 --policy didp+refine --run "$ROOT/checkpoints/didp-cpu-full-il"

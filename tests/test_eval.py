@@ -106,6 +106,27 @@ def test_bad_arguments(dataset: Path, tiny_run: Path, tmp_path: Path,
     assert "--goal-offset: expected an integer in [0, 40)" in capsys.readouterr().err
 
 
+def test_each_policy_defaults_to_its_documented_setting(dataset: Path, tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture) -> None:
+    import json
+
+    # the settings behind the README's rows
+    assert didp_eval.policy_settings("nearest+refine") == (4, None, 1)
+    assert didp_eval.policy_settings("didp+refine") == (8, 4, 3)
+    assert didp_eval.policy_settings("didp+refine", samples=2) == (2, 2, 3)
+    assert didp_eval.policy_settings("didp") == (1, None, 1)
+    out = tmp_path / "nn"
+    assert didp_eval.main(["--data", str(dataset), "--policy", "nearest+refine", "--n-goals", "2",
+                           "--refine-iters", "1", "--no-figures", "--out", str(out)]) == 0
+    settings = json.loads((out / "metrics.json").read_text())["settings"]
+    assert settings["starts"] == 4 and settings["rounds"] == 1
+    assert settings["refine"]["config"]["starts"] == 4
+    capsys.readouterr()
+    assert didp_eval.main(["--data", "/nonexistent", "--policy", "nearest", "--out",
+                           str(tmp_path / "x")]) == 2
+    assert capsys.readouterr().err.startswith("error: --data: expected a dataset directory")
+
+
 def test_paper_tables_on_tiny_runs(dataset: Path, tiny_run: Path, tmp_path: Path) -> None:
     from didp.paper_tables import paper_tables
 
@@ -130,7 +151,7 @@ def test_nearest_and_refined_policies(dataset: Path, tiny_run: Path, tmp_path: P
     near = didp_eval.evaluate(goals, policy="nearest", data=dataset, threads=1)
     assert near["predicted"] is None and near.arrays["theta"].shape == (3, 2, 4)
     refined = didp_eval.evaluate(goals, policy="nearest+refine", data=dataset, threads=1,
-                                 refine_options={"max_iter": 3})
+                                 samples=1, refine_options={"max_iter": 3})
     assert np.all(refined.arrays["distance"] <= near.arrays["distance"] + 1e-12)
     assert refined["settings"]["refine"]["iterations_max"] <= 3
     # a θ policy replays through sim.simulate(theta)
@@ -138,8 +159,8 @@ def test_nearest_and_refined_policies(dataset: Path, tiny_run: Path, tmp_path: P
     paths = load_file(str(tmp_path / "r" / "paths.safetensors"))
     tips = sim.simulate(paths["theta"], record_every=500).tip[:, -1]
     np.testing.assert_array_equal(tips, refined.arrays["tip"])
-    d = didp_eval.evaluate(goals, policy="didp+refine", run=tiny_run, threads=1,
-                           refine_options={"max_iter": 2})
+    d = didp_eval.evaluate(goals, policy="didp+refine", run=tiny_run, threads=1, samples=1,
+                           rounds=1, refine_options={"max_iter": 2})
     assert d["predicted"] is not None and d.arrays["theta"].shape == (3, 2, 4)
 
 
@@ -183,7 +204,7 @@ def test_further_rounds_of_proposals_only_help_unconverged_goals(dataset: Path, 
     d = didp_eval.evaluate(goals[:2], policy="didp+refine", run=tiny_run, threads=1, samples=2,
                            rounds=3, refine_options=opts)
     d1 = didp_eval.evaluate(goals[:2], policy="didp+refine", run=tiny_run, threads=1, samples=2,
-                            refine_options=opts)
+                            rounds=1, refine_options=opts)
     assert np.all(d.arrays["distance"] <= d1.arrays["distance"])
     with pytest.raises(ValueError, match="--rounds: expected an integer >= 1, and 1 unless"):
         didp_eval.evaluate(goals, policy="nearest", data=dataset, rounds=2)
@@ -222,8 +243,8 @@ def test_refinement_options_from_the_command_line(dataset: Path, tmp_path: Path,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     import json
 
-    common = ["--data", str(dataset), "--policy", "nearest+refine", "--n-goals", "2",
-              "--no-figures", "--threads", "1"]
+    common = ["--data", str(dataset), "--policy", "nearest+refine", "--samples", "1",
+              "--n-goals", "2", "--no-figures", "--threads", "1"]  # one start: per-start bounds
     assert didp_eval.main(common + ["--refine-jacobian", "exact", "--refine-iters", "2",
                                     "--out", str(tmp_path / "exact")]) == 0
     ref = json.loads((tmp_path / "exact" / "metrics.json").read_text())["settings"]["refine"]

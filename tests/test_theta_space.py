@@ -95,7 +95,7 @@ def test_evaluation_executes_and_refines_theta(dataset: Path, theta_run: Path,
     np.testing.assert_array_equal(sim.simulate(paths["theta"], record_every=500).tip[:, -1],
                                   plain.arrays["tip"])
     refined = didp_eval.evaluate(goals, policy="didp+refine", run=theta_run, threads=1,
-                                 samples=2, refine_options={"max_iter": 3})
+                                 samples=2, rounds=1, refine_options={"max_iter": 3})
     assert np.mean(refined.arrays["distance"]) < np.mean(plain.arrays["distance"])
 
 

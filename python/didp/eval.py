@@ -4,7 +4,7 @@
 
     python -m didp.eval --data data/whip-paper --run checkpoints/didp-cpu-full-il --out runs/eval/il
     python -m didp.eval --data data/whip-paper --run RUN --tta head --priors ddp,kbc --out runs/eval/il-tta
-    python -m didp.eval --data data/whip-paper --policy nearest+refine --samples 4 --out runs/eval/nn-refine
+    python -m didp.eval --data data/whip-paper --policy nearest+refine --out runs/eval/nn-refine
 
 Policies: ``didp`` (a trained run's samples, optionally adapted at test time), ``nearest`` (the θ
 of the training trajectory whose goal is nearest), and either followed by ``+refine`` (the
@@ -39,13 +39,37 @@ import numpy as np
 
 from didp import sim
 from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
+from didp.data import DatasetError
 from didp.metrics import (SUCCESS_THRESHOLDS_M, distance_summary, execute_joint_paths,
                           execute_thetas)
 
-__all__ = ["EvalResult", "cached_evaluation", "evaluate", "load_goals", "main", "sample_policy",
-           "write_outputs"]
+__all__ = ["POLICY_DEFAULTS", "EvalResult", "cached_evaluation", "evaluate", "load_goals", "main",
+           "policy_settings", "sample_policy", "write_outputs"]
 
 POLICIES = ("nearest", "nearest+refine", "didp", "didp+refine")
+
+#: Each policy's default proposals per goal (``samples``), how many of them are refined in turn
+#: (``starts``; None: all) and sets of proposals (``rounds``): the settings behind the README's
+#: rows (docs/refine.md measures the alternatives). Options change them for studies.
+POLICY_DEFAULTS: dict[str, dict[str, int | None]] = {
+    "nearest": {"samples": 1, "starts": None, "rounds": 1},
+    "nearest+refine": {"samples": 4, "starts": None, "rounds": 1},
+    "didp": {"samples": 1, "starts": None, "rounds": 1},
+    "didp+refine": {"samples": 8, "starts": 4, "rounds": 3},
+}
+
+
+def policy_settings(policy: str, samples: int | None = None, starts: int | None = None,
+                    rounds: int | None = None) -> tuple[int, int | None, int]:
+    """``(samples, starts, rounds)`` with each None replaced by ``policy``'s default
+    (:data:`POLICY_DEFAULTS`); a default ``starts`` never exceeds ``samples``."""
+    if policy not in POLICIES:
+        raise ValueError(f"--policy: expected one of {list(POLICIES)}, got {policy!r}")
+    d = POLICY_DEFAULTS[policy]
+    samples = d["samples"] if samples is None else samples
+    if starts is None and d["starts"] is not None and isinstance(samples, int):
+        starts = min(d["starts"], samples)
+    return samples, starts, d["rounds"] if rounds is None else rounds  # type: ignore[return-value]
 
 
 class EvalResult(dict):
@@ -84,8 +108,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
              data: str | os.PathLike[str] | None = None, tta: str = "none",
              priors: Sequence[str] = ("ddp", "kbc"), ddim_steps: int = 10, seed: int = 0,
              threads: int | None = None, tta_options: dict[str, Any] | None = None,
-             refine_options: dict[str, Any] | None = None, samples: int = 1,
-             starts: int | None = None, rounds: int = 1, refine_space: str = "theta",
+             refine_options: dict[str, Any] | None = None, samples: int | None = None,
+             starts: int | None = None, rounds: int | None = None, refine_space: str = "theta",
              knot_every: int = 5, batch: int = 1000) -> EvalResult:
     """Propose (sample, adapt, look up) and possibly refine trajectories for ``goals``, execute
     them in the simulator and summarise.
@@ -99,21 +123,22 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     fresh set of ``samples`` proposals, up to ``rounds`` sets in all: new DIDP samples, or the
     next nearest θ). ``refine_space="knots"`` (DIDP only) refines instead the joint path
     itself, as spline knots at every ``knot_every``-th frame, of the sample that lands nearest.
+    ``samples``, ``starts`` and ``rounds`` left at None take the policy's documented setting
+    (:data:`POLICY_DEFAULTS`).
     """
-    import torch
-
     from didp import refine as refine_mod
     from didp.tta import TTAConfig
 
-    if policy not in POLICIES:
-        raise ValueError(f"--policy: expected one of {list(POLICIES)}, got {policy!r}")
+    if refine_space == "knots" and rounds is None:
+        rounds = 1  # the knot space refines one start per goal: no further rounds
+    samples, starts, rounds = policy_settings(policy, samples, starts, rounds)
+    if not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"--samples: expected an integer >= 1, got {samples!r}")
     if refine_space not in ("theta", "knots"):
         raise ValueError(f"--refine-space: expected theta or knots, got {refine_space!r}")
     if refine_space == "knots" and policy != "didp+refine":
         raise ValueError(f"--refine-space knots: expected --policy didp+refine (a joint path to "
                          f"refine), got {policy}")
-    if threads is not None:
-        torch.set_num_threads(threads)
     base, refined = policy.split("+")[0], policy.endswith("+refine")
     tcfg = TTAConfig(mode=tta, priors=tuple(priors), **(tta_options or {}))
     if starts is not None and not 1 <= starts <= samples:
@@ -193,7 +218,7 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         def more_proposals(rows: np.ndarray, r: int) -> np.ndarray:
             """Round r's proposals: the r-th next ``samples`` nearest θ."""
             near = refine_mod.nearest_thetas(goals[rows], train_goals, train_thetas,
-                                             k=(r + 1) * samples)
+                                             k=(r + 1) * samples, warn=False)  # warned once
             return near[:, r * samples:]
     seconds_proposal = time.perf_counter() - t0
     refine_info = None
@@ -462,14 +487,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--tta-w-dyn", type=float, default=None)
     p.add_argument("--tta-rows", choices=("all", "joints", "rope"), default=None,
                    help="which output rows of the head adapt (head mode)")
-    p.add_argument("--samples", type=int, default=1,
-                   help="proposals per goal for +refine: DIDP samples or nearest θ (default 1)")
+    p.add_argument("--samples", type=int, default=None,
+                   help="proposals per goal for +refine: DIDP samples or nearest θ (default: "
+                        "4 for nearest+refine, 8 for didp+refine, else 1)")
     p.add_argument("--starts", type=int, default=None,
                    help="how many of the proposals, best executed first, are refined in turn "
-                        "(default: all of them)")
-    p.add_argument("--rounds", type=int, default=1,
+                        "(default: 4 for didp+refine, else all of them)")
+    p.add_argument("--rounds", type=int, default=None,
                    help="sets of --samples proposals for a goal that the refinement has not "
-                        "brought within its tolerance yet (default 1)")
+                        "brought within its tolerance yet (default: 3 for didp+refine, else 1)")
     p.add_argument("--refine-iters", type=int, default=None,
                    help="Jacobian evaluations per start (default 4)")
     p.add_argument("--refine-jacobian", choices=("exact", "broyden"), default=None,
@@ -511,6 +537,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                        seed=args.seed, threads=args.threads, tta_options=opts,
                        refine_options=ropts, samples=args.samples,
                        starts=args.starts, rounds=args.rounds, refine_space=args.refine_space)
+    except DatasetError as e:  # names its argument "path"; here that is --data
+        print(f"error: --data: {str(e).removeprefix('path: ')}", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from didp.eval import POLICY_DEFAULTS
 from didp.metrics import SUCCESS_THRESHOLDS_M
 
 __all__ = ["PAPER", "paper_tables"]
@@ -43,9 +44,11 @@ PAPER = {
 }
 PAPER_SECONDS = {"head": 10.39, "full": 14.22}
 
-# The refinement rows' proposals (measured in docs/refine.md).
-NN_SAMPLES = 4
-DIDP_SAMPLES, DIDP_STARTS = 8, 4
+# The refinement rows' proposals: the policies' defaults (measured in docs/refine.md); the DIDP
+# row takes one round of proposals, the README's three-round row comes from didp.eval's default.
+NN_SAMPLES = int(POLICY_DEFAULTS["nearest+refine"]["samples"] or 1)
+DIDP_SAMPLES = int(POLICY_DEFAULTS["didp+refine"]["samples"] or 1)
+DIDP_STARTS = POLICY_DEFAULTS["didp+refine"]["starts"]
 
 RUNS = {"full-il": "didp-cpu-full-il", "kin-il": "didp-cpu-kin-il", "full-to": "didp-cpu-full-to",
         "full-ilto": "didp-cpu-full-ilto"}
@@ -66,6 +69,7 @@ class Row:
     policy: str = "didp"  # didp.eval's --policy
     samples: int = 1  # proposals per goal (+refine)
     starts: int | None = None  # proposals refined in turn (+refine; None: all)
+    rounds: int = 1  # sets of proposals for goals still above the tolerance (+refine)
 
 
 def _rows(n_full: int) -> dict[str, list[Row]]:
@@ -122,17 +126,18 @@ def _evaluate_row(row: Row, data: str, runs: Path, out: Path, n_goals: int, seed
     n = row.n_goals or n_goals
     settings = {"policy": row.policy, "run": None if run is None else str(run), "tta": row.tta,
                 "priors": list(row.priors), "n_goals": n, "seed": seed, "options": row.options,
-                "samples": row.samples, "starts": row.starts}
+                "samples": row.samples, "starts": row.starts, "rounds": row.rounds}
     cmd = (f"python -m didp.eval --data {data} --policy {row.policy}"
            + (f" --run {run}" if run is not None else "") + f" --n-goals {n}"
            + (f" --tta {row.tta} --priors {','.join(row.priors)}" if row.tta != "none" else "")
            + (f" --samples {row.samples}" if row.samples != 1 else "")
            + (f" --starts {row.starts}" if row.starts is not None else "")
+           + (f" --rounds {row.rounds}" if row.policy.endswith("+refine") else "")
            + f" --seed {seed} --out {out / row.key}")
     return didp_eval.cached_evaluation(
         out / row.key, settings, cmd, didp_eval.load_goals(data, "test", n), policy=row.policy,
         run=run, data=data, tta=row.tta, priors=row.priors, seed=seed, threads=threads,
-        tta_options=row.options, samples=row.samples, starts=row.starts)
+        tta_options=row.options, samples=row.samples, starts=row.starts, rounds=row.rounds)
 
 
 def paper_tables(data: str | os.PathLike[str], runs: str | os.PathLike[str],
