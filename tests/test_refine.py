@@ -145,7 +145,7 @@ def test_nearest_thetas_orders_by_goal_distance() -> None:
     train_goals = rng.normal(size=(200, 3))
     train_thetas = rng.normal(size=(200, 2, 4))
     goals = rng.normal(size=(5, 3))
-    got = nearest_thetas(goals, train_goals, train_thetas, k=3)
+    got = nearest_thetas(goals, train_goals, train_thetas, k=3, warn=False)
     d = np.linalg.norm(goals[:, None] - train_goals[None], axis=2)
     np.testing.assert_array_equal(got, train_thetas[np.argsort(d, axis=1)[:, :3]])
 
@@ -161,3 +161,36 @@ def test_bad_arguments() -> None:
         RefineConfig(jacobian="adjoint")
     with pytest.raises(ValueError, match="max_rollouts: expected an integer >= 1"):
         RefineConfig(max_rollouts=0)
+
+
+def test_bad_goals_are_refused_and_unreachable_ones_warned() -> None:
+    theta = sim.sample_theta(2, rng=0)
+    with pytest.raises(ValueError, match=r"goals: expected finite values, got NaN or inf in 1 "
+                                         r"goal\(s\), the first goals\[1\] = \[nan, 0.0, 0.0\]"):
+        refine(theta, [[0.5, 0.0, -0.5], [np.nan, 0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"goals: expected shape \(B, 3\) \[m\], got \(2, 2\)"):
+        refine(theta, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="proposals: expected finite θ"):
+        refine(np.full((2, 2, 4), np.nan), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"joint_knots|goals: expected finite"):
+        refine_joint_knots(np.linspace(0, 0.5, 3), np.zeros((1, 3, 2)), [[np.inf, 0.0, 0.0]])
+    far = np.array([[0.5, 0.0, -0.5], [5.0, 0.0, 0.0]])
+    cfg = RefineConfig(max_iter=1, max_rollouts=1, progress=False)
+    with pytest.warns(UserWarning, match=r"1 of 2 goals, the first goals\[1\] = \(5.00, 0.00, "
+                                         r"0.00\) m, lie beyond the reach .* \(1.70 m"):
+        res = refine(theta, far, cfg)
+    assert np.isfinite(res.error).all()  # planned anyway
+
+
+def test_lookup_warns_about_goals_outside_the_training_goals() -> None:
+    rng = np.random.default_rng(1)
+    train_goals = rng.uniform(-1.0, 1.0, size=(50, 3))
+    train_thetas = rng.normal(size=(50, 2, 4))
+    with pytest.warns(UserWarning, match=r"goals\[0\] = \(5.00, 0.00, 0.00\) m, lie outside the "
+                                         r"training goals looked up \(x / y / z -"):
+        nearest_thetas(np.array([[5.0, 0.0, 0.0]]), train_goals, train_thetas)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a goal inside the box is quiet
+        nearest_thetas(np.zeros((1, 3)), train_goals, train_thetas)

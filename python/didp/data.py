@@ -36,8 +36,9 @@ FIELDS = ("theta", "q", "qd", "torque", "points", "points_vel", "goal")
 SPLITS = ("train", "test", "all")
 
 
-class DatasetError(Exception):
-    """A dataset directory that cannot be read as a didp whip dataset."""
+class DatasetError(ValueError):
+    """A dataset directory that cannot be read as a didp whip dataset (a ``ValueError``, like
+    every other bad input)."""
 
 
 def load_meta(path: str | os.PathLike[str]) -> dict[str, Any]:

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from didp import sim
+from didp.goals import check_goals, warn_beyond_reach, warn_outside_extent
 from didp.metrics import execute_thetas
 
 __all__ = ["RefineConfig", "RefineResult", "broyden_update", "joint_path_basis", "nearest_thetas",
@@ -254,15 +255,16 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     """Refine proposals θ (B, 2, 4), or (B, K, 2, 4) with K ≥ ``cfg.starts`` starts per goal in
     order of preference, for goals (B, 3) [m]."""
     cfg = cfg or RefineConfig()
-    goals = np.ascontiguousarray(goals, dtype=np.float64)
+    goals = check_goals(goals)
+    warn_beyond_reach(goals, model)
     p = np.asarray(proposals, dtype=np.float64)
     if p.ndim == 3:
         p = p[:, None]
     if p.ndim != 4 or p.shape[2:] != (2, 4) or p.shape[0] != goals.shape[0]:
         raise ValueError(f"proposals: expected shape ({goals.shape[0]}, 2, 4) or "
                          f"({goals.shape[0]}, K, 2, 4), got {np.shape(proposals)}")
-    if goals.ndim != 2 or goals.shape[1] != 3:
-        raise ValueError(f"goals: expected shape (B, 3), got {goals.shape}")
+    if not np.isfinite(p).all():
+        raise ValueError("proposals: expected finite θ [rad], got NaN or inf")
     if p.shape[1] < cfg.starts:
         raise ValueError(f"proposals: expected at least starts = {cfg.starts} per goal, got "
                          f"{p.shape[1]}")
@@ -306,7 +308,8 @@ def refine_joint_knots(knot_times: np.ndarray, joint_knots: np.ndarray, goals: n
     cfg = cfg or RefineConfig()
     kt = np.ascontiguousarray(knot_times, dtype=np.float64)
     knots = np.array(joint_knots, dtype=np.float64)
-    goals = np.ascontiguousarray(goals, dtype=np.float64)
+    goals = check_goals(goals)
+    warn_beyond_reach(goals, model)
     if knots.ndim != 3 or knots.shape[1:] != (len(kt), 2) or knots.shape[0] != len(goals):
         raise ValueError(f"joint_knots: expected shape ({len(goals)}, {len(kt)}, 2), got "
                          f"{knots.shape}")
@@ -353,10 +356,13 @@ def screen_order(proposals: np.ndarray, goals: np.ndarray, model: Any = None,
 
 
 def nearest_thetas(goals: np.ndarray, train_goals: np.ndarray, train_thetas: np.ndarray,
-                   k: int = 1, chunk: int = 512) -> np.ndarray:
+                   k: int = 1, chunk: int = 512, warn: bool = True) -> np.ndarray:
     """θ of the k training trajectories whose goals are nearest to each goal, nearest first:
-    (B, k, 2, 4)."""
-    goals = np.asarray(goals, dtype=np.float64)
+    (B, k, 2, 4). Warns (``warn``) about goals outside the box of ``train_goals``."""
+    goals = check_goals(goals)
+    if warn:
+        warn_outside_extent(goals, train_goals.min(0), train_goals.max(0),
+                            "the training goals looked up")
     out = np.empty((goals.shape[0], k), dtype=np.int64)
     g2 = (train_goals**2).sum(1)
     for lo in range(0, goals.shape[0], chunk):
