@@ -2,15 +2,23 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from pathlib import Path
-from typing import Any
+import os
 
-import numpy as np
-import pytest
+# The suite compares torch results bit for bit across separately allocated models (a run's
+# logged held-out distances against its loaded policy). On CPUs without AVX-512, MKL's matrix
+# products round differently with the alignment of their buffers unless its conditional
+# numerical reproducibility is on; set before torch loads MKL (README, "What is deterministic").
+os.environ.setdefault("MKL_CBWR", "AUTO,STRICT")
 
-from didp import sim
+from collections.abc import Callable, Iterator  # noqa: E402
+from contextlib import contextmanager  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from didp import sim  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -50,7 +50,9 @@ json.dump(res, open(out, "w"))
 
 
 def _child(script: str, args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
-    full = {**os.environ, **env}
+    # What a user gets: MKL's default numerics (conftest turns on its strict reproducibility
+    # for the rest of the suite).
+    full = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"} | env
     return subprocess.run([sys.executable, "-c", script, *args], env=full, capture_output=True,
                           text=True, timeout=600)
 

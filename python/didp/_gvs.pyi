@@ -21,6 +21,9 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "SIMD_ENV",
+    "SIMD_SETTINGS",
+    "simd_level",
     "GvsError",
     "ShapeError",
     "InvalidValueError",
