@@ -45,17 +45,20 @@ import numpy as np
 
 from didp import sim
 
-__all__ = ["QuickstartConfig", "main", "run_pipeline"]
+__all__ = ["Interrupted", "QuickstartConfig", "main", "run_pipeline", "stage_train"]
 
 
 @dataclass(frozen=True)
 class QuickstartConfig:
-    """Sizes of the quickstart (the defaults finish in about 10 minutes on 2 cores)."""
+    """Sizes of the quickstart. The training stage has a wall-clock budget, so the defaults end
+    within 15 minutes of a fresh clone on a 2-core machine of either CPU kind (docs in the
+    README); a slower machine trains fewer steps in the same time."""
 
     out: Path = Path("out/quickstart")
     n_traj: int = 2_000  # trajectories in the dataset (train + test)
-    steps: int = 1_000  # training steps (batch 128)
-    n_goals: int = 100  # test goals evaluated
+    train_minutes: float = 5.0  # the training stage's wall-clock budget, resumed runs included
+    steps: int | None = None  # training steps (batch 128); None: as many as the budget allows
+    n_goals: int = 50  # test goals evaluated
     samples: int = 4  # proposals per goal for the refined policies
     seed: int = 0
     threads: int | None = None
@@ -63,9 +66,14 @@ class QuickstartConfig:
     def __post_init__(self) -> None:
         for name, low in (("n_traj", 100), ("steps", 1), ("n_goals", 1), ("samples", 1)):
             v = getattr(self, name)
+            if name == "steps" and v is None:
+                continue
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise ValueError(f"--{name.replace('_', '-')}: expected an integer >= {low}, "
                                  f"got {v!r}")
+        if not (isinstance(self.train_minutes, (int, float)) and 0 < self.train_minutes < 1e4):
+            raise ValueError(f"--train-minutes: expected a number of minutes in (0, 10000), got "
+                             f"{self.train_minutes!r}")
         n_test = self.n_traj // 10
         if self.n_goals > n_test:
             raise ValueError(f"--n-goals: expected at most the {n_test} test goals of "
@@ -178,31 +186,75 @@ def stage_data(cfg: QuickstartConfig) -> Path:
     return data
 
 
-def train_config(cfg: QuickstartConfig) -> Any:
-    """The cpu preset's model, trained for ``cfg.steps`` steps with a warm-up to match."""
+def train_config(cfg: QuickstartConfig, steps: int) -> Any:
+    """The cpu preset's model, trained for ``steps`` steps with a warm-up to match."""
     from didp.train import config_from_preset
 
     return config_from_preset(
-        "cpu", warmup_steps=min(100, max(cfg.steps // 10, 1)), steps=cfg.steps,
+        "cpu", warmup_steps=min(100, max(steps // 10, 1)), steps=steps,
         val_size=min(128, cfg.n_traj // 10), val_goals=min(64, cfg.n_traj // 10),
-        eval_every=max(cfg.steps // 4, 1), checkpoint_minutes=2.0, seed=cfg.seed)
+        eval_every=max(steps // 4, 1), checkpoint_minutes=2.0, seed=cfg.seed)
+
+
+#: Share of the training budget planned for training steps; the rest is left for the held-out
+#: evaluations, checkpoints and start-up, which the throughput measurement does not see.
+PLANNED_SHARE = 0.85
+
+
+def planned_steps(cfg: QuickstartConfig, budget_s: float) -> int:
+    """Training steps that fit ``budget_s`` seconds on this machine: the cpu preset's step
+    time measured on synthetic batches (a few steps), times :data:`PLANNED_SHARE`."""
+    import torch
+
+    from didp.train import config_from_preset, measure_throughput
+
+    tc = config_from_preset("cpu")
+    before = torch.get_num_threads()
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)  # as the run will (didp.train.Runtime)
+    try:
+        rate = measure_throughput(tc.model, tc.batch_size, steps=4, warmup=1)  # samples/s
+    finally:
+        torch.set_num_threads(before)
+    return max(1, int(PLANNED_SHARE * budget_s * rate / tc.batch_size))
 
 
 def stage_train(cfg: QuickstartConfig, data: Path) -> Path:
+    """A run trained within ``cfg.train_minutes`` of wall time (across resumptions): its step
+    count is fixed when it starts (``cfg.steps``, or what the measured speed allows) and saved
+    in its config.json, and the budget stops it if the machine turns out slower."""
     from didp.train import Runtime, train
 
     run = cfg.out / "run"
-    status = run / "status.json"
-    state = json.loads(status.read_text()).get("state") if status.is_file() else None
-    if state == "finished":
-        print(f"      reusing the finished run {run}")
-        return run
+    status_file = run / "status.json"
+    status = json.loads(status_file.read_text()) if status_file.is_file() else {}
     resume = (run / "state.safetensors").is_file()
+    budget_s = 60.0 * cfg.train_minutes
+    spent_s = float(status.get("elapsed_s", 0.0)) if resume else 0.0
+    if status.get("state") == "finished" or (resume and spent_s >= budget_s):
+        print(f"      reusing the run {run} ({status.get('state')} at step {status.get('step')} "
+              f"of {status.get('steps')}, {spent_s / 60:.1f} of {cfg.train_minutes:g} min)")
+        return run
     if not resume and run.exists():
         shutil.rmtree(run)  # never reached a checkpoint: start it again
-    train(data, run, None if resume else train_config(cfg), resume=resume,
-          runtime=Runtime(threads=cfg.threads))
+    tcfg = None
+    if not resume:  # (the few seconds of the speed measurement are not counted)
+        steps = cfg.steps or planned_steps(cfg, budget_s)
+        print(f"      {steps} steps planned for the budget of {cfg.train_minutes:g} min"
+              + ("" if cfg.steps else " (the step time measured on this machine)"), flush=True)
+        tcfg = train_config(cfg, steps)
+    train(data, run, tcfg, resume=resume,
+          runtime=Runtime(threads=cfg.threads, time_limit_minutes=(budget_s - spent_s) / 60))
+    status = json.loads(status_file.read_text())
+    if status["state"] != "finished" and status["elapsed_s"] < budget_s:  # not the time limit
+        raise Interrupted(f"training stopped at step {status['step']} of {status['steps']} "
+                          f"with {(budget_s - status['elapsed_s']) / 60:.1f} min of its budget "
+                          "left; run the same command again to resume it")
     return run
+
+
+class Interrupted(Exception):
+    """The pipeline was stopped by a signal (Ctrl-C); a rerun resumes where it stopped."""
 
 
 # --------------------------------------------------------------------------------------------------
@@ -285,7 +337,7 @@ def stage_report(cfg: QuickstartConfig, sim_info: dict[str, Any], data: Path, ru
     status = json.loads((run / "status.json").read_text())
     lines = [
         "# didp quickstart", "",
-        f"A dataset of {cfg.n_traj} trajectories, a DIDP run of {cfg.steps} steps "
+        f"A dataset of {cfg.n_traj} trajectories, a DIDP run of {status['step']} steps "
         f"({status.get('elapsed_s', 0) / 60:.1f} min), and five policies on the first "
         f"{cfg.n_goals} test goals, each **executed** in the simulator (the joint path run by "
         "`sim.simulate_joints`, the rope tip at T compared with the goal); **predicted** is the "
@@ -303,8 +355,10 @@ def stage_report(cfg: QuickstartConfig, sim_info: dict[str, Any], data: Path, ru
     lines += [e.command(cfg, data, run) for e in entries(cfg)]
     lines += ["```", "",
               f"## The run\n\n`{run}` (trained by `python -m didp.quickstart`; the same as "
-              f"`python -m didp.train --data {data} --out {run} --steps {cfg.steps} ...`, "
-              "settings in its config.json).", "",
+              f"`python -m didp.train --data {data} --out {run} --steps {status['steps']} "
+              f"...`, settings in its config.json; {status['state']} at step {status['step']}"
+              + (", where the training budget ran out" if status["state"] != "finished" else "")
+              + ").", "",
               "![training curves](figures/training.png)", "",
               "## Executed distances", "", "![distances](figures/distances.png)", "",
               "## One goal: predicted vs executed", "",
@@ -332,7 +386,8 @@ def run_pipeline(cfg: QuickstartConfig, fresh: bool = False) -> Path:
     t0 = _stage(2, "data", f"{cfg.n_traj} trajectories into {cfg.out / 'data'}")
     data = stage_data(cfg)
     _done(t0)
-    t0 = _stage(3, "train", f"DIDP, {cfg.steps} steps, into {cfg.out / 'run'}")
+    t0 = _stage(3, "train", f"DIDP for {cfg.train_minutes:g} min"
+                + (f" or {cfg.steps} steps" if cfg.steps else "") + f", into {cfg.out / 'run'}")
     run = stage_train(cfg, data)
     _done(t0)
     t0 = _stage(4, "evaluate", f"{cfg.n_goals} test goals, executed in the simulator")
@@ -353,7 +408,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=d.out, help=f"output folder (default {d.out})")
     p.add_argument("--n-traj", type=int, default=d.n_traj,
                    help=f"dataset size, train + test (default {d.n_traj})")
-    p.add_argument("--steps", type=int, default=d.steps, help=f"training steps (default {d.steps})")
+    p.add_argument("--train-minutes", type=float, default=d.train_minutes,
+                   help=f"wall-clock budget of the training stage, resumed runs included "
+                        f"(default {d.train_minutes:g})")
+    p.add_argument("--steps", type=int, default=d.steps,
+                   help="training steps (default: as many as --train-minutes allows on this "
+                        "machine, measured when the run starts)")
     p.add_argument("--n-goals", type=int, default=d.n_goals,
                    help=f"test goals evaluated (default {d.n_goals})")
     p.add_argument("--samples", type=int, default=d.samples,
@@ -368,12 +428,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         cfg = QuickstartConfig(out=args.out, n_traj=args.n_traj, steps=args.steps,
-                               n_goals=args.n_goals, samples=args.samples, seed=args.seed,
+                               train_minutes=args.train_minutes, n_goals=args.n_goals, samples=args.samples, seed=args.seed,
                                threads=args.threads)
         run_pipeline(cfg, fresh=args.fresh)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except Interrupted as e:
+        print(f"interrupted: {e}", file=sys.stderr)
+        return 130
     return 0
 
 
