@@ -33,6 +33,7 @@ use nalgebra::Vector3;
 use crate::gram::{padded_width, CHUNK};
 use crate::lie::{ad, ad_col, add_to_component, dexp_dot_apply, exp_and_dexp, exp_so3, unit_v6, Dexp, Se3, V6};
 use crate::model::{MagnusStep, WhipModel};
+use crate::ropes::{scale_linear, RopeScales};
 use crate::scalar::Real;
 
 /// `√3 / 12`, the Lie-bracket weight of the 4th-order Magnus expansion.
@@ -265,12 +266,14 @@ fn zanna_strains<T: Real>(model: &WhipModel, step: &MagnusStep, x: &[T]) -> [V6<
     out
 }
 
-/// Rope coordinates, rates and (optionally) accelerations for one walk.
+/// Rope coordinates, rates and (optionally) accelerations for one walk, and the length scale
+/// `s` of [`RopeScales::length`] when the walk differentiates the rope's parameters.
 #[derive(Clone, Copy)]
 struct RopeState<'a, T> {
     q: &'a [T],
     qd: &'a [T],
     qdd: Option<&'a [T]>,
+    length_scale: Option<T>,
 }
 
 /// One 4th-order Magnus step of the rope (number `index` of its grid); every column of `J` is
@@ -290,20 +293,32 @@ fn advance_rope<T: Real>(
     let ch2 = MAGNUS_C * h * h;
     let reference: V6<T> = model.rope.xi_star.map(T::cst).into();
     let [phi1_q, phi2_q] = zanna_strains(model, step, rope.q);
-    let (xi1, xi2) = (phi1_q + reference, phi2_q + reference);
-    let [xid1, xid2] = zanna_strains(model, step, rope.qd);
+    let (mut xi1, mut xi2) = (phi1_q + reference, phi2_q + reference);
+    let [mut xid1, mut xid2] = zanna_strains(model, step, rope.qd);
+    // A rope s times as long, on the same grid: the strains S_s ξ (crate::ropes).
+    if let Some(s) = rope.length_scale {
+        for x in [&mut xi1, &mut xi2, &mut xid1, &mut xid2] {
+            scale_linear(x, s);
+        }
+    }
     let omega = (xi1 + xi2) * T::cst(0.5 * h) + ad(&xi1, &xi2) * T::cst(ch2);
     let omega_dot = (xid1 + xid2) * T::cst(0.5 * h) + (ad(&xid1, &xi2) + ad(&xi1, &xid2)) * T::cst(ch2);
     // Ż q̇ (the part of Ω̈ quadratic in q̇), plus Z q̈ when accelerations are given.
     let mut z_acc = ad(&xid1, &xid2) * T::cst(2.0 * ch2);
     if let Some(qdd) = rope.qdd {
-        let [xidd1, xidd2] = zanna_strains(model, step, qdd);
+        let [mut xidd1, mut xidd2] = zanna_strains(model, step, qdd);
+        if let Some(s) = rope.length_scale {
+            scale_linear(&mut xidd1, s);
+            scale_linear(&mut xidd2, s);
+        }
         z_acc += (xidd1 + xidd2) * T::cst(0.5 * h) + (ad(&xidd1, &xi2) + ad(&xi1, &xidd2)) * T::cst(ch2);
     }
     let (gs, dexp) = exp_and_dexp(&omega);
     let s_qd = dexp.apply(&omega_dot);
     let sd_qd = dexp_dot_apply(&omega, &omega_dot, &dexp.coeffs, &omega_dot) + dexp.apply(&z_acc);
     visitor.rope_subspace(index, &dexp, &xi1, &xi2);
+    // The Jacobian's columns would need S_s too; no caller differentiates it by the parameters.
+    debug_assert!(!(with_jacobian && rope.length_scale.is_some()), "a Jacobian walk with rope scales");
     if with_jacobian {
         // S[:, c] = T(Ω) Z[:, c]. Column c of Φ is φ_c e_r (one strain row r), so
         // Z[:, c] = φ₂ c H² ad(ξ₁) e_r − φ₁ c H² ad(ξ₂) e_r + (φ₁ + φ₂) H/2 e_r and, T being
@@ -345,11 +360,14 @@ pub fn walk<T: Real>(
     jac: Option<&mut Jacobian<T>>,
     mut visit: impl FnMut(Site, &Frame<T>, &Jacobian<T>),
 ) {
-    walk_with(model, grid, q, qd, None, jac, &mut visit);
+    walk_with(model, grid, q, qd, None, jac, None, &mut visit);
 }
 
 /// [`walk`] with accelerations and a full [`Visitor`]: with `qdd = Some(q̈)` (dim n),
-/// [`Frame::psi`] is the body acceleration `J̇ q̇ + J q̈`.
+/// [`Frame::psi`] is the body acceleration `J̇ q̇ + J q̈`. With `scales`, the rope is that of
+/// the model with its parameters scaled ([`RopeScales`]; only the length changes the
+/// kinematics), which is only supported without a Jacobian.
+#[allow(clippy::too_many_arguments)]
 pub fn walk_with<T: Real>(
     model: &WhipModel,
     grid: Grid,
@@ -357,6 +375,7 @@ pub fn walk_with<T: Real>(
     qd: &[T],
     qdd: Option<&[T]>,
     jac: Option<&mut Jacobian<T>>,
+    scales: Option<&RopeScales<T>>,
     visitor: &mut impl Visitor<T>,
 ) {
     let m = model.n_joints();
@@ -395,7 +414,7 @@ pub fn walk_with<T: Real>(
     }
     let n_active = if with_jacobian { m } else { 0 };
     advance_fixed(&mut frame, jac, n_active, &pose_cst(&model.rope_attachment), visitor);
-    let rope = RopeState { q: &q[m..], qd: &qd[m..], qdd: qdd.map(|a| &a[m..]) };
+    let rope = RopeState { q: &q[m..], qd: &qd[m..], qdd: qdd.map(|a| &a[m..]), length_scale: scales.map(|s| s.length) };
     match grid {
         Grid::Dynamics => {
             // The last step (to the massless tip) is never visited: skip it.
@@ -419,14 +438,20 @@ pub fn walk_with<T: Real>(
 
 /// Pose of the rope tip (`X = 1` on the output grid) at configuration `q`.
 pub fn tip_pose<T: Real>(model: &WhipModel, q: &[T]) -> Se3<T> {
+    tip_pose_scaled(model, q, None)
+}
+
+/// [`tip_pose`] of the model with its rope parameters scaled by `scales` ([`RopeScales`]).
+pub fn tip_pose_scaled<T: Real>(model: &WhipModel, q: &[T], scales: Option<&RopeScales<T>>) -> Se3<T> {
     let qd = vec![T::zero(); q.len()];
     let mut tip = Se3::identity();
     let last = model.n_points() - 1;
-    walk(model, Grid::Output, q, &qd, None, |site, frame, _| {
+    let mut visit = |site, frame: &Frame<T>, _: &Jacobian<T>| {
         if site == (Site::Output { index: last }) {
             tip = frame.g;
         }
-    });
+    };
+    walk_with(model, Grid::Output, q, &qd, None, None, scales, &mut visit);
     tip
 }
 

@@ -15,6 +15,8 @@
 //! - [`lie`]: SE(3)/se(3), exp, tangent operator. Conventions are stated there.
 //! - [`basis`]: Legendre strain bases and Gauss–Legendre quadrature.
 //! - [`model`]: the serialisable description and the precomputed [`WhipModel`].
+//! - [`ropes`]: per-sample rope parameters ([`ropes::ROPE_PARAMS`], [`ropes::SampleModels`]) and
+//!   how they scale the model's tables ([`ropes::RopeScales`]).
 //! - [`kinematics`]: the forward recursion (poses, twists, Jacobians).
 //! - [`dynamics`]: mass matrix, generalised forces, forward dynamics, energy.
 //! - [`rnea`]: inverse dynamics without the Jacobian (the backbone of the tangents).
@@ -37,6 +39,7 @@ pub mod lie;
 pub mod model;
 pub mod rnea;
 pub mod rollout;
+pub mod ropes;
 pub mod scalar;
 mod simd;
 pub mod tangent;

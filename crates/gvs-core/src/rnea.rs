@@ -19,6 +19,7 @@ use crate::dynamics::site_inertia;
 use crate::kinematics::{walk_with, Frame, Grid, Jacobian, Site, Visitor, MAGNUS_C};
 use crate::lie::{coadj, dot3, mul_mtv, Dexp, Se3, V6};
 use crate::model::WhipModel;
+use crate::ropes::RopeScales;
 use crate::scalar::Real;
 
 /// One event of the forward pass, replayed backwards.
@@ -57,6 +58,7 @@ impl<T: Real> Default for RneaWorkspace<T> {
 struct Recorder<'a, T: Real> {
     model: &'a WhipModel,
     gravity: Vector3<T>,
+    scales: Option<&'a RopeScales<T>>,
     ws: &'a mut RneaWorkspace<T>,
 }
 
@@ -74,7 +76,13 @@ impl<T: Real> Visitor<T> for Recorder<'_, T> {
             acc[k] *= T::cst(inertia[k]);
             m_eta[k] *= T::cst(inertia[k]);
         }
-        self.ws.events.push(Event::Site(acc + coadj(&frame.eta, &m_eta)));
+        let f = acc + coadj(&frame.eta, &m_eta);
+        // A site wrench is linear in the site's inertia, so a scaled rope inertia scales it.
+        let f = match (self.scales, site) {
+            (Some(s), Site::RopeMass { .. }) => f * s.inertia,
+            _ => f,
+        };
+        self.ws.events.push(Event::Site(f));
     }
 
     fn joint_subspace(&mut self, col: usize, axis: &Vector3<T>) {
@@ -94,10 +102,17 @@ impl<T: Real> Visitor<T> for Recorder<'_, T> {
 /// joint torques and rope forces that produce the accelerations `q̈` (zero rope entries for an
 /// acceleration the rope follows freely).
 pub fn rnea<T: Real>(model: &WhipModel, ws: &mut RneaWorkspace<T>, q: &[T], qd: &[T], qdd: &[T], tau: &mut [T]) {
+    rnea_scaled(model, ws, q, qd, qdd, None, tau);
+}
+
+/// [`rnea`] of the model with its rope parameters scaled by `scales` ([`RopeScales`]): on duals
+/// seeded by [`RopeScales::log_parameter_tangents`], the tangents of `τ` hold `∂ID/∂log p` at
+/// fixed `(q, q̇, q̈)` (plus whatever `q`, `q̇`, `q̈` carry).
+pub fn rnea_scaled<T: Real>(model: &WhipModel, ws: &mut RneaWorkspace<T>, q: &[T], qd: &[T], qdd: &[T], scales: Option<&RopeScales<T>>, tau: &mut [T]) {
     let m = model.n_joints();
     ws.events.clear();
-    let mut recorder = Recorder { model, gravity: model.gravity.map(T::cst), ws };
-    walk_with(model, Grid::Dynamics, q, qd, Some(qdd), None, &mut recorder);
+    let mut recorder = Recorder { model, gravity: model.gravity.map(T::cst), scales, ws };
+    walk_with(model, Grid::Dynamics, q, qd, Some(qdd), None, scales, &mut recorder);
     tau.fill(T::zero());
     let groups = &model.rope.basis.groups;
     let mut w = V6::zeros();
@@ -116,7 +131,12 @@ pub fn rnea<T: Real>(model: &WhipModel, ws: &mut RneaWorkspace<T>, q: &[T], qd: 
                 let (c1, c2) = (coadj(xi1, &y), coadj(xi2, &y));
                 for g in groups {
                     let half = y[g.row] * (0.5 * step.h);
-                    let (alpha, beta) = (half + c2[g.row] * ch2, half - c1[g.row] * ch2);
+                    let (mut alpha, mut beta) = (half + c2[g.row] * ch2, half - c1[g.row] * ch2);
+                    // ∂Ω/∂q of a scaled rope is S_s Z: its columns on linear rows carry s.
+                    if let (Some(s), true) = (scales, g.row >= 3) {
+                        alpha *= s.length;
+                        beta *= s.length;
+                    }
                     let cols = g.cols.clone();
                     for ((t, &f1), &f2) in tau[m + cols.start..m + cols.end].iter_mut().zip(&step.phi1[cols.clone()]).zip(&step.phi2[cols]) {
                         *t += alpha * f1 + beta * f2;
@@ -127,9 +147,26 @@ pub fn rnea<T: Real>(model: &WhipModel, ws: &mut RneaWorkspace<T>, q: &[T], qd: 
     }
     let r = model.n_rope();
     let (k_mat, d_mat) = (&model.rope.stiffness, &model.rope.damping);
-    for ((t, k_row), d_row) in tau[m..].iter_mut().zip(k_mat.chunks_exact(r)).zip(d_mat.chunks_exact(r)) {
-        for (((&x, &xd), &k), &d) in q[m..].iter().zip(&qd[m..]).zip(k_row).zip(d_row) {
-            *t += x * k + xd * d;
+    let rows = k_mat.chunks_exact(r).zip(d_mat.chunks_exact(r));
+    match scales {
+        None => {
+            for (t, (k_row, d_row)) in tau[m..].iter_mut().zip(rows) {
+                for (((&x, &xd), &k), &d) in q[m..].iter().zip(&qd[m..]).zip(k_row).zip(d_row) {
+                    *t += x * k + xd * d;
+                }
+            }
+        }
+        Some(s) => {
+            // K and D are block diagonal by strain row, so a factor per row of the rope
+            // coordinate scales them.
+            for ((t, (k_row, d_row)), column) in tau[m..].iter_mut().zip(rows).zip(&model.rope.basis.columns) {
+                let (mut kq, mut dqd) = (T::zero(), T::zero());
+                for (((&x, &xd), &k), &d) in q[m..].iter().zip(&qd[m..]).zip(k_row).zip(d_row) {
+                    kq += x * k;
+                    dqd += xd * d;
+                }
+                *t += kq * s.stiffness[column.row] + dqd * s.damping[column.row];
+            }
         }
     }
 }
@@ -192,6 +229,54 @@ mod tests {
             for i in 0..n {
                 let fd = (tp[i] - tm[i]) / (2.0 * h);
                 assert!((tau[i].eps[0] - fd).abs() <= 1e-6 * scale, "dτ[{i}] = {} vs {fd}", tau[i].eps[0]);
+            }
+        }
+    }
+
+    #[test]
+    fn scaled_rnea_tangents_are_the_derivatives_by_the_log_rope_parameters() {
+        // ∂ID/∂log p at fixed (q, q̇, q̈) against centred differences of the f64 inverse
+        // dynamics of models rebuilt with p e^{±h}: every table is rebuilt from the description,
+        // so this checks the power laws and the S_s strain scaling of crate::ropes together.
+        use crate::ropes::{RopeScales, N_ROPE_PARAMS, ROPE_PARAMS};
+        for model in [WhipModel::whip20(), crate::testing::many_strains_model()] {
+            let n = model.ndof();
+            let scales = RopeScales::log_parameter_tangents();
+            let mut id = RneaWorkspace::<Dual<N_ROPE_PARAMS>>::new();
+            let mut id64 = RneaWorkspace::new();
+            for (seed, scale) in [(7, 0.0), (8, 1.5)] {
+                let (q, qd, qdd) = (uniform(n, seed, scale), uniform(n, seed + 1, 2.0), uniform(n, seed + 2, 4.0));
+                let constant = |x: &[f64]| -> Vec<Dual<N_ROPE_PARAMS>> { x.iter().map(|&v| Dual::constant(v)).collect() };
+                let mut tau = vec![Dual::constant(0.0); n];
+                rnea_scaled(&model, &mut id, &constant(&q), &constant(&qd), &constant(&qdd), Some(&scales), &mut tau);
+                let mut plain = vec![0.0; n];
+                rnea(&model, &mut id64, &q, &qd, &qdd, &mut plain);
+                // Unit factors leave the values as they are, but for the regrouped K q + D q̇ sums.
+                for (t, p) in tau.iter().zip(&plain) {
+                    assert!((t.re - p).abs() <= 1e-14 * p.abs().max(1.0), "{} vs {p}", t.re);
+                }
+                let h = 1e-5;
+                for (k, name) in ROPE_PARAMS.iter().enumerate() {
+                    let at = |f: f64, id64: &mut RneaWorkspace<f64>| {
+                        let mut d = model.description.clone();
+                        let v = match *name {
+                            "length" => &mut d.rope.length,
+                            "density" => &mut d.rope.density,
+                            "youngs_modulus" => &mut d.rope.youngs_modulus,
+                            _ => &mut d.rope.damping,
+                        };
+                        *v *= f;
+                        let mut out = vec![0.0; n];
+                        rnea(&WhipModel::new(d).unwrap(), id64, &q, &qd, &qdd, &mut out);
+                        out
+                    };
+                    let (tp, tm) = (at(h.exp(), &mut id64), at((-h).exp(), &mut id64));
+                    let scale = tau.iter().fold(1e-12f64, |a, t| a.max(t.eps[k].abs()));
+                    for i in 0..n {
+                        let fd = (tp[i] - tm[i]) / (2.0 * h);
+                        assert!((tau[i].eps[k] - fd).abs() <= 1e-6 * scale, "{name}: ∂τ[{i}] = {} vs {fd} (scale {scale})", tau[i].eps[k]);
+                    }
+                }
             }
         }
     }
