@@ -2,7 +2,9 @@
 //!
 //! Every function checks its shapes and values and returns [`Error`] on bad input; samples are
 //! independent and each one is computed the same way whatever the thread count, so results are
-//! bit-identical on 1 and N threads. `threads: None` runs on the calling pool or this process's
+//! bit-identical on 1 and N threads. The rollouts come in two forms: on one model
+//! (`simulate_theta`, ...) and on [`SampleModels`], a model per sample (`simulate_theta_models`,
+//! ...; see [`SampleModels::with_ropes`]); the first is the second with one shared model. `threads: None` runs on the calling pool or this process's
 //! default pool (see [`with_threads`]), `Some(n)` on a pool of `n` threads.
 
 use nalgebra::{Matrix3, Vector3};
@@ -15,7 +17,8 @@ use crate::integrate::{rollout, Prescribed, System, TorqueDriven};
 use crate::kinematics::{self, output_points};
 use crate::lie::{lin, Se3, V6};
 use crate::model::WhipModel;
-use crate::tangent::{self, PathParams};
+use crate::ropes::{SampleModels, N_ROPE_PARAMS};
+use crate::tangent::{self, PathParams, RopeTangents};
 
 // The entry points take and report these; `batch::RolloutOptions` and `batch::Status` stay valid.
 pub use crate::rollout::{RolloutOptions, Status};
@@ -184,18 +187,26 @@ fn gather(batch: usize, opts: &RolloutOptions, samples: Vec<SampleFrames>) -> Ro
 /// `S` segments splitting the horizon `opts.steps · opts.dt` equally; the rope starts hanging at
 /// rest.
 pub fn simulate_theta(model: &WhipModel, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
-    let m = model.n_joints();
+    simulate_theta_models(&SampleModels::shared(model), theta, n_segments, opts, threads)
+}
+
+/// [`simulate_theta`] with sample `i` on `models.get(i)`.
+pub fn simulate_theta_models(models: &SampleModels<'_>, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
+    let structure = models.structure();
+    let m = structure.n_joints();
     let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    models.check_batch(b)?;
     let horizon = opts.steps as f64 * opts.dt;
-    let bw = model.description.actuation.filter_bandwidth;
-    let x0 = vec![0.0; 2 * model.n_rope()];
+    let x0 = vec![0.0; 2 * structure.n_rope()];
     let samples = with_threads(threads, || {
         theta
             .par_chunks(m * n_segments)
+            .enumerate()
             .map_init(
-                || Workspace::new(model),
-                |ws, th| {
-                    let path = FilteredSteps::new(th, m, n_segments, horizon, bw);
+                || Workspace::new(structure),
+                |ws, (i, th)| {
+                    let model = models.get(i);
+                    let path = FilteredSteps::new(th, m, n_segments, horizon, model.description.actuation.filter_bandwidth);
                     record(model, &mut Prescribed::new(model, ws, &path), &x0, &opts)
                 },
             )
@@ -204,27 +215,29 @@ pub fn simulate_theta(model: &WhipModel, theta: &[f64], n_segments: usize, opts:
     Ok(gather(b, &opts, samples))
 }
 
-/// Runs `run(workspace, spline, x0)` for every sample of spline-driven rollouts: `values`
+/// Runs `run(model, workspace, spline, x0)` for every sample of spline-driven rollouts: `values`
 /// (B, K, m) at `knot_times`, the initial state `[q0; qd0]` (each (B, dim), zeros if absent).
 fn spline_batch(
-    model: &WhipModel,
+    models: &SampleModels<'_>,
     knot_times: &[f64],
     values: &[f64],
     (q0, qd0, dim): (Option<&[f64]>, Option<&[f64]>, usize),
     opts: RolloutOptions,
     threads: Option<usize>,
-    run: impl Fn(&mut Workspace<f64>, &CubicSpline<f64>, &[f64]) -> SampleFrames + Sync + Send,
+    run: impl Fn(&WhipModel, &mut Workspace<f64>, &CubicSpline<f64>, &[f64]) -> SampleFrames + Sync + Send,
 ) -> Result<RolloutBatch> {
-    let per_sample = knot_times.len() * model.n_joints();
+    let structure = models.structure();
+    let per_sample = knot_times.len() * structure.n_joints();
     let b = values.len() / per_sample;
+    models.check_batch(b)?;
     let samples = with_threads(threads, || {
         (0..b)
             .into_par_iter()
             .map_init(
-                || Workspace::new(model),
+                || Workspace::new(structure),
                 |ws, i| {
-                    let spline = CubicSpline::new(knot_times, &values[i * per_sample..(i + 1) * per_sample], model.n_joints());
-                    run(ws, &spline, &initial_state(q0, qd0, dim, i))
+                    let spline = CubicSpline::new(knot_times, &values[i * per_sample..(i + 1) * per_sample], structure.n_joints());
+                    run(models.get(i), ws, &spline, &initial_state(q0, qd0, dim, i))
                 },
             )
             .collect()
@@ -244,12 +257,26 @@ pub fn simulate_joints(
     opts: RolloutOptions,
     threads: Option<usize>,
 ) -> Result<RolloutBatch> {
+    simulate_joints_models(&SampleModels::shared(model), knot_times, joint_knots, rope_q0, rope_qd0, opts, threads)
+}
+
+/// [`simulate_joints`] with sample `i` on `models.get(i)`.
+pub fn simulate_joints_models(
+    models: &SampleModels<'_>,
+    knot_times: &[f64],
+    joint_knots: &[f64],
+    rope_q0: Option<&[f64]>,
+    rope_qd0: Option<&[f64]>,
+    opts: RolloutOptions,
+    threads: Option<usize>,
+) -> Result<RolloutBatch> {
     check_knot_times(knot_times)?;
-    let (m, r, k) = (model.n_joints(), model.n_rope(), knot_times.len());
+    let structure = models.structure();
+    let (m, r, k) = (structure.n_joints(), structure.n_rope(), knot_times.len());
     let b = batch_of("joint_knots", joint_knots, k * m, &format!("(B, {k}, {m})"))?;
     let q0 = optional_rows("rope_q0", rope_q0, b, r, &format!("(B, {r})"))?;
     let qd0 = optional_rows("rope_qd0", rope_qd0, b, r, &format!("(B, {r})"))?;
-    spline_batch(model, knot_times, joint_knots, (q0, qd0, r), opts, threads, |ws, path, x0| {
+    spline_batch(models, knot_times, joint_knots, (q0, qd0, r), opts, threads, |model, ws, path, x0| {
         record(model, &mut Prescribed::new(model, ws, path), x0, &opts)
     })
 }
@@ -270,7 +297,7 @@ pub fn simulate_torques(
     let b = batch_of("torque_knots", torque_knots, k * m, &format!("(B, {k}, {m})"))?;
     let q0 = optional_rows("q0", q0, b, n, &format!("(B, {n})"))?;
     let qd0 = optional_rows("qd0", qd0, b, n, &format!("(B, {n})"))?;
-    spline_batch(model, knot_times, torque_knots, (q0, qd0, n), opts, threads, |ws, input, x0| {
+    spline_batch(&SampleModels::shared(model), knot_times, torque_knots, (q0, qd0, n), opts, threads, |model, ws, input, x0| {
         record(model, &mut TorqueDriven::new(model, ws, input), x0, &opts)
     })
 }
@@ -480,13 +507,20 @@ fn tip_jacobians(batch: usize, results: Vec<(Status, [f64; 3], Vec<f64>)>) -> Ti
 
 /// tip(T) (B, 3) and d tip(T)/dθ (B, 3, m, S) of θ-driven rollouts (exact, forward mode).
 pub fn rollout_jacobian_theta(model: &WhipModel, theta: &[f64], n_segments: usize, dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
-    let m = model.n_joints();
+    rollout_jacobian_theta_models(&SampleModels::shared(model), theta, n_segments, dt, steps, threads)
+}
+
+/// [`rollout_jacobian_theta`] with sample `i` on `models.get(i)`.
+pub fn rollout_jacobian_theta_models(models: &SampleModels<'_>, theta: &[f64], n_segments: usize, dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
+    let m = models.structure().n_joints();
     let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    models.check_batch(b)?;
     let opts = RolloutOptions::new(dt, steps as f64 * dt, steps)?;
     let results = with_threads(threads, || {
         theta
             .par_chunks(m * n_segments)
-            .map(|th| tangent::rollout_tip_jacobian(model, PathParams::Theta { theta: th, segments: n_segments }, &opts))
+            .enumerate()
+            .map(|(i, th)| tangent::rollout_tip_jacobian(models.get(i), PathParams::Theta { theta: th, segments: n_segments }, &opts))
             .collect()
     })?;
     Ok(tip_jacobians(b, results))
@@ -505,6 +539,46 @@ pub fn rollout_jacobian_joints(model: &WhipModel, knot_times: &[f64], joint_knot
             .collect()
     })?;
     Ok(tip_jacobians(b, results))
+}
+
+/// Tip paths of a batch and their derivatives with respect to the log rope parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RopeJacobian {
+    /// Batch size `B`.
+    pub batch: usize,
+    /// Frame times (F,) \[s\].
+    pub t: Vec<f64>,
+    /// tip(t_k) (B, F, 3) \[m\]; NaN from a divergence on.
+    pub tip: Vec<f64>,
+    /// d tip(t_k) / d log p (B, F, 3, 4) \[m\], columns in [`crate::ropes::ROPE_PARAMS`] order.
+    pub jac: Vec<f64>,
+    /// Per sample.
+    pub status: Vec<Status>,
+}
+
+/// Tip paths (B, F, 3) of θ-driven rollouts (θ (B, m, S), as [`simulate_theta`]) and their exact
+/// derivatives by the log rope parameters (B, F, 3, 4), sample `i` on `models.get(i)`'s rope
+/// (forward-mode tangents, [`tangent::rollout_rope_tangents`]).
+pub fn rope_jacobian_theta(models: &SampleModels<'_>, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RopeJacobian> {
+    let m = models.structure().n_joints();
+    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    models.check_batch(b)?;
+    let samples: Vec<RopeTangents> = with_threads(threads, || {
+        theta
+            .par_chunks(m * n_segments)
+            .enumerate()
+            .map(|(i, th)| tangent::rollout_rope_tangents(models.get(i), PathParams::Theta { theta: th, segments: n_segments }, &opts))
+            .collect()
+    })?;
+    let f = opts.n_frames();
+    let t = (0..f).map(|k| (k * opts.record_every) as f64 * opts.dt).collect();
+    let mut out = RopeJacobian { batch: b, t, tip: Vec::with_capacity(b * f * 3), jac: Vec::with_capacity(b * f * 3 * N_ROPE_PARAMS), status: Vec::with_capacity(b) };
+    for s in samples {
+        out.tip.extend(s.tip);
+        out.jac.extend(s.jac);
+        out.status.push(s.status);
+    }
+    Ok(out)
 }
 
 /// Joint paths of θ (B, m, S) over `duration` at `times` (F,): (B, F, m, 3) holding

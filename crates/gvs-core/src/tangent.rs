@@ -16,17 +16,28 @@
 //!   The values come from the f64 forward dynamics (whose `M` and Cholesky factor give the
 //!   solves); `dID` is one inverse-dynamics pass on duals, O(sites · (6 + n)) per tangent instead
 //!   of the O(sites · 6n) dual Jacobian and the dual `JᵀMJ`.
+//! - Rope-parameter derivatives ([`rollout_rope_tangents`]) run the same rollout with the joint
+//!   path constant and the rope's parameters seeded instead, as the unit factors of
+//!   [`RopeScales::log_parameter_tangents`]: the dual pass then adds the explicit
+//!   `∂ID_r/∂log p` to `dID_r`,
+//!   ```text
+//!   M_rr dq̈_r = −(∂ID_r/∂q_r dq_r + ∂ID_r/∂q̇_r dq̇_r + ∂ID_r/∂log p),
+//!   ```
+//!   and the output walk adds `∂tip/∂log p` (length only) at every recorded frame. For ρ, E, η
+//!   the explicit terms are `ID_r − K q − D q̇`, `K q_r` and `D q̇_r`; L enters every table
+//!   (crate::ropes).
 
 use nalgebra::{Matrix6, Vector3};
 
 use crate::actuation::{CubicSpline, FilteredSteps, JointPath};
 use crate::dynamics::{NotPositiveDefinite, Workspace};
 use crate::integrate::{rollout, Prescribed, PrescribedDynamics};
-use crate::kinematics::{tip_jacobian, tip_pose};
+use crate::kinematics::{tip_jacobian, tip_pose, tip_pose_scaled};
 use crate::lie::{log_se3, Dexp, Se3, V6};
 use crate::model::WhipModel;
-use crate::rnea::{rnea, RneaWorkspace};
+use crate::rnea::{rnea_scaled, RneaWorkspace};
 use crate::rollout::{RolloutOptions, Status};
+use crate::ropes::{RopeScales, N_ROPE_PARAMS};
 use crate::scalar::{cholesky_solve, Columns, Dual, Real};
 
 /// Number of tangent directions carried per pass.
@@ -67,11 +78,19 @@ pub struct TangentWorkspace<const N: usize> {
     qdd: Vec<Dual<N>>,
     tau: Vec<Dual<N>>,
     rhs: Vec<Columns<N>>,
+    /// The rope's parameters as seeded factors, when they are differentiated.
+    scales: Option<RopeScales<Dual<N>>>,
 }
 
 impl<const N: usize> TangentWorkspace<N> {
-    /// Buffers sized for `model`.
+    /// Buffers sized for `model`, for tangents carried by `q`, `q̇` and the joint path.
     pub fn new(model: &WhipModel) -> Self {
+        Self::with_rope_scales(model, None)
+    }
+
+    /// Buffers sized for `model`; with `scales`, the tangents of the rope's parameters seeded
+    /// in them are added ([`crate::ropes`]).
+    pub fn with_rope_scales(model: &WhipModel, scales: Option<RopeScales<Dual<N>>>) -> Self {
         let (n, m) = (model.ndof(), model.n_joints());
         TangentWorkspace {
             values: Workspace::new(model),
@@ -84,6 +103,7 @@ impl<const N: usize> TangentWorkspace<N> {
             qdd: vec![Dual::constant(0.0); n],
             tau: vec![Dual::constant(0.0); n],
             rhs: vec![Columns([0.0; N]); n - m],
+            scales,
         }
     }
 }
@@ -109,7 +129,7 @@ impl<const N: usize> PrescribedDynamics<Dual<N>> for TangentWorkspace<N> {
         for (a, &v) in self.qdd[m..].iter_mut().zip(&self.qdd_r) {
             *a = Dual::constant(v);
         }
-        rnea(model, &mut self.rnea, q, qd, &self.qdd, &mut self.tau);
+        rnea_scaled(model, &mut self.rnea, q, qd, &self.qdd, self.scales.as_ref(), &mut self.tau);
         let factor = self.values.rope_factor(model);
         let mass = &self.values.mass;
         for (a, &v) in qdd_rope.iter_mut().zip(&self.qdd_r) {
@@ -221,6 +241,53 @@ pub fn rollout_tip_jacobian(model: &WhipModel, params: PathParams<'_>, opts: &Ro
         }
     }
     (status, tip, jac)
+}
+
+/// Tip positions at the recorded frames of a prescribed-joint rollout and their derivatives with
+/// respect to the log rope parameters ([`crate::ropes::ROPE_PARAMS`] order).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RopeTangents {
+    /// How the rollout ended.
+    pub status: Status,
+    /// `tip(t_k)` (F, 3) \[m\]; NaN from the frame of a divergence on.
+    pub tip: Vec<f64>,
+    /// `d tip(t_k) / d log p` (F, 3, 4) \[m\]: the tip's displacement per relative change of each
+    /// parameter; NaN where `tip` is.
+    pub jac: Vec<f64>,
+}
+
+/// [`RopeTangents`] of the rollout whose joints follow `params` (θ or knots, not differentiated),
+/// from the hanging rest state (which does not depend on the rope's parameters).
+pub fn rollout_rope_tangents(model: &WhipModel, params: PathParams<'_>, opts: &RolloutOptions) -> RopeTangents {
+    const P: usize = N_ROPE_PARAMS;
+    let constant = |v: &[f64]| -> Vec<Dual<P>> { v.iter().map(|&x| Dual::constant(x)).collect() };
+    let m = model.n_joints();
+    let horizon = opts.steps as f64 * opts.dt;
+    match params {
+        PathParams::Theta { theta, segments } => {
+            let path = FilteredSteps::new(&constant(theta), m, segments, horizon, model.description.actuation.filter_bandwidth);
+            rope_tangents_along(model, &path, opts)
+        }
+        PathParams::Knots { times, values } => rope_tangents_along(model, &CubicSpline::new(times, &constant(values), m), opts),
+    }
+}
+
+fn rope_tangents_along<P: JointPath<Dual<N_ROPE_PARAMS>>>(model: &WhipModel, path: &P, opts: &RolloutOptions) -> RopeTangents {
+    const K: usize = N_ROPE_PARAMS;
+    let scales = RopeScales::log_parameter_tangents();
+    let mut ws = TangentWorkspace::<K>::with_rope_scales(model, Some(scales));
+    let mut sys = Prescribed::new(model, &mut ws, path);
+    let x0 = vec![Dual::constant(0.0); 2 * model.n_rope()];
+    let f = opts.n_frames();
+    let (mut tip, mut jac) = (vec![f64::NAN; 3 * f], vec![f64::NAN; 3 * K * f]);
+    let status = rollout(&mut sys, model, &x0, opts, |frame, _, q, _, _| {
+        let p = tip_pose_scaled(model, q, Some(&scales)).p;
+        for c in 0..3 {
+            tip[3 * frame + c] = p[c].re;
+            jac[(3 * frame + c) * K..(3 * frame + c + 1) * K].copy_from_slice(&p[c].eps);
+        }
+    });
+    RopeTangents { status, tip, jac }
 }
 
 #[cfg(test)]
