@@ -41,10 +41,15 @@ __all__ = [
     "tip_log_error",
     "rollout_jacobian_theta",
     "rollout_jacobian_joints",
+    "rope_jacobian_theta",
+    "ROPE_PARAMS",
     "__version__",
 ]
 
 __version__: str
+#: The rope parameters a batch may set per sample (``ropes`` (B, 4) columns) and the columns of
+#: the rope-parameter tangents: ("length", "density", "youngs_modulus", "damping").
+ROPE_PARAMS: tuple[str, ...]
 
 _F64 = npt.NDArray[np.float64]
 
@@ -102,6 +107,7 @@ def simulate_theta(
     duration: float,
     record_every: int,
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4) in ROPE_PARAMS order [m, kg/m³, Pa, Pa·s]
 ) -> _RolloutDict: ...
 def simulate_joints(
     model: WhipModel,
@@ -113,6 +119,7 @@ def simulate_joints(
     rope_q0: _F64 | None = None,  # (B, r)
     rope_qd0: _F64 | None = None,  # (B, r)
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4)
 ) -> _RolloutDict: ...
 def simulate_torques(
     model: WhipModel,
@@ -165,6 +172,7 @@ def rollout_jacobian_theta(
     dt: float,
     duration: float,
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4)
 ) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, m, S), status
     ...
 def rollout_jacobian_joints(
@@ -175,4 +183,14 @@ def rollout_jacobian_joints(
     duration: float,
     threads: int | None = None,
 ) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, K, m), status
+    ...
+def rope_jacobian_theta(
+    model: WhipModel,
+    theta: _F64,  # (B, m, S)
+    dt: float,
+    duration: float,
+    record_every: int,
+    ropes: _F64 | None = None,  # (B, 4)
+    threads: int | None = None,
+) -> tuple[_F64, _F64, list[str]]:  # tip (B, F, 3), d tip / d log ROPE_PARAMS (B, F, 3, 4), status
     ...

@@ -43,6 +43,7 @@ from didp import _gvs
 from didp._gvs import InvalidValueError, ShapeError
 
 __all__ = [
+    "ROPE_PARAMS",
     "THETA_HIGH",
     "THETA_LOW",
     "Rollout",
@@ -54,6 +55,7 @@ __all__ = [
     "mass_matrix",
     "rollout_jacobian",
     "rollout_jacobian_joints",
+    "rope_jacobian",
     "sample_theta",
     "simulate",
     "simulate_joints",
@@ -71,6 +73,10 @@ F64 = npt.NDArray[np.float64]
 THETA_LOW = np.array([-math.pi, -math.pi / 2])
 #: Upper bounds of the θ sampling distribution (docs/benchmark.md), per joint row [rad].
 THETA_HIGH = np.array([math.pi, math.pi / 4])
+#: The rope parameters that may differ per sample, in the column order of every ``ropes`` (B, 4)
+#: argument and of :func:`rope_jacobian`'s derivatives: length [m], density [kg/m³],
+#: Young's modulus [Pa], Kelvin–Voigt damping [Pa·s] (the keys of ``WhipModel(rope={...})``).
+ROPE_PARAMS: tuple[str, ...] = _gvs.ROPE_PARAMS
 
 # ---------------------------------------------------------------------------------------------
 # Argument conversion
@@ -495,6 +501,7 @@ def simulate(
     duration: float = 0.5,
     record_every: int = 1,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> Rollout:
     """Simulates θ-driven rollouts (the benchmark's actuation, docs/benchmark.md).
 
@@ -510,6 +517,10 @@ def simulate(
         record_every: record every k-th step (k divides the steps) and t = 0.
         threads: None: all cores (``RAYON_NUM_THREADS`` if set; a forked child starts its own
             pool); k >= 1: k threads.
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order (length [m],
+            density [kg/m³], Young's modulus [Pa], damping [Pa·s]): sample b runs on ``model``
+            with its rope's parameters replaced by row b. None: ``model``'s rope for every
+            sample. A row equal to the model's own parameters gives the same bits as None.
 
     Returns:
         A :class:`Rollout` with F = duration / dt / record_every + 1 frames.
@@ -523,6 +534,7 @@ def simulate(
         _real(duration, "duration"),
         _int(record_every, "record_every", 1),
         _threads(threads),
+        _f64_opt(ropes, "ropes"),
     )
     return _rollout(d)
 
@@ -557,6 +569,7 @@ def simulate_joints(
     rope_q0: npt.ArrayLike | None = None,
     rope_qd0: npt.ArrayLike | None = None,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> Rollout:
     """Simulates rollouts whose joints follow given paths (how a policy's trajectory is run).
 
@@ -573,6 +586,8 @@ def simulate_joints(
         rope_q0: (B, r) initial rope coordinates (default 0: hanging straight).
         rope_qd0: (B, r) initial rope rates (default 0).
         threads: thread count (None: all cores).
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate`.
 
     Returns:
         A :class:`Rollout`.
@@ -590,6 +605,7 @@ def simulate_joints(
         _f64_opt(rope_q0, "rope_q0"),
         _f64_opt(rope_qd0, "rope_qd0"),
         _threads(threads),
+        _f64_opt(ropes, "ropes"),
     )
     return _rollout(d)
 
@@ -787,6 +803,7 @@ def rollout_jacobian(
     dt: float = 1e-3,
     duration: float = 0.5,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> tuple[F64, F64]:
     """tip(T) of θ-driven rollouts and its exact derivative d tip(T)/dθ.
 
@@ -799,12 +816,67 @@ def rollout_jacobian(
         dt: RK4 step [s].
         duration: horizon T [s].
         threads: thread count.
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate` (the derivative is taken on each sample's own rope).
 
     Returns:
         ``(tip, jac)``: tip(T) (B, 3) [m] and d tip(T)/dθ (B, 3, m, S) [m/rad].
     """
     tip, jac, _status = _gvs.rollout_jacobian_theta(
-        _native_model(model), _f64(theta, "theta"), _real(dt, "dt"), _real(duration, "duration"), _threads(threads)
+        _native_model(model),
+        _f64(theta, "theta"),
+        _real(dt, "dt"),
+        _real(duration, "duration"),
+        _threads(threads),
+        _f64_opt(ropes, "ropes"),
+    )
+    return tip, jac
+
+
+def rope_jacobian(
+    theta: npt.ArrayLike,
+    model: WhipModel | None = None,
+    *,
+    ropes: npt.ArrayLike | None = None,
+    dt: float = 1e-3,
+    duration: float = 0.5,
+    record_every: int = 10,
+    threads: int | None = None,
+) -> tuple[F64, F64]:
+    """The tip path of θ-driven rollouts and its exact derivatives by the log rope parameters.
+
+    ``jac[b, k, :, j] = ∂ tip(t_k) / ∂ log p_j`` for ``p = ROPE_PARAMS`` (length, density,
+    Young's modulus, damping) of sample b's rope: the tip's displacement [m] per relative change
+    of the parameter (multiply by ``δp / p`` for a small change δp). Forward-mode tangents
+    through the same RK4 rollout as :func:`simulate` (exact for the discretised model, not finite
+    differences); ``tip`` equals ``simulate(...).tip`` bit for bit.
+
+    With the joints prescribed only E/ρ, η/ρ and L matter: the density, modulus and damping
+    columns sum to zero (to rounding, about 1e-14 of a column).
+
+    Args:
+        theta: (B, m, S) set points [rad].
+        model: the model (default whip20); its rope for every sample unless ``ropes`` is given.
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate`.
+        dt: RK4 step [s].
+        duration: horizon T [s], a whole number of steps.
+        record_every: record every k-th step (and t = 0).
+        threads: thread count.
+
+    Returns:
+        ``(tip, jac)``: the tip path (B, F, 3) [m] at t = 0, dt·record_every, …, T and
+        d tip / d log ROPE_PARAMS (B, F, 3, 4) [m]. A diverged sample gets NaN from the
+        divergence on.
+    """
+    tip, jac, _status = _gvs.rope_jacobian_theta(
+        _native_model(model),
+        _f64(theta, "theta"),
+        _real(dt, "dt"),
+        _real(duration, "duration"),
+        _int(record_every, "record_every", 1),
+        _f64_opt(ropes, "ropes"),
+        _threads(threads),
     )
     return tip, jac
 

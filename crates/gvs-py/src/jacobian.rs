@@ -2,6 +2,7 @@
 //! the derivatives of tip(T) with respect to θ or to joint knots through the RK4 rollout.
 
 use gvs_core::batch;
+use gvs_core::ropes::{SampleModels, N_ROPE_PARAMS};
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 
@@ -9,7 +10,7 @@ use crate::convert::{check_threads, to_numpy, ArrayArg, Dim};
 use crate::error::run_detached;
 use crate::kinematics::{configurations, per_configuration};
 use crate::model::PyWhipModel;
-use crate::simulate::{knots, options};
+use crate::simulate::{knots, options, ropes_arg};
 
 type Arr<'py> = Bound<'py, PyArrayDyn<f64>>;
 
@@ -90,11 +91,13 @@ pub fn tip_log_error<'py>(
 ///     dt (float): RK4 step [s].
 ///     duration (float): horizon T [s], a whole number of steps.
 ///     threads (int | None): thread count.
+///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters in `ROPE_PARAMS`
+///         order replacing the model's (None: the model's rope for every sample).
 ///
 /// Returns:
 ///     tuple: tip (B, 3) [m], jac (B, 3, n_joints, S) [m/rad], status (list of B str).
 #[pyfunction]
-#[pyo3(signature = (model, theta, dt, duration, threads=None))]
+#[pyo3(signature = (model, theta, dt, duration, threads=None, ropes=None))]
 pub fn rollout_jacobian_theta<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyWhipModel>,
@@ -102,18 +105,73 @@ pub fn rollout_jacobian_theta<'py>(
     dt: f64,
     duration: f64,
     threads: Option<usize>,
+    ropes: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
     let model = &model.get().inner;
     let m = model.n_joints();
     let theta = ArrayArg::extract(theta, "theta")?;
     let shape = theta.expect(py, &[Dim::Any("B", 1), Dim::Is(m), Dim::Any("S", 1)])?;
     theta.expect_finite(py)?;
+    let (b, s) = (shape[0], shape[2]);
+    let ropes = ropes_arg(py, ropes, b)?;
     let threads = check_threads(py, threads)?;
     let steps = options(py, dt, duration, 1)?.steps;
-    let (b, s) = (shape[0], shape[2]);
     let data = theta.data;
-    let r = run_detached(py, move || batch::rollout_jacobian_theta(model, &data, s, dt, steps, threads))?;
+    let r = run_detached(py, move || {
+        let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
+        batch::rollout_jacobian_theta_models(&models, &data, s, dt, steps, threads)
+    })?;
     tip_jacobian_tuple(py, r, &[b, 3, m, s])
+}
+
+/// The tip path of θ-driven rollouts and its exact derivatives with respect to the log rope
+/// parameters (forward-mode tangents through the RK4 rollout, each sample on its own rope).
+///
+/// `jac[b, k, :, j] = d tip(t_k) / d log p_j` with `p = ROPE_PARAMS` (length, density,
+/// youngs_modulus, damping): the tip's displacement [m] per relative change of `p_j`.
+///
+/// Args:
+///     model (WhipModel): the model (the rope of every sample unless `ropes` is given).
+///     theta (numpy.ndarray[float64]): (B, n_joints, S) set points [rad].
+///     dt (float): RK4 step [s].
+///     duration (float): horizon T [s], a whole number of steps.
+///     record_every (int): record every k-th step (and t = 0).
+///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters.
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     tuple: tip (B, F, 3) [m], jac (B, F, 3, 4) [m], status (list of B str); NaN from a
+///     divergence on.
+#[pyfunction]
+#[pyo3(signature = (model, theta, dt, duration, record_every, ropes=None, threads=None))]
+#[allow(clippy::too_many_arguments)]
+pub fn rope_jacobian_theta<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, PyWhipModel>,
+    theta: &Bound<'py, PyAny>,
+    dt: f64,
+    duration: f64,
+    record_every: usize,
+    ropes: Option<&Bound<'py, PyAny>>,
+    threads: Option<usize>,
+) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
+    let model = &model.get().inner;
+    let m = model.n_joints();
+    let theta = ArrayArg::extract(theta, "theta")?;
+    let shape = theta.expect(py, &[Dim::Any("B", 1), Dim::Is(m), Dim::Any("S", 1)])?;
+    theta.expect_finite(py)?;
+    let (b, s) = (shape[0], shape[2]);
+    let ropes = ropes_arg(py, ropes, b)?;
+    let threads = check_threads(py, threads)?;
+    let opts = options(py, dt, duration, record_every)?;
+    let data = theta.data;
+    let r = run_detached(py, move || {
+        let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
+        batch::rope_jacobian_theta(&models, &data, s, opts, threads)
+    })?;
+    let f = r.t.len();
+    let status = r.status.iter().map(|s| s.to_string()).collect();
+    Ok((to_numpy(py, "tip", r.tip, &[b, f, 3])?, to_numpy(py, "jac", r.jac, &[b, f, 3, N_ROPE_PARAMS])?, status))
 }
 
 /// tip(T) of knot-driven rollouts and its exact derivative with respect to the joint knots.

@@ -4,6 +4,7 @@
 //! with the GIL released, and returns a dict of NumPy arrays that own the core's buffers.
 
 use gvs_core::batch;
+use gvs_core::ropes::{SampleModels, N_ROPE_PARAMS};
 use gvs_core::{RolloutBatch, RolloutOptions, WhipModel};
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
@@ -37,6 +38,18 @@ pub fn options(py: Python<'_>, dt: f64, duration: f64, record_every: usize) -> P
     run_attached(py, || RolloutOptions::new(dt, duration, record_every))
 }
 
+/// Checks the optional per-sample rope parameters `ropes` (B, 4) against the batch size; their
+/// values are checked by the core, row and field named, when the models are built.
+pub fn ropes_arg(py: Python<'_>, obj: Option<&Bound<'_, PyAny>>, b: usize) -> PyResult<Option<Vec<f64>>> {
+    match ArrayArg::extract_opt(obj, "ropes")? {
+        None => Ok(None),
+        Some(a) => {
+            a.expect(py, &[Dim::Named("B", b), Dim::Is(N_ROPE_PARAMS)])?;
+            Ok(Some(a.data))
+        }
+    }
+}
+
 /// Simulates a batch of θ-driven rollouts (prescribed joints; the θ action of docs/benchmark.md).
 ///
 /// Args:
@@ -46,11 +59,15 @@ pub fn options(py: Python<'_>, dt: f64, duration: f64, record_every: usize) -> P
 ///     duration (float): horizon T [s], a whole number of steps.
 ///     record_every (int): record every k-th step (and t = 0).
 ///     threads (int | None): None: the per-process default pool (all cores, or RAYON_NUM_THREADS); k: a pool of k threads.
+///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters in `ROPE_PARAMS`
+///         order (length [m], density [kg/m³], Young's modulus [Pa], damping [Pa·s]) replacing the
+///         model's; None: the model's rope for every sample.
 ///
 /// Returns:
 ///     dict: `t`, `q`, `qd`, `torque`, `points`, `points_vel`, `ok`, `status`.
 #[pyfunction]
-#[pyo3(signature = (model, theta, dt, duration, record_every, threads=None))]
+#[pyo3(signature = (model, theta, dt, duration, record_every, threads=None, ropes=None))]
+#[allow(clippy::too_many_arguments)]
 pub fn simulate_theta<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyWhipModel>,
@@ -59,16 +76,21 @@ pub fn simulate_theta<'py>(
     duration: f64,
     record_every: usize,
     threads: Option<usize>,
+    ropes: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let model = &model.get().inner;
     let theta = ArrayArg::extract(theta, "theta")?;
     let shape = theta.expect(py, &[Dim::Any("B", 1), Dim::Is(model.n_joints()), Dim::Any("S", 1)])?;
     theta.expect_finite(py)?;
+    let ropes = ropes_arg(py, ropes, shape[0])?;
     let threads = check_threads(py, threads)?;
     let opts = options(py, dt, duration, record_every)?;
     let n_segments = shape[2];
     let data = theta.data;
-    let r = run_detached(py, move || batch::simulate_theta(model, &data, n_segments, opts, threads))?;
+    let r = run_detached(py, move || {
+        let models = SampleModels::with_ropes(model, ropes.as_deref(), shape[0])?;
+        batch::simulate_theta_models(&models, &data, n_segments, opts, threads)
+    })?;
     rollout_dict(py, model, r)
 }
 
@@ -118,11 +140,12 @@ fn optional_state(
 ///     rope_q0 (numpy.ndarray[float64] | None): (B, n_rope) initial rope coordinates.
 ///     rope_qd0 (numpy.ndarray[float64] | None): (B, n_rope) initial rope rates [1/s].
 ///     threads (int | None): thread count.
+///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters, as `simulate_theta`.
 ///
 /// Returns:
 ///     dict: as `simulate_theta`.
 #[pyfunction]
-#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, record_every, rope_q0=None, rope_qd0=None, threads=None))]
+#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, record_every, rope_q0=None, rope_qd0=None, threads=None, ropes=None))]
 pub fn simulate_joints<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyWhipModel>,
@@ -134,16 +157,19 @@ pub fn simulate_joints<'py>(
     rope_q0: Option<&Bound<'py, PyAny>>,
     rope_qd0: Option<&Bound<'py, PyAny>>,
     threads: Option<usize>,
+    ropes: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let model = &model.get().inner;
     let (kt, kv, b) = knots(py, model, knot_times, joint_knots, "joint_knots")?;
     let q0 = optional_state(py, rope_q0, "rope_q0", b, model.n_rope())?;
     let qd0 = optional_state(py, rope_qd0, "rope_qd0", b, model.n_rope())?;
+    let ropes = ropes_arg(py, ropes, b)?;
     let threads = check_threads(py, threads)?;
     let opts = options(py, dt, duration, record_every)?;
     let (kt, kv) = (kt.data, kv.data);
     let r = run_detached(py, move || {
-        batch::simulate_joints(model, &kt, &kv, q0.as_deref(), qd0.as_deref(), opts, threads)
+        let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
+        batch::simulate_joints_models(&models, &kt, &kv, q0.as_deref(), qd0.as_deref(), opts, threads)
     })?;
     rollout_dict(py, model, r)
 }
