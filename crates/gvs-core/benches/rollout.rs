@@ -6,14 +6,15 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use std::hint::black_box;
 
 use gvs_core::actuation::FilteredSteps;
-use gvs_core::batch::{rollout_jacobian_theta, simulate_theta, RolloutOptions};
+use gvs_core::batch::{rollout_jacobian_theta, rope_jacobian_theta, simulate_theta, RolloutOptions};
 use gvs_core::dynamics::{assemble, Workspace};
 use gvs_core::integrate::{rollout, Prescribed};
 use gvs_core::kinematics::tip_jacobian;
 use gvs_core::lie::V6;
 use gvs_core::rnea::{rnea, RneaWorkspace};
+use gvs_core::ropes::SampleModels;
 use gvs_core::scalar::Dual;
-use gvs_core::WhipModel;
+use gvs_core::{ModelDescription, WhipModel};
 
 /// θ samples from the sampling box of `docs/benchmark.md` (Actions) by a fixed LCG (no RNG crate
 /// needed).
@@ -90,7 +91,16 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("rollout_tangents");
     group.sample_size(10);
     group.bench_function("T=0.5s/tangents=8", |b| b.iter(|| rollout_jacobian_theta(&model, black_box(&theta[..8]), 4, 1e-3, 500, Some(1)).unwrap()));
+    // d tip(t_k) / d log(L, ρ, E, η) at the 51 frames: 4 tangents, plus the tip walk per frame.
+    let shared = SampleModels::shared(&model);
+    let recorded = RolloutOptions::new(1e-3, 0.5, 10).unwrap();
+    group.bench_function("T=0.5s/rope_params=4", |b| b.iter(|| rope_jacobian_theta(&shared, black_box(&theta[..8]), 4, recorded, Some(1)).unwrap()));
     group.finish();
+
+    // Building a model, what a per-sample rope costs (`SampleModels::with_ropes`): the quadrature,
+    // the basis at every Magnus and output point, K and D.
+    let description = ModelDescription::default();
+    c.bench_function("model_build/whip20", |b| b.iter(|| WhipModel::new(black_box(description.clone())).unwrap()));
 
     // A batch of 64 recorded rollouts (51 frames) on 1 and 2 threads.
     let mut group = c.benchmark_group("simulate_batch");

@@ -169,8 +169,13 @@ fn record<S: System<f64>>(model: &WhipModel, sys: &mut S, x0: &[f64], opts: &Rol
     out
 }
 
+/// The recorded frame times (F,) \[s\].
+fn frame_times(opts: &RolloutOptions) -> Vec<f64> {
+    (0..opts.n_frames()).map(|k| (k * opts.record_every) as f64 * opts.dt).collect()
+}
+
 fn gather(batch: usize, opts: &RolloutOptions, samples: Vec<SampleFrames>) -> RolloutBatch {
-    let t = (0..opts.n_frames()).map(|k| (k * opts.record_every) as f64 * opts.dt).collect();
+    let t = frame_times(opts);
     let mut out = RolloutBatch { batch, t, q: vec![], qd: vec![], torque: vec![], points: vec![], points_vel: vec![], status: vec![] };
     for s in samples {
         out.q.extend(s.q);
@@ -571,8 +576,13 @@ pub fn rope_jacobian_theta(models: &SampleModels<'_>, theta: &[f64], n_segments:
             .collect()
     })?;
     let f = opts.n_frames();
-    let t = (0..f).map(|k| (k * opts.record_every) as f64 * opts.dt).collect();
-    let mut out = RopeJacobian { batch: b, t, tip: Vec::with_capacity(b * f * 3), jac: Vec::with_capacity(b * f * 3 * N_ROPE_PARAMS), status: Vec::with_capacity(b) };
+    let mut out = RopeJacobian {
+        batch: b,
+        t: frame_times(&opts),
+        tip: Vec::with_capacity(b * f * 3),
+        jac: Vec::with_capacity(b * f * 3 * N_ROPE_PARAMS),
+        status: Vec::with_capacity(b),
+    };
     for s in samples {
         out.tip.extend(s.tip);
         out.jac.extend(s.jac);

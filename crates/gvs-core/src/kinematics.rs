@@ -317,8 +317,9 @@ fn advance_rope<T: Real>(
     let s_qd = dexp.apply(&omega_dot);
     let sd_qd = dexp_dot_apply(&omega, &omega_dot, &dexp.coeffs, &omega_dot) + dexp.apply(&z_acc);
     visitor.rope_subspace(index, &dexp, &xi1, &xi2);
-    // The Jacobian's columns would need S_s too; no caller differentiates it by the parameters.
-    debug_assert!(!(with_jacobian && rope.length_scale.is_some()), "a Jacobian walk with rope scales");
+    // Its columns would need S_s on the linear rows too; no caller differentiates the Jacobian
+    // by the rope's parameters, so that is refused rather than left wrong.
+    assert!(!(with_jacobian && rope.length_scale.is_some()), "walk_with: a Jacobian walk with rope scales is not supported");
     if with_jacobian {
         // S[:, c] = T(Ω) Z[:, c]. Column c of Φ is φ_c e_r (one strain row r), so
         // Z[:, c] = φ₂ c H² ad(ξ₁) e_r − φ₁ c H² ad(ξ₂) e_r + (φ₁ + φ₂) H/2 e_r and, T being
