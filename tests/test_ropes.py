@@ -53,6 +53,24 @@ def test_joint_paths_and_theta_jacobians_take_ropes_too(rng):
         np.testing.assert_array_equal(jac[b], j1[0])
 
 
+def test_torques_and_knot_jacobians_take_ropes_too(rng):
+    knots = np.linspace(0.0, 0.05, 4)
+    torques = rng.normal(0.0, 2.0, (3, 4, 2))
+    r = sim.simulate_torques(knots, torques, ropes=ROPES, record_every=10)
+    joints = rng.normal(0.0, 0.3, (3, 4, 2))
+    joints[:, 0] = 0.0
+    tip, jac = sim.rollout_jacobian_joints(knots, joints, ropes=ROPES)
+    path, dpath = sim.rope_jacobian_joints(knots, joints, ropes=ROPES, record_every=25)
+    assert path.shape == (3, 3, 3) and dpath.shape == (3, 3, 3, 4)
+    np.testing.assert_array_equal(path, sim.simulate_joints(knots, joints, ropes=ROPES, record_every=25).tip)
+    for b, row in enumerate(ROPES):
+        m = _model_of(row)
+        np.testing.assert_array_equal(r.q[b], sim.simulate_torques(knots, torques[b : b + 1], m, record_every=10).q[0])
+        t1, j1 = sim.rollout_jacobian_joints(knots, joints[b : b + 1], m)
+        np.testing.assert_array_equal(jac[b], j1[0])
+        np.testing.assert_array_equal(dpath[b], sim.rope_jacobian_joints(knots, joints[b : b + 1], m, record_every=25)[1][0])
+
+
 def test_rope_jacobian_shapes_values_and_threads(rng):
     theta = sim.sample_theta(3, rng)
     tip, jac = sim.rope_jacobian(theta, ropes=ROPES, duration=0.1, record_every=20, threads=1)

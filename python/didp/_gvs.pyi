@@ -42,6 +42,7 @@ __all__ = [
     "rollout_jacobian_theta",
     "rollout_jacobian_joints",
     "rope_jacobian_theta",
+    "rope_jacobian_joints",
     "ROPE_PARAMS",
     "__version__",
 ]
@@ -131,6 +132,7 @@ def simulate_torques(
     q0: _F64 | None = None,  # (B, n)
     qd0: _F64 | None = None,  # (B, n)
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4)
 ) -> _RolloutDict: ...
 def theta_joint_path(
     model: WhipModel,
@@ -182,11 +184,23 @@ def rollout_jacobian_joints(
     dt: float,
     duration: float,
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4)
 ) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, K, m), status
     ...
 def rope_jacobian_theta(
     model: WhipModel,
     theta: _F64,  # (B, m, S)
+    dt: float,
+    duration: float,
+    record_every: int,
+    ropes: _F64 | None = None,  # (B, 4)
+    threads: int | None = None,
+) -> tuple[_F64, _F64, list[str]]:  # tip (B, F, 3), d tip / d log ROPE_PARAMS (B, F, 3, 4), status
+    ...
+def rope_jacobian_joints(
+    model: WhipModel,
+    knot_times: _F64,  # (K,)
+    joint_knots: _F64,  # (B, K, m)
     dt: float,
     duration: float,
     record_every: int,

@@ -56,6 +56,7 @@ __all__ = [
     "rollout_jacobian",
     "rollout_jacobian_joints",
     "rope_jacobian",
+    "rope_jacobian_joints",
     "sample_theta",
     "simulate",
     "simulate_joints",
@@ -621,6 +622,7 @@ def simulate_torques(
     q0: npt.ArrayLike | None = None,
     qd0: npt.ArrayLike | None = None,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> Rollout:
     """Simulates rollouts driven by joint torques (direct torque input; the joints are free).
 
@@ -636,6 +638,8 @@ def simulate_torques(
         q0: (B, n) initial coordinates (default 0).
         qd0: (B, n) initial rates (default 0).
         threads: thread count (None: all cores).
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate`.
 
     Returns:
         A :class:`Rollout` (``torque`` holds the applied torques).
@@ -653,6 +657,7 @@ def simulate_torques(
         _f64_opt(q0, "q0"),
         _f64_opt(qd0, "qd0"),
         _threads(threads),
+        _f64_opt(ropes, "ropes"),
     )
     return _rollout(d)
 
@@ -889,6 +894,7 @@ def rollout_jacobian_joints(
     dt: float = 1e-3,
     duration: float | None = None,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> tuple[F64, F64]:
     """tip(T) of knot-driven rollouts and its exact derivative with respect to the joint knots.
 
@@ -899,6 +905,8 @@ def rollout_jacobian_joints(
         dt: RK4 step [s].
         duration: horizon [s] (default: the last knot time).
         threads: thread count.
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate`.
 
     Returns:
         ``(tip, jac)``: tip(T) (B, 3) [m] and d tip(T)/d joint_knots (B, 3, K, m) [m/rad].
@@ -910,6 +918,49 @@ def rollout_jacobian_joints(
         _f64(joint_knots, "joint_knots"),
         _real(dt, "dt"),
         _duration_or_last_knot(duration, kt),
+        _threads(threads),
+        _f64_opt(ropes, "ropes"),
+    )
+    return tip, jac
+
+
+def rope_jacobian_joints(
+    knot_times: npt.ArrayLike,
+    joint_knots: npt.ArrayLike,
+    model: WhipModel | None = None,
+    *,
+    ropes: npt.ArrayLike | None = None,
+    dt: float = 1e-3,
+    duration: float | None = None,
+    record_every: int = 10,
+    threads: int | None = None,
+) -> tuple[F64, F64]:
+    """:func:`rope_jacobian` for rollouts whose joints follow given paths (as
+    :func:`simulate_joints`, the rope starting at rest): the tip path and its exact derivatives
+    by the log rope parameters, e.g. of an executed trajectory whose tip was observed.
+
+    Args:
+        knot_times: (K,) [s], starting at 0 and strictly increasing.
+        joint_knots: (B, K, m) joint angles [rad].
+        model: the model (default whip20).
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order.
+        dt: RK4 step [s].
+        duration: horizon [s] (default: the last knot time).
+        record_every: record every k-th step (and t = 0).
+        threads: thread count.
+
+    Returns:
+        ``(tip, jac)``: the tip path (B, F, 3) [m] and d tip / d log ROPE_PARAMS (B, F, 3, 4) [m].
+    """
+    kt = _knot_times(knot_times)
+    tip, jac, _status = _gvs.rope_jacobian_joints(
+        _native_model(model),
+        kt,
+        _f64(joint_knots, "joint_knots"),
+        _real(dt, "dt"),
+        _duration_or_last_knot(duration, kt),
+        _int(record_every, "record_every", 1),
+        _f64_opt(ropes, "ropes"),
         _threads(threads),
     )
     return tip, jac

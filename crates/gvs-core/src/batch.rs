@@ -297,12 +297,26 @@ pub fn simulate_torques(
     opts: RolloutOptions,
     threads: Option<usize>,
 ) -> Result<RolloutBatch> {
+    simulate_torques_models(&SampleModels::shared(model), knot_times, torque_knots, q0, qd0, opts, threads)
+}
+
+/// [`simulate_torques`] with sample `i` on `models.get(i)`.
+pub fn simulate_torques_models(
+    models: &SampleModels<'_>,
+    knot_times: &[f64],
+    torque_knots: &[f64],
+    q0: Option<&[f64]>,
+    qd0: Option<&[f64]>,
+    opts: RolloutOptions,
+    threads: Option<usize>,
+) -> Result<RolloutBatch> {
     check_knot_times(knot_times)?;
-    let (m, n, k) = (model.n_joints(), model.ndof(), knot_times.len());
+    let structure = models.structure();
+    let (m, n, k) = (structure.n_joints(), structure.ndof(), knot_times.len());
     let b = batch_of("torque_knots", torque_knots, k * m, &format!("(B, {k}, {m})"))?;
     let q0 = optional_rows("q0", q0, b, n, &format!("(B, {n})"))?;
     let qd0 = optional_rows("qd0", qd0, b, n, &format!("(B, {n})"))?;
-    spline_batch(&SampleModels::shared(model), knot_times, torque_knots, (q0, qd0, n), opts, threads, |model, ws, input, x0| {
+    spline_batch(models, knot_times, torque_knots, (q0, qd0, n), opts, threads, |model, ws, input, x0| {
         record(model, &mut TorqueDriven::new(model, ws, input), x0, &opts)
     })
 }
@@ -533,14 +547,21 @@ pub fn rollout_jacobian_theta_models(models: &SampleModels<'_>, theta: &[f64], n
 
 /// tip(T) (B, 3) and d tip(T)/d joint_knots (B, 3, K, m) of spline-driven rollouts.
 pub fn rollout_jacobian_joints(model: &WhipModel, knot_times: &[f64], joint_knots: &[f64], dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
+    rollout_jacobian_joints_models(&SampleModels::shared(model), knot_times, joint_knots, dt, steps, threads)
+}
+
+/// [`rollout_jacobian_joints`] with sample `i` on `models.get(i)`.
+pub fn rollout_jacobian_joints_models(models: &SampleModels<'_>, knot_times: &[f64], joint_knots: &[f64], dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
     check_knot_times(knot_times)?;
-    let (m, k) = (model.n_joints(), knot_times.len());
+    let (m, k) = (models.structure().n_joints(), knot_times.len());
     let b = batch_of("joint_knots", joint_knots, k * m, &format!("(B, {k}, {m})"))?;
+    models.check_batch(b)?;
     let opts = RolloutOptions::new(dt, steps as f64 * dt, steps)?;
     let results = with_threads(threads, || {
         joint_knots
             .par_chunks(k * m)
-            .map(|v| tangent::rollout_tip_jacobian(model, PathParams::Knots { times: knot_times, values: v }, &opts))
+            .enumerate()
+            .map(|(i, v)| tangent::rollout_tip_jacobian(models.get(i), PathParams::Knots { times: knot_times, values: v }, &opts))
             .collect()
     })?;
     Ok(tip_jacobians(b, results))
@@ -566,15 +587,25 @@ pub struct RopeJacobian {
 /// (forward-mode tangents, [`tangent::rollout_rope_tangents`]).
 pub fn rope_jacobian_theta(models: &SampleModels<'_>, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RopeJacobian> {
     let m = models.structure().n_joints();
-    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    let per_sample = m * n_segments;
+    let b = batch_of("theta", theta, per_sample, &format!("(B, {m}, {n_segments})"))?;
+    rope_jacobians(models, b, opts, threads, |i| PathParams::Theta { theta: &theta[i * per_sample..(i + 1) * per_sample], segments: n_segments })
+}
+
+/// [`rope_jacobian_theta`] for spline-driven rollouts (`joint_knots` (B, K, m) at `knot_times`
+/// (K,), as [`simulate_joints`], the rope starting at rest).
+pub fn rope_jacobian_joints(models: &SampleModels<'_>, knot_times: &[f64], joint_knots: &[f64], opts: RolloutOptions, threads: Option<usize>) -> Result<RopeJacobian> {
+    check_knot_times(knot_times)?;
+    let (m, k) = (models.structure().n_joints(), knot_times.len());
+    let b = batch_of("joint_knots", joint_knots, k * m, &format!("(B, {k}, {m})"))?;
+    rope_jacobians(models, b, opts, threads, |i| PathParams::Knots { times: knot_times, values: &joint_knots[i * k * m..(i + 1) * k * m] })
+}
+
+/// The rope tangents of `b` samples, sample `i` on `models.get(i)` along the joint path `path(i)`.
+fn rope_jacobians<'p>(models: &SampleModels<'_>, b: usize, opts: RolloutOptions, threads: Option<usize>, path: impl Fn(usize) -> PathParams<'p> + Sync + Send) -> Result<RopeJacobian> {
     models.check_batch(b)?;
-    let samples: Vec<RopeTangents> = with_threads(threads, || {
-        theta
-            .par_chunks(m * n_segments)
-            .enumerate()
-            .map(|(i, th)| tangent::rollout_rope_tangents(models.get(i), PathParams::Theta { theta: th, segments: n_segments }, &opts))
-            .collect()
-    })?;
+    let samples: Vec<RopeTangents> =
+        with_threads(threads, || (0..b).into_par_iter().map(|i| tangent::rollout_rope_tangents(models.get(i), path(i), &opts)).collect())?;
     let f = opts.n_frames();
     let mut out = RopeJacobian {
         batch: b,

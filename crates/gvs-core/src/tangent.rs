@@ -280,11 +280,17 @@ fn rope_tangents_along<P: JointPath<Dual<N_ROPE_PARAMS>>>(model: &WhipModel, pat
     let x0 = vec![Dual::constant(0.0); 2 * model.n_rope()];
     let f = opts.n_frames();
     let (mut tip, mut jac) = (vec![f64::NAN; 3 * f], vec![f64::NAN; 3 * K * f]);
+    let mut q_values = vec![0.0; model.ndof()];
     let status = rollout(&mut sys, model, &x0, opts, |frame, _, q, _, _| {
-        let p = tip_pose_scaled(model, q, Some(&scales)).p;
+        // The values by the f64 walk, so that they are the plain rollout's bits: the dual walk's
+        // real parts can differ from them in the last bit (a dual divides by multiplying with
+        // the inverse, in the closed-form exponential coefficients of large rotations).
+        q_values.iter_mut().zip(q).for_each(|(v, x)| *v = x.re);
+        let value = tip_pose(model, &q_values).p;
+        let tangent = tip_pose_scaled(model, q, Some(&scales)).p;
         for c in 0..3 {
-            tip[3 * frame + c] = p[c].re;
-            jac[(3 * frame + c) * K..(3 * frame + c + 1) * K].copy_from_slice(&p[c].eps);
+            tip[3 * frame + c] = value[c];
+            jac[(3 * frame + c) * K..(3 * frame + c + 1) * K].copy_from_slice(&tangent[c].eps);
         }
     });
     RopeTangents { status, tip, jac }

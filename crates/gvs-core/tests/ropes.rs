@@ -59,6 +59,13 @@ fn a_per_sample_batch_equals_single_model_calls_bit_for_bit_on_any_thread_count(
     let knots: Vec<f64> = common::uniform(b * 5 * 2, 3).iter().map(|u| u - 0.5).collect();
     let joints1 = batch::simulate_joints_models(&models, &times, &knots, None, None, opts, Some(1)).unwrap();
     assert_eq!(joints1, batch::simulate_joints_models(&models, &times, &knots, None, None, opts, Some(2)).unwrap());
+    let knots_jac1 = batch::rollout_jacobian_joints_models(&models, &times, &knots, 1e-3, 100, Some(1)).unwrap();
+    assert_eq!(knots_jac1, batch::rollout_jacobian_joints_models(&models, &times, &knots, 1e-3, 100, Some(2)).unwrap());
+    let knots_rope1 = batch::rope_jacobian_joints(&models, &times, &knots, opts, Some(1)).unwrap();
+    assert_eq!(knots_rope1, batch::rope_jacobian_joints(&models, &times, &knots, opts, Some(2)).unwrap());
+    let torques: Vec<f64> = knots.iter().map(|x| 3.0 * x).collect();
+    let torque1 = batch::simulate_torques_models(&models, &times, &torques, None, None, opts, Some(1)).unwrap();
+    assert_eq!(torque1, batch::simulate_torques_models(&models, &times, &torques, None, None, opts, Some(2)).unwrap());
 
     let (f, n, p) = (opts.n_frames(), base.ndof(), base.n_points());
     for i in 0..b {
@@ -71,8 +78,17 @@ fn a_per_sample_batch_equals_single_model_calls_bit_for_bit_on_any_thread_count(
         assert_eq!(j.jac, jac1.jac[i * 24..(i + 1) * 24], "sample {i}");
         let r = batch::rope_jacobian_theta(&SampleModels::shared(&model), th, 4, opts, Some(1)).unwrap();
         assert_eq!((r.tip, r.jac), (rope1.tip[i * f * 3..(i + 1) * f * 3].to_vec(), rope1.jac[i * f * 12..(i + 1) * f * 12].to_vec()));
-        let s = batch::simulate_joints(&model, &times, &knots[i * 10..(i + 1) * 10], None, None, opts, Some(1)).unwrap();
+        let kv = &knots[i * 10..(i + 1) * 10];
+        let s = batch::simulate_joints(&model, &times, kv, None, None, opts, Some(1)).unwrap();
         assert_eq!(s.q, joints1.q[i * f * n..(i + 1) * f * n], "sample {i}");
+        let j = batch::rollout_jacobian_joints(&model, &times, kv, 1e-3, 100, Some(1)).unwrap();
+        assert_eq!(j.jac, knots_jac1.jac[i * 30..(i + 1) * 30], "sample {i}");
+        let r = batch::rope_jacobian_joints(&SampleModels::shared(&model), &times, kv, opts, Some(1)).unwrap();
+        assert_eq!(r.jac, knots_rope1.jac[i * f * 12..(i + 1) * f * 12], "sample {i}");
+        let tips_s: Vec<f64> = (0..f).flat_map(|k| s.points[(k * p + p - 1) * 3..(k * p + p) * 3].to_vec()).collect();
+        assert_eq!(tips_s, knots_rope1.tip[i * f * 3..(i + 1) * f * 3], "sample {i}");
+        let t = batch::simulate_torques(&model, &times, &torques[i * 10..(i + 1) * 10], None, None, opts, Some(1)).unwrap();
+        assert_eq!(t.q, torque1.q[i * f * n..(i + 1) * f * n], "sample {i}");
         // The tangent rollout's values are those of the plain rollout.
         let tips: Vec<f64> = (0..f).flat_map(|k| one.points[(k * p + p - 1) * 3..(k * p + p) * 3].to_vec()).collect();
         assert_eq!(tips, rope1.tip[i * f * 3..(i + 1) * f * 3], "sample {i}");
@@ -155,6 +171,39 @@ fn rope_jacobian_matches_finite_differences_on_each_samples_rope() {
             assert!(exact.jac[i * per..(i + 1) * per].iter().skip(3).step_by(N_ROPE_PARAMS).all(|&x| x == 0.0));
         }
     }
+}
+
+#[test]
+fn rope_jacobian_of_joint_splines_matches_finite_differences() {
+    // As above, for a joint path given as spline knots. This faster motion has a larger third
+    // derivative: the FD error was measured at 1.6e-4 / 1.5e-5 / 1.6e-6 / 1.5e-7 / 1.7e-8 for
+    // h = 1e-3 / 3e-4 / 1e-4 / 3e-5 / 1e-5 (the length column, the largest; exactly h²), with
+    // rounding ≈ 1e-8 at 1e-5 and growing as 1/h below. h = 2e-5: truncation ≈ 7e-8, rounding
+    // ≈ 5e-9, 1e-6 a margin of 15.
+    let model = WhipModel::new(with_param(&ModelDescription::default(), "length", 0.9)).unwrap();
+    let times: Vec<f64> = (0..6).map(|i| i as f64 * 0.04).collect();
+    let knots: Vec<f64> = common::uniform(12, 5).iter().enumerate().map(|(i, x)| if i < 2 { 0.0 } else { (x - 0.5) * 0.8 }).collect();
+    let opts = RolloutOptions::new(1e-3, 0.2, 50).unwrap();
+    let exact = batch::rope_jacobian_joints(&SampleModels::shared(&model), &times, &knots, opts, Some(1)).unwrap();
+    assert!(exact.status[0].is_ok(), "{}", exact.status[0]);
+    let p = model.n_points();
+    let tips = |m: &WhipModel| -> Vec<f64> {
+        let out = batch::simulate_joints(m, &times, &knots, None, None, opts, Some(1)).unwrap();
+        (0..opts.n_frames()).flat_map(|k| out.points[(k * p + p - 1) * 3..(k * p + p) * 3].to_vec()).collect()
+    };
+    let d = &model.description;
+    let values = [d.rope.length, d.rope.density, d.rope.youngs_modulus, d.rope.damping];
+    let h: f64 = 2e-5;
+    let mut fd = vec![0.0; exact.jac.len()];
+    for (k, name) in ROPE_PARAMS.iter().enumerate() {
+        let (plus, minus) = (tips(&WhipModel::new(with_param(d, name, values[k] * h.exp())).unwrap()), tips(&WhipModel::new(with_param(d, name, values[k] * (-h).exp())).unwrap()));
+        for i in 0..plus.len() {
+            fd[i * N_ROPE_PARAMS + k] = (plus[i] - minus[i]) / (2.0 * h);
+        }
+    }
+    let e = worst_column_error(&exact.jac, &fd);
+    println!("joint spline: relative errors {ROPE_PARAMS:?} = {:?}", e.map(|x| format!("{x:.2e}")));
+    assert!(e.iter().all(|&x| x < 1e-6), "{e:?}");
 }
 
 #[test]

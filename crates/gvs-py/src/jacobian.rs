@@ -169,9 +169,49 @@ pub fn rope_jacobian_theta<'py>(
         let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
         batch::rope_jacobian_theta(&models, &data, s, opts, threads)
     })?;
-    let f = r.t.len();
-    let status = r.status.iter().map(|s| s.to_string()).collect();
-    Ok((to_numpy(py, "tip", r.tip, &[b, f, 3])?, to_numpy(py, "jac", r.jac, &[b, f, 3, N_ROPE_PARAMS])?, status))
+    rope_jacobian_tuple(py, r)
+}
+
+/// `rope_jacobian_theta` for rollouts whose joints follow the C² spline through knots (as
+/// `simulate_joints`, the rope starting at rest).
+///
+/// Args:
+///     model (WhipModel): the model.
+///     knot_times (numpy.ndarray[float64]): (K,) knot times [s].
+///     joint_knots (numpy.ndarray[float64]): (B, K, n_joints) joint angles at the knots [rad].
+///     dt (float): RK4 step [s].
+///     duration (float): horizon [s], a whole number of steps.
+///     record_every (int): record every k-th step (and t = 0).
+///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters.
+///     threads (int | None): thread count.
+///
+/// Returns:
+///     tuple: tip (B, F, 3) [m], jac (B, F, 3, 4) [m], status (list of B str).
+#[pyfunction]
+#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, record_every, ropes=None, threads=None))]
+#[allow(clippy::too_many_arguments)]
+pub fn rope_jacobian_joints<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, PyWhipModel>,
+    knot_times: &Bound<'py, PyAny>,
+    joint_knots: &Bound<'py, PyAny>,
+    dt: f64,
+    duration: f64,
+    record_every: usize,
+    ropes: Option<&Bound<'py, PyAny>>,
+    threads: Option<usize>,
+) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
+    let model = &model.get().inner;
+    let (kt, kv, b) = knots(py, model, knot_times, joint_knots, "joint_knots")?;
+    let ropes = ropes_arg(py, ropes, b)?;
+    let threads = check_threads(py, threads)?;
+    let opts = options(py, dt, duration, record_every)?;
+    let (kt, kv) = (kt.data, kv.data);
+    let r = run_detached(py, move || {
+        let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
+        batch::rope_jacobian_joints(&models, &kt, &kv, opts, threads)
+    })?;
+    rope_jacobian_tuple(py, r)
 }
 
 /// tip(T) of knot-driven rollouts and its exact derivative with respect to the joint knots.
@@ -183,11 +223,13 @@ pub fn rope_jacobian_theta<'py>(
 ///     dt (float): RK4 step [s].
 ///     duration (float): horizon [s], a whole number of steps.
 ///     threads (int | None): thread count.
+///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters.
 ///
 /// Returns:
 ///     tuple: tip (B, 3) [m], jac (B, 3, K, n_joints) [m/rad], status (list of B str).
 #[pyfunction]
-#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, threads=None))]
+#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, threads=None, ropes=None))]
+#[allow(clippy::too_many_arguments)]
 pub fn rollout_jacobian_joints<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyWhipModel>,
@@ -196,14 +238,26 @@ pub fn rollout_jacobian_joints<'py>(
     dt: f64,
     duration: f64,
     threads: Option<usize>,
+    ropes: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
     let model = &model.get().inner;
     let m = model.n_joints();
     let (kt, kv, b) = knots(py, model, knot_times, joint_knots, "joint_knots")?;
     let k = kt.data.len();
+    let ropes = ropes_arg(py, ropes, b)?;
     let threads = check_threads(py, threads)?;
     let steps = options(py, dt, duration, 1)?.steps;
     let (kt, kv) = (kt.data, kv.data);
-    let r = run_detached(py, move || batch::rollout_jacobian_joints(model, &kt, &kv, dt, steps, threads))?;
+    let r = run_detached(py, move || {
+        let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
+        batch::rollout_jacobian_joints_models(&models, &kt, &kv, dt, steps, threads)
+    })?;
     tip_jacobian_tuple(py, r, &[b, 3, k, m])
+}
+
+/// `(tip (B, F, 3), jac (B, F, 3, 4), status)` from a core result.
+fn rope_jacobian_tuple<'py>(py: Python<'py>, r: batch::RopeJacobian) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
+    let (b, f) = (r.batch, r.t.len());
+    let status = r.status.iter().map(|s| s.to_string()).collect();
+    Ok((to_numpy(py, "tip", r.tip, &[b, f, 3])?, to_numpy(py, "jac", r.jac, &[b, f, 3, N_ROPE_PARAMS])?, status))
 }

@@ -186,11 +186,12 @@ pub fn simulate_joints<'py>(
 ///     q0 (numpy.ndarray[float64] | None): (B, ndof) initial coordinates (default 0).
 ///     qd0 (numpy.ndarray[float64] | None): (B, ndof) initial rates (default 0).
 ///     threads (int | None): thread count.
+///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters, as `simulate_theta`.
 ///
 /// Returns:
 ///     dict: as `simulate_theta`.
 #[pyfunction]
-#[pyo3(signature = (model, knot_times, torque_knots, dt, duration, record_every, q0=None, qd0=None, threads=None))]
+#[pyo3(signature = (model, knot_times, torque_knots, dt, duration, record_every, q0=None, qd0=None, threads=None, ropes=None))]
 pub fn simulate_torques<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyWhipModel>,
@@ -202,16 +203,19 @@ pub fn simulate_torques<'py>(
     q0: Option<&Bound<'py, PyAny>>,
     qd0: Option<&Bound<'py, PyAny>>,
     threads: Option<usize>,
+    ropes: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let model = &model.get().inner;
     let (kt, kv, b) = knots(py, model, knot_times, torque_knots, "torque_knots")?;
     let q0 = optional_state(py, q0, "q0", b, model.ndof())?;
     let qd0 = optional_state(py, qd0, "qd0", b, model.ndof())?;
+    let ropes = ropes_arg(py, ropes, b)?;
     let threads = check_threads(py, threads)?;
     let opts = options(py, dt, duration, record_every)?;
     let (kt, kv) = (kt.data, kv.data);
     let r = run_detached(py, move || {
-        batch::simulate_torques(model, &kt, &kv, q0.as_deref(), qd0.as_deref(), opts, threads)
+        let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
+        batch::simulate_torques_models(&models, &kt, &kv, q0.as_deref(), qd0.as_deref(), opts, threads)
     })?;
     rollout_dict(py, model, r)
 }
