@@ -210,7 +210,7 @@ pub fn simulate_theta_models(models: &SampleModels<'_>, theta: &[f64], n_segment
             .map_init(
                 || Workspace::new(structure),
                 |ws, (i, th)| {
-                    let model = models.get(i);
+                    let model = &*models.get(i);
                     let path = FilteredSteps::new(th, m, n_segments, horizon, model.description.actuation.filter_bandwidth);
                     record(model, &mut Prescribed::new(model, ws, &path), &x0, &opts)
                 },
@@ -242,7 +242,7 @@ fn spline_batch(
                 || Workspace::new(structure),
                 |ws, i| {
                     let spline = CubicSpline::new(knot_times, &values[i * per_sample..(i + 1) * per_sample], structure.n_joints());
-                    run(models.get(i), ws, &spline, &initial_state(q0, qd0, dim, i))
+                    run(&models.get(i), ws, &spline, &initial_state(q0, qd0, dim, i))
                 },
             )
             .collect()
@@ -539,7 +539,7 @@ pub fn rollout_jacobian_theta_models(models: &SampleModels<'_>, theta: &[f64], n
         theta
             .par_chunks(m * n_segments)
             .enumerate()
-            .map(|(i, th)| tangent::rollout_tip_jacobian(models.get(i), PathParams::Theta { theta: th, segments: n_segments }, &opts))
+            .map(|(i, th)| tangent::rollout_tip_jacobian(&models.get(i), PathParams::Theta { theta: th, segments: n_segments }, &opts))
             .collect()
     })?;
     Ok(tip_jacobians(b, results))
@@ -561,7 +561,7 @@ pub fn rollout_jacobian_joints_models(models: &SampleModels<'_>, knot_times: &[f
         joint_knots
             .par_chunks(k * m)
             .enumerate()
-            .map(|(i, v)| tangent::rollout_tip_jacobian(models.get(i), PathParams::Knots { times: knot_times, values: v }, &opts))
+            .map(|(i, v)| tangent::rollout_tip_jacobian(&models.get(i), PathParams::Knots { times: knot_times, values: v }, &opts))
             .collect()
     })?;
     Ok(tip_jacobians(b, results))
@@ -605,7 +605,7 @@ pub fn rope_jacobian_joints(models: &SampleModels<'_>, knot_times: &[f64], joint
 fn rope_jacobians<'p>(models: &SampleModels<'_>, b: usize, opts: RolloutOptions, threads: Option<usize>, path: impl Fn(usize) -> PathParams<'p> + Sync + Send) -> Result<RopeJacobian> {
     models.check_batch(b)?;
     let samples: Vec<RopeTangents> =
-        with_threads(threads, || (0..b).into_par_iter().map(|i| tangent::rollout_rope_tangents(models.get(i), path(i), &opts)).collect())?;
+        with_threads(threads, || (0..b).into_par_iter().map(|i| tangent::rollout_rope_tangents(&models.get(i), path(i), &opts)).collect())?;
     let f = opts.n_frames();
     let mut out = RopeJacobian {
         batch: b,

@@ -28,9 +28,15 @@
 //!
 //! With the joints prescribed only the rope rows of the inverse dynamics decide the motion, and
 //! they are homogeneous of degree one in (ρ, E, η): `ID_r = ρ (inertial + bias + gravity terms of
-//! the rope sites) + (∝ E) K q + (∝ η) D q̇`. Scaling all three by one factor leaves `q̈_r`
-//! unchanged, so `d/dlog ρ + d/dlog E + d/dlog η = 0` for every rollout output (only E/ρ, η/ρ and
-//! L matter).
+//! the rope sites) + (∝ E) K q + (∝ η) D q̇` (the links sit before the rope, so no link inertia
+//! enters a rope row). Scaling all three by one factor leaves `q̈_r` unchanged, so
+//! `d/dlog ρ + d/dlog E + d/dlog η = 0` for the rope's motion and the tip (only E/ρ, η/ρ and L
+//! matter), though not for the joint torques, which carry the links' unscaled inertia. It holds
+//! exactly in exact arithmetic; in floating point the summed tangent is driven only by the
+//! residual `ID_r(q̈_r)` of the f64 solve (relative ≈ 1e-16), and stays near 1e-14 of a column
+//! over a 0.5 s rollout (`tests/ropes.rs`).
+
+use std::borrow::Cow;
 
 use crate::error::{Error, Result};
 use crate::lie::V6;
@@ -76,17 +82,21 @@ fn check_row(i: usize, row: &[f64]) -> Result<()> {
     Ok(())
 }
 
-/// The model of every sample of a batch: one shared model, or one per sample built from a base
-/// model with per-sample rope parameters. Per-sample models differ only in the values of
-/// [`ROPE_PARAMS`], so they share the base's structure (coordinates, grids, output points) and
-/// one workspace serves them all.
+/// The model of every sample of a batch: one shared model, or a base model with per-sample rope
+/// parameters. Per-sample models differ only in the values of [`ROPE_PARAMS`], so they share the
+/// base's structure (coordinates, grids, output points) and one workspace serves them all.
+///
+/// A per-sample model is built when its sample runs ([`SampleModels::get`]), on the worker
+/// thread: about 40 µs (`cargo bench -p gvs-core -- model_build`), 0.13 % of a 0.5 s rollout,
+/// and memory for one model per thread instead of about 50 kB per sample for the batch.
 #[derive(Debug, Clone)]
 pub struct SampleModels<'a>(Models<'a>);
 
 #[derive(Debug, Clone)]
 enum Models<'a> {
     Shared(&'a WhipModel),
-    PerSample(Vec<WhipModel>),
+    /// `ropes` (B, 4) row-major, every row checked.
+    PerSample { base: &'a WhipModel, ropes: Vec<f64> },
 }
 
 impl<'a> SampleModels<'a> {
@@ -96,48 +106,53 @@ impl<'a> SampleModels<'a> {
     }
 
     /// `base` for every sample when `ropes` is `None`; else sample `i` gets `base` with its rope's
-    /// [`ROPE_PARAMS`] set to row `i` of `ropes` (`batch` rows of 4, row-major), each built by
-    /// [`WhipModel::new`] on a copy of the base description.
+    /// [`ROPE_PARAMS`] set to row `i` of `ropes` (`batch` rows of 4, row-major). Every row is
+    /// checked here with the domains of [`WhipModel::new`], so that a bad row is reported, by
+    /// row and field, before anything runs.
     pub fn with_ropes(base: &'a WhipModel, ropes: Option<&[f64]>, batch: usize) -> Result<Self> {
         let Some(ropes) = ropes else { return Ok(Self::shared(base)) };
         let k = N_ROPE_PARAMS;
         if ropes.len() != batch * k {
             return Err(Error::shape("ropes", format!("shape (B, {k}) with B = {batch} (columns {ROPE_PARAMS:?})"), format!("{} values", ropes.len())));
         }
-        let models = ropes
-            .chunks_exact(k)
-            .enumerate()
-            .map(|(i, row)| {
-                check_row(i, row)?;
-                let mut description = base.description.clone();
-                for (name, &v) in ROPE_PARAMS.iter().zip(row) {
-                    *field(&mut description.rope, name) = v;
-                }
-                WhipModel::new(description).map_err(|e| Error::value(format!("ropes[{i}]"), "rope parameters that build a valid model", e))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(SampleModels(Models::PerSample(models)))
+        for (i, row) in ropes.chunks_exact(k).enumerate() {
+            check_row(i, row)?;
+        }
+        Ok(SampleModels(Models::PerSample { base, ropes: ropes.to_vec() }))
     }
 
-    /// The model of sample `i`.
-    pub fn get(&self, i: usize) -> &WhipModel {
+    /// The model of sample `i`: the shared one, or built by [`WhipModel::new`] on a copy of the
+    /// base description with row `i`'s rope parameters.
+    pub fn get(&self, i: usize) -> Cow<'a, WhipModel> {
         match &self.0 {
-            Models::Shared(m) => m,
-            Models::PerSample(v) => &v[i],
+            Models::Shared(m) => Cow::Borrowed(*m),
+            Models::PerSample { base, ropes } => {
+                let mut description = base.description.clone();
+                for (name, &v) in ROPE_PARAMS.iter().zip(&ropes[i * N_ROPE_PARAMS..(i + 1) * N_ROPE_PARAMS]) {
+                    *field(&mut description.rope, name) = v;
+                }
+                // The base is valid and the row passed the same checks as `WhipModel::new` makes.
+                Cow::Owned(WhipModel::new(description).expect("a row checked by SampleModels::with_ropes builds"))
+            }
         }
     }
 
-    /// A model with the structure every sample shares (sizes, grids): the first one.
-    pub fn structure(&self) -> &WhipModel {
-        self.get(0)
+    /// A model with the structure every sample shares (sizes, grids): the shared or base model.
+    pub fn structure(&self) -> &'a WhipModel {
+        match &self.0 {
+            Models::Shared(m) => m,
+            Models::PerSample { base, .. } => base,
+        }
     }
 
     /// Checks that there is a model for each of `batch` samples.
     pub(crate) fn check_batch(&self, batch: usize) -> Result<()> {
         match &self.0 {
-            Models::PerSample(v) if v.len() != batch => {
-                Err(Error::shape("ropes", format!("shape (B, {N_ROPE_PARAMS}) with B = {batch}"), format!("{} rows", v.len())))
-            }
+            Models::PerSample { ropes, .. } if ropes.len() != batch * N_ROPE_PARAMS => Err(Error::shape(
+                "ropes",
+                format!("shape (B, {N_ROPE_PARAMS}) with B = {batch}"),
+                format!("{} rows", ropes.len() / N_ROPE_PARAMS),
+            )),
             _ => Ok(()),
         }
     }
@@ -217,7 +232,7 @@ mod tests {
     fn a_row_with_the_base_parameters_rebuilds_the_base_model() {
         let base = WhipModel::whip20();
         let models = SampleModels::with_ropes(&base, Some(&[1.0, 1100.0, 1e6, 1e3, 2.0, 1100.0, 1e6, 1e3]), 2).unwrap();
-        assert_eq!(models.get(0), &base);
+        assert_eq!(*models.get(0), base);
         assert_eq!(models.get(1).rope.length, 2.0);
         assert_eq!(models.structure().ndof(), base.ndof());
     }

@@ -160,7 +160,7 @@ fn rope_jacobian_matches_finite_differences_on_each_samples_rope() {
     let per = opts.n_frames() * 3 * N_ROPE_PARAMS;
     // The last row is undamped: its η column is 0 and is skipped.
     for i in 0..b {
-        let fd = finite_differences(models.get(i), &theta[i * 8..(i + 1) * 8], opts, 1e-4);
+        let fd = finite_differences(&models.get(i), &theta[i * 8..(i + 1) * 8], opts, 1e-4);
         let e = worst_column_error(&exact.jac[i * per..(i + 1) * per], &fd);
         let checked = if ropes[i * N_ROPE_PARAMS + 3] == 0.0 { 3 } else { 4 };
         println!("sample {i}: relative errors {ROPE_PARAMS:?} = {:?}", e.map(|x| format!("{x:.2e}")));
