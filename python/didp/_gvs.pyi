@@ -44,10 +44,16 @@ __all__ = [
     "tip_log_error",
     "rollout_jacobian_theta",
     "rollout_jacobian_joints",
+    "rope_jacobian_theta",
+    "rope_jacobian_joints",
+    "ROPE_PARAMS",
     "__version__",
 ]
 
 __version__: str
+#: The rope parameters a batch may set per sample (``ropes`` (B, 4) columns) and the columns of
+#: the rope-parameter tangents: ("length", "density", "youngs_modulus", "damping").
+ROPE_PARAMS: tuple[str, ...]
 
 _F64 = npt.NDArray[np.float64]
 
@@ -105,6 +111,7 @@ def simulate_theta(
     duration: float,
     record_every: int,
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4) in ROPE_PARAMS order [m, kg/m³, Pa, Pa·s]
 ) -> _RolloutDict: ...
 def simulate_joints(
     model: WhipModel,
@@ -116,6 +123,7 @@ def simulate_joints(
     rope_q0: _F64 | None = None,  # (B, r)
     rope_qd0: _F64 | None = None,  # (B, r)
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4)
 ) -> _RolloutDict: ...
 def simulate_torques(
     model: WhipModel,
@@ -127,6 +135,7 @@ def simulate_torques(
     q0: _F64 | None = None,  # (B, n)
     qd0: _F64 | None = None,  # (B, n)
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4)
 ) -> _RolloutDict: ...
 def theta_joint_path(
     model: WhipModel,
@@ -168,6 +177,7 @@ def rollout_jacobian_theta(
     dt: float,
     duration: float,
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4)
 ) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, m, S), status
     ...
 def rollout_jacobian_joints(
@@ -177,11 +187,33 @@ def rollout_jacobian_joints(
     dt: float,
     duration: float,
     threads: int | None = None,
+    ropes: _F64 | None = None,  # (B, 4)
 ) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, K, m), status
     ...
 
 SIMD_ENV: str  # "GVS_SIMD": the environment variable that caps the instruction set
-SIMD_SETTINGS: list[str]  # its values, wide to narrow: ["avx512", "avx2", "baseline"]
+SIMD_SETTINGS: tuple[str, ...]  # its values, wide to narrow: ("avx512", "avx2", "baseline")
 
 def simd_level() -> str:  # "avx512", "avx2" or "baseline": what the kernels dispatch to
+    ...
+def rope_jacobian_theta(
+    model: WhipModel,
+    theta: _F64,  # (B, m, S)
+    dt: float,
+    duration: float,
+    record_every: int,
+    ropes: _F64 | None = None,  # (B, 4)
+    threads: int | None = None,
+) -> tuple[_F64, _F64, list[str]]:  # tip (B, F, 3), d tip / d log ROPE_PARAMS (B, F, 3, 4), status
+    ...
+def rope_jacobian_joints(
+    model: WhipModel,
+    knot_times: _F64,  # (K,)
+    joint_knots: _F64,  # (B, K, m)
+    dt: float,
+    duration: float,
+    record_every: int,
+    ropes: _F64 | None = None,  # (B, 4)
+    threads: int | None = None,
+) -> tuple[_F64, _F64, list[str]]:  # tip (B, F, 3), d tip / d log ROPE_PARAMS (B, F, 3, 4), status
     ...

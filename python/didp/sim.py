@@ -49,6 +49,7 @@ from didp import _gvs
 from didp._gvs import InvalidValueError, ShapeError
 
 __all__ = [
+    "ROPE_PARAMS",
     "THETA_HIGH",
     "THETA_LOW",
     "Rollout",
@@ -60,6 +61,8 @@ __all__ = [
     "mass_matrix",
     "rollout_jacobian",
     "rollout_jacobian_joints",
+    "rope_jacobian",
+    "rope_jacobian_joints",
     "sample_theta",
     "simulate",
     "simulate_joints",
@@ -78,6 +81,10 @@ F64 = npt.NDArray[np.float64]
 THETA_LOW = np.array([-math.pi, -math.pi / 2])
 #: Upper bounds of the θ sampling distribution (docs/benchmark.md), per joint row [rad].
 THETA_HIGH = np.array([math.pi, math.pi / 4])
+#: The rope parameters that may differ per sample, in the column order of every ``ropes`` (B, 4)
+#: argument and of :func:`rope_jacobian`'s derivatives: length [m], density [kg/m³],
+#: Young's modulus [Pa], Kelvin–Voigt damping [Pa·s] (the keys of ``WhipModel(rope={...})``).
+ROPE_PARAMS: tuple[str, ...] = _gvs.ROPE_PARAMS
 
 
 def _check_simd_setting() -> None:
@@ -529,6 +536,7 @@ def simulate(
     duration: float = 0.5,
     record_every: int = 1,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> Rollout:
     """Simulates θ-driven rollouts (the benchmark's actuation, docs/benchmark.md).
 
@@ -544,6 +552,10 @@ def simulate(
         record_every: record every k-th step (k divides the steps) and t = 0.
         threads: None: all cores (``RAYON_NUM_THREADS`` if set; a forked child starts its own
             pool); k >= 1: k threads.
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order (length [m],
+            density [kg/m³], Young's modulus [Pa], damping [Pa·s]): sample b runs on ``model``
+            with its rope's parameters replaced by row b. None: ``model``'s rope for every
+            sample. A row equal to the model's own parameters gives the same bits as None.
 
     Returns:
         A :class:`Rollout` with F = duration / dt / record_every + 1 frames.
@@ -557,6 +569,7 @@ def simulate(
         _real(duration, "duration"),
         _int(record_every, "record_every", 1),
         _threads(threads),
+        _f64_opt(ropes, "ropes"),
     )
     return _rollout(d)
 
@@ -591,6 +604,7 @@ def simulate_joints(
     rope_q0: npt.ArrayLike | None = None,
     rope_qd0: npt.ArrayLike | None = None,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> Rollout:
     """Simulates rollouts whose joints follow given paths (how a policy's trajectory is run).
 
@@ -607,6 +621,8 @@ def simulate_joints(
         rope_q0: (B, r) initial rope coordinates (default 0: hanging straight).
         rope_qd0: (B, r) initial rope rates (default 0).
         threads: thread count (None: all cores).
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate`.
 
     Returns:
         A :class:`Rollout`.
@@ -624,6 +640,7 @@ def simulate_joints(
         _f64_opt(rope_q0, "rope_q0"),
         _f64_opt(rope_qd0, "rope_qd0"),
         _threads(threads),
+        _f64_opt(ropes, "ropes"),
     )
     return _rollout(d)
 
@@ -639,6 +656,7 @@ def simulate_torques(
     q0: npt.ArrayLike | None = None,
     qd0: npt.ArrayLike | None = None,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> Rollout:
     """Simulates rollouts driven by joint torques (direct torque input; the joints are free).
 
@@ -654,6 +672,8 @@ def simulate_torques(
         q0: (B, n) initial coordinates (default 0).
         qd0: (B, n) initial rates (default 0).
         threads: thread count (None: all cores).
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate`.
 
     Returns:
         A :class:`Rollout` (``torque`` holds the applied torques).
@@ -671,6 +691,7 @@ def simulate_torques(
         _f64_opt(q0, "q0"),
         _f64_opt(qd0, "qd0"),
         _threads(threads),
+        _f64_opt(ropes, "ropes"),
     )
     return _rollout(d)
 
@@ -821,6 +842,7 @@ def rollout_jacobian(
     dt: float = 1e-3,
     duration: float = 0.5,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> tuple[F64, F64]:
     """tip(T) of θ-driven rollouts and its exact derivative d tip(T)/dθ.
 
@@ -833,12 +855,67 @@ def rollout_jacobian(
         dt: RK4 step [s].
         duration: horizon T [s].
         threads: thread count.
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate` (the derivative is taken on each sample's own rope).
 
     Returns:
         ``(tip, jac)``: tip(T) (B, 3) [m] and d tip(T)/dθ (B, 3, m, S) [m/rad].
     """
     tip, jac, _status = _gvs.rollout_jacobian_theta(
-        _native_model(model), _f64(theta, "theta"), _real(dt, "dt"), _real(duration, "duration"), _threads(threads)
+        _native_model(model),
+        _f64(theta, "theta"),
+        _real(dt, "dt"),
+        _real(duration, "duration"),
+        _threads(threads),
+        _f64_opt(ropes, "ropes"),
+    )
+    return tip, jac
+
+
+def rope_jacobian(
+    theta: npt.ArrayLike,
+    model: WhipModel | None = None,
+    *,
+    ropes: npt.ArrayLike | None = None,
+    dt: float = 1e-3,
+    duration: float = 0.5,
+    record_every: int = 10,
+    threads: int | None = None,
+) -> tuple[F64, F64]:
+    """The tip path of θ-driven rollouts and its exact derivatives by the log rope parameters.
+
+    ``jac[b, k, :, j] = ∂ tip(t_k) / ∂ log p_j`` for ``p = ROPE_PARAMS`` (length, density,
+    Young's modulus, damping) of sample b's rope: the tip's displacement [m] per relative change
+    of the parameter (multiply by ``δp / p`` for a small change δp). Forward-mode tangents
+    through the same RK4 rollout as :func:`simulate` (exact for the discretised model, not finite
+    differences); ``tip`` equals ``simulate(...).tip`` bit for bit.
+
+    With the joints prescribed only E/ρ, η/ρ and L matter: the density, modulus and damping
+    columns sum to zero (to rounding, about 1e-14 of a column).
+
+    Args:
+        theta: (B, m, S) set points [rad].
+        model: the model (default whip20); its rope for every sample unless ``ropes`` is given.
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate`.
+        dt: RK4 step [s].
+        duration: horizon T [s], a whole number of steps.
+        record_every: record every k-th step (and t = 0).
+        threads: thread count.
+
+    Returns:
+        ``(tip, jac)``: the tip path (B, F, 3) [m] at t = 0, dt·record_every, …, T and
+        d tip / d log ROPE_PARAMS (B, F, 3, 4) [m]. A diverged sample gets NaN from the
+        divergence on.
+    """
+    tip, jac, _status = _gvs.rope_jacobian_theta(
+        _native_model(model),
+        _f64(theta, "theta"),
+        _real(dt, "dt"),
+        _real(duration, "duration"),
+        _int(record_every, "record_every", 1),
+        _f64_opt(ropes, "ropes"),
+        _threads(threads),
     )
     return tip, jac
 
@@ -851,6 +928,7 @@ def rollout_jacobian_joints(
     dt: float = 1e-3,
     duration: float | None = None,
     threads: int | None = None,
+    ropes: npt.ArrayLike | None = None,
 ) -> tuple[F64, F64]:
     """tip(T) of knot-driven rollouts and its exact derivative with respect to the joint knots.
 
@@ -861,6 +939,8 @@ def rollout_jacobian_joints(
         dt: RK4 step [s].
         duration: horizon [s] (default: the last knot time).
         threads: thread count.
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
+            :func:`simulate`.
 
     Returns:
         ``(tip, jac)``: tip(T) (B, 3) [m] and d tip(T)/d joint_knots (B, 3, K, m) [m/rad].
@@ -872,6 +952,49 @@ def rollout_jacobian_joints(
         _f64(joint_knots, "joint_knots"),
         _real(dt, "dt"),
         _duration_or_last_knot(duration, kt),
+        _threads(threads),
+        _f64_opt(ropes, "ropes"),
+    )
+    return tip, jac
+
+
+def rope_jacobian_joints(
+    knot_times: npt.ArrayLike,
+    joint_knots: npt.ArrayLike,
+    model: WhipModel | None = None,
+    *,
+    ropes: npt.ArrayLike | None = None,
+    dt: float = 1e-3,
+    duration: float | None = None,
+    record_every: int = 10,
+    threads: int | None = None,
+) -> tuple[F64, F64]:
+    """:func:`rope_jacobian` for rollouts whose joints follow given paths (as
+    :func:`simulate_joints`, the rope starting at rest): the tip path and its exact derivatives
+    by the log rope parameters, e.g. of an executed trajectory whose tip was observed.
+
+    Args:
+        knot_times: (K,) [s], starting at 0 and strictly increasing.
+        joint_knots: (B, K, m) joint angles [rad].
+        model: the model (default whip20).
+        ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order.
+        dt: RK4 step [s].
+        duration: horizon [s] (default: the last knot time).
+        record_every: record every k-th step (and t = 0).
+        threads: thread count.
+
+    Returns:
+        ``(tip, jac)``: the tip path (B, F, 3) [m] and d tip / d log ROPE_PARAMS (B, F, 3, 4) [m].
+    """
+    kt = _knot_times(knot_times)
+    tip, jac, _status = _gvs.rope_jacobian_joints(
+        _native_model(model),
+        kt,
+        _f64(joint_knots, "joint_knots"),
+        _real(dt, "dt"),
+        _duration_or_last_knot(duration, kt),
+        _int(record_every, "record_every", 1),
+        _f64_opt(ropes, "ropes"),
         _threads(threads),
     )
     return tip, jac

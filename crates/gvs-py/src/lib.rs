@@ -45,7 +45,11 @@ fn _gvs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(jacobian::rollout_jacobian_joints, m)?)?;
     m.add_function(wrap_pyfunction!(simd_level, m)?)?;
     m.add("SIMD_ENV", gvs_core::simd::SIMD_ENV)?;
-    m.add("SIMD_SETTINGS", gvs_core::simd::SIMD_SETTINGS.to_vec())?;
+    m.add("SIMD_SETTINGS", pyo3::types::PyTuple::new(m.py(), gvs_core::simd::SIMD_SETTINGS)?)?;
+    m.add_function(wrap_pyfunction!(jacobian::rope_jacobian_theta, m)?)?;
+    m.add_function(wrap_pyfunction!(jacobian::rope_jacobian_joints, m)?)?;
+    // The column order of `ropes` and of the rope-parameter tangents, from the core.
+    m.add("ROPE_PARAMS", pyo3::types::PyTuple::new(m.py(), gvs_core::ropes::ROPE_PARAMS)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
