@@ -194,3 +194,17 @@ def test_lookup_warns_about_goals_outside_the_training_goals() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a goal inside the box is quiet
         nearest_thetas(np.zeros((1, 3)), train_goals, train_thetas)
+
+
+def test_refinement_on_per_goal_ropes(reachable) -> None:
+    _, goals, theta = reachable
+    nominal = np.array([[1.0, 1100.0, 1e6, 1e3]] * 3)  # whip20's own rope: the same bits
+    cfg = RefineConfig(max_iter=2, max_rollouts=4, threads=1, progress=False)
+    np.testing.assert_array_equal(refine(theta, goals, cfg, ropes=nominal).theta,
+                                  refine(theta, goals, cfg).theta)
+    other = nominal * np.array([1.1, 1.3, 0.8, 1.2])  # the error is the one on these ropes
+    res = refine(theta, goals, cfg, ropes=other)
+    tips = sim.simulate(res.theta, record_every=500, ropes=other).tip[:, -1]
+    np.testing.assert_array_equal(np.linalg.norm(tips - goals, axis=1), res.error)
+    with pytest.raises(ValueError, match=r"ropes: expected shape \(3, 4\) \(one rope per goal\)"):
+        refine(theta, goals, cfg, ropes=other[:2])

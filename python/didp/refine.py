@@ -234,15 +234,23 @@ def _lm(x: np.ndarray, goals: np.ndarray, cfg: RefineConfig, tip_and_jacobian: T
     return x, tip, err, evals, rollouts
 
 
-def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: Any
+def _rows(ropes: np.ndarray | None, rows: np.ndarray) -> np.ndarray | None:
+    return None if ropes is None else np.ascontiguousarray(ropes[rows])
+
+
+def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: Any,
+              ropes: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """LM from θ (B, 2, 4): (θ, tip, error, Jacobian evaluations, trial rollouts)."""
+    """LM from θ (B, 2, 4), each goal on its own rope of ``ropes`` (B, 4) if given: (θ, tip,
+    error, Jacobian evaluations, trial rollouts)."""
     def tip_and_jacobian(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tip, jac = sim.rollout_jacobian(x.reshape(-1, 2, 4), model, threads=cfg.threads)
+        tip, jac = sim.rollout_jacobian(x.reshape(-1, 2, 4), model, threads=cfg.threads,
+                                        ropes=_rows(ropes, rows))
         return tip, jac.reshape(-1, 3, 8)
 
     def tip_only(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        return execute_thetas(x.reshape(-1, 2, 4), model, threads=cfg.threads)[0]
+        return execute_thetas(x.reshape(-1, 2, 4), model, threads=cfg.threads,
+                              ropes=_rows(ropes, rows))[0]
 
     lo, hi = _bounds()
     x, *rest = _lm(theta.reshape(-1, 8), goals, cfg, tip_and_jacobian, tip_only, lo.ravel(),
@@ -251,9 +259,11 @@ def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: An
 
 
 def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = None,
-           model: sim.WhipModel | None = None) -> RefineResult:
+           model: sim.WhipModel | None = None, *, ropes: np.ndarray | None = None
+           ) -> RefineResult:
     """Refine proposals θ (B, 2, 4), or (B, K, 2, 4) with K ≥ ``cfg.starts`` starts per goal in
-    order of preference, for goals (B, 3) [m]."""
+    order of preference, for goals (B, 3) [m], in ``model`` (default whip20) with, if given,
+    goal b's rope replaced by row b of ``ropes`` (B, 4) (``sim.ROPE_PARAMS`` order)."""
     cfg = cfg or RefineConfig()
     goals = check_goals(goals)
     warn_beyond_reach(goals, model)
@@ -265,6 +275,11 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
                          f"({goals.shape[0]}, K, 2, 4), got {np.shape(proposals)}")
     if not np.isfinite(p).all():
         raise ValueError("proposals: expected finite θ [rad], got NaN or inf")
+    if ropes is not None:
+        ropes = np.ascontiguousarray(ropes, dtype=np.float64)
+        if ropes.shape != (goals.shape[0], len(sim.ROPE_PARAMS)):
+            raise ValueError(f"ropes: expected shape ({goals.shape[0]}, {len(sim.ROPE_PARAMS)}) "
+                             f"(one rope per goal), got {ropes.shape}")
     if p.shape[1] < cfg.starts:
         raise ValueError(f"proposals: expected at least starts = {cfg.starts} per goal, got "
                          f"{p.shape[1]}")
@@ -272,7 +287,7 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     b, n_prop = goals.shape[0], p.shape[1]
     order = np.tile(np.arange(n_prop), (b, 1))
     if cfg.screen and n_prop > 1:
-        order = screen_order(p, goals, model, cfg.threads)
+        order = screen_order(p, goals, model, cfg.threads, ropes=ropes)
         p = np.take_along_axis(p, order[:, :, None, None], axis=1)
     best_theta = p[:, 0].copy()
     best_tip = np.full((b, 3), np.nan)
@@ -284,7 +299,7 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     for k in range(cfg.starts):
         if todo.size == 0:
             break
-        th, tip, err, ev, ro = _lm_theta(p[todo, k], goals[todo], cfg, model)
+        th, tip, err, ev, ro = _lm_theta(p[todo, k], goals[todo], cfg, model, _rows(ropes, todo))
         evals[todo] += ev
         rollouts[todo] += ro
         better = err < best_err[todo]
@@ -338,14 +353,15 @@ def refine_joint_knots(knot_times: np.ndarray, joint_knots: np.ndarray, goals: n
 
 
 def screen_order(proposals: np.ndarray, goals: np.ndarray, model: Any = None,
-                 threads: int | None = None) -> np.ndarray:
-    """For proposals θ (B, K, 2, 4) and goals (B, 3) [m]: the order (B, K) of each goal's
-    proposals by executed tip error, nearest first (a diverged rollout goes last; ties keep the
-    given order)."""
+                 threads: int | None = None, *, ropes: np.ndarray | None = None) -> np.ndarray:
+    """For proposals θ (B, K, 2, 4) and goals (B, 3) [m] (on the ropes (B, 4) if given): the
+    order (B, K) of each goal's proposals by executed tip error, nearest first (a diverged
+    rollout goes last; ties keep the given order)."""
     b, k = proposals.shape[:2]
     lo, hi = _bounds()
     flat = np.clip(proposals.reshape(b * k, 2, 4), lo, hi)
-    tips = execute_thetas(flat, model, threads=threads)[0]  # NaN where diverged
+    per_proposal = None if ropes is None else np.repeat(ropes, k, axis=0)
+    tips = execute_thetas(flat, model, threads=threads, ropes=per_proposal)[0]  # NaN: diverged
     err = _finite_error(tips, np.repeat(goals, k, axis=0)).reshape(b, k)
     return np.argsort(err, axis=1, kind="stable")
 
