@@ -58,10 +58,10 @@ def raises_naming() -> Callable[..., contextmanager]:
 
 def tiny_config(**over: object) -> Any:
     """The `tiny` training preset with short schedules for tests."""
-    from didp import train
+    from didp.train.config import config_from_preset
 
     over = {"steps": 30, "eval_every": 15, "log_every": 5, **over}
-    return train.config_from_preset("tiny", **over)  # type: ignore[arg-type]
+    return config_from_preset("tiny", **over)  # type: ignore[arg-type]
 
 
 @pytest.fixture(scope="session")
@@ -78,10 +78,10 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def train_tiny(dataset: Path, tmp_path_factory: pytest.TempPathFactory, name: str,
                **over: object) -> Path:
     """A new run NAME of the `tiny` preset (``tiny_config(**over)``) on `dataset`, one thread."""
-    from didp import train
+    from didp.train.loop import Runtime, train
 
     run = tmp_path_factory.mktemp("runs") / name
-    train.train(dataset, run, tiny_config(**over), runtime=train.Runtime(threads=1, progress=False))
+    train(dataset, run, tiny_config(**over), runtime=Runtime(threads=1, progress=False))
     return run
 
 

@@ -1,4 +1,4 @@
-"""Evaluation executed in the simulator (`didp.eval`, `didp.metrics`).
+"""Evaluation executed in the simulator (`didp.eval`, `didp.execute`, `didp.metrics`).
 
 Properties: the metrics are right on synthetic outcomes with known distances (diverged goals
 fail every threshold), the executed paths written to paths.safetensors replay to the tips in
@@ -18,7 +18,8 @@ from safetensors.numpy import load_file
 
 from didp import eval as didp_eval
 from didp import sim
-from didp.metrics import distance_summary, execute_joint_paths
+from didp.execute import execute_joint_paths
+from didp.metrics import distance_summary
 
 
 def test_summary_on_known_distances() -> None:

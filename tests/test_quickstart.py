@@ -78,15 +78,15 @@ def test_a_signal_during_training_stops_the_pipeline(dataset: Path, tmp_path: Pa
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     # The run stops (as on Ctrl-C) with most of its budget left: the quickstart stops too,
     # instead of evaluating a half-trained policy, and says how to resume.
-    from didp import train as didp_train
     from didp.quickstart import Interrupted
+    from didp.train import loop
 
     def stopped_early(data: Path, run: Path, *args: object, **kwargs: object) -> None:
         run.mkdir(parents=True)
         (run / "status.json").write_text(json.dumps(
             {"state": "interrupted", "step": 1, "steps": 10, "elapsed_s": 1.0}))
 
-    monkeypatch.setattr(didp_train, "train", stopped_early)
+    monkeypatch.setattr(loop, "train", stopped_early)
     cfg = QuickstartConfig(out=tmp_path / "qs", n_traj=100, n_goals=2, steps=10, train_minutes=5.0)
     with pytest.raises(Interrupted, match="step 1 of 10 with 5.0 min of its budget left; run the "
                                           "same command again to resume"):

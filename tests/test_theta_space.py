@@ -15,9 +15,11 @@ import numpy as np
 import pytest
 
 from didp import eval as didp_eval
-from didp import sim, train
+from didp import sim
 from didp.data import Normalizer, WhipDataset, theta_frames
+from didp.model import ModelConfig
 from didp.policy import Policy
+from didp.train.config import TrainConfig, TrainError
 
 from conftest import run_metrics, tiny_config, train_tiny
 
@@ -63,7 +65,7 @@ def test_theta_policy_samples_bounded_set_points(theta_run: Path) -> None:
 
 
 def test_logged_executed_distance_is_the_policys(dataset: Path, theta_run: Path) -> None:
-    cfg = train.TrainConfig.from_dict(json.loads((theta_run / "config.json").read_text())["training"])
+    cfg = TrainConfig.from_dict(json.loads((theta_run / "config.json").read_text())["training"])
     test = WhipDataset(dataset, split="test")
     # the run holds its held-out goals as float32
     held_out = test.goals()[len(test) - cfg.val_size:][:cfg.val_goals].astype(np.float32)
@@ -100,11 +102,10 @@ def test_evaluation_executes_and_refines_theta(dataset: Path, theta_run: Path,
 
 
 def test_theta_space_refusals(dataset: Path, theta_run: Path) -> None:
-    with pytest.raises(train.TrainError, match="--strategy to: expected --space full"):
+    with pytest.raises(TrainError, match="--strategy to: expected --space full"):
         tiny_config(space="theta", strategy="to")
-    with pytest.raises(train.TrainError, match="model.horizon: expected 4 for --space theta"):
-        train.TrainConfig(preset="tiny", space="theta",
-                          model=train.ModelConfig(dim=2, horizon=51))
+    with pytest.raises(TrainError, match="model.horizon: expected 4 for --space theta"):
+        TrainConfig(preset="tiny", space="theta", model=ModelConfig(dim=2, horizon=51))
     goals = didp_eval.load_goals(dataset, "test", 2)
     with pytest.raises(ValueError, match="θ-space policy proposes set points, expected --tta none"):
         didp_eval.evaluate(goals, policy="didp", run=theta_run, tta="head")

@@ -19,20 +19,23 @@ import numpy as np
 import pytest
 import torch
 
-from didp import train
 from didp.policy import Policy, PolicyError
+from didp.train.cli import main
+from didp.train.config import TrainConfig, TrainError
+from didp.train.loop import Runtime, train
+from didp.train.rundir import load_state
 
 from conftest import run_metrics, tiny_config
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
-def _cfg(**over: object) -> train.TrainConfig:
+def _cfg(**over: object) -> TrainConfig:
     return tiny_config(**over)
 
 
-def _rt() -> train.Runtime:
-    return train.Runtime(threads=1, progress=False)
+def _rt() -> Runtime:
+    return Runtime(threads=1, progress=False)
 
 
 def test_tiny_run_lowers_its_heldout_loss(tiny_run: Path) -> None:
@@ -86,18 +89,18 @@ def test_policy_sample_rejects_bad_goals(tiny_run: Path) -> None:
 
 def test_resume_repeats_the_uninterrupted_run(dataset: Path, tmp_path: Path) -> None:
     full, part = tmp_path / "full", tmp_path / "part"
-    train.train(dataset, full, _cfg(), runtime=_rt())
+    train(dataset, full, _cfg(), runtime=_rt())
     rt = _rt()
     rt.stop_after = 12
-    status = train.train(dataset, part, _cfg(), runtime=rt)
+    status = train(dataset, part, _cfg(), runtime=rt)
     assert status["state"] == "interrupted" and status["step"] == 12
     assert json.loads((part / "status.json").read_text())["state"] == "interrupted"
-    train.train(None, part, None, resume=True, runtime=_rt())
+    train(None, part, None, resume=True, runtime=_rt())
     drop = ("samples_per_s", "elapsed_s")
     a = [{k: v for k, v in r.items() if k not in drop} for r in run_metrics(full)]
     b = [{k: v for k, v in r.items() if k not in drop} for r in run_metrics(part)]
     assert a == b
-    sa, sb = (train.load_state(r / "state.safetensors")[0] for r in (full, part))
+    sa, sb = (load_state(r / "state.safetensors")[0] for r in (full, part))
     assert sa.keys() == sb.keys()
     for k in sa:
         assert torch.equal(sa[k], sb[k]), k
@@ -105,8 +108,8 @@ def test_resume_repeats_the_uninterrupted_run(dataset: Path, tmp_path: Path) -> 
 
 def test_il_to_finetunes_from_an_il_run(dataset: Path, tiny_run: Path, tmp_path: Path) -> None:
     run = tmp_path / "ilto"
-    train.train(dataset, run, _cfg(strategy="il+to", steps=10, eval_every=10), init=tiny_run,
-                runtime=_rt())
+    train(dataset, run, _cfg(strategy="il+to", steps=10, eval_every=10), init=tiny_run,
+          runtime=_rt())
     rec = run_metrics(run)
     assert all("loss_pos" in r and "loss_q" in r for r in rec)
     cfg = json.loads((run / "config.json").read_text())
@@ -114,38 +117,37 @@ def test_il_to_finetunes_from_an_il_run(dataset: Path, tiny_run: Path, tmp_path:
 
 
 def test_to_and_kinematic_runs(dataset: Path, tmp_path: Path) -> None:
-    train.train(dataset, tmp_path / "to", _cfg(strategy="to", steps=10, eval_every=10),
-                runtime=_rt())
+    train(dataset, tmp_path / "to", _cfg(strategy="to", steps=10, eval_every=10), runtime=_rt())
     rec = run_metrics(tmp_path / "to")
     assert "loss_pos" in rec[0] and "loss_q" not in rec[0]
-    train.train(dataset, tmp_path / "kin", _cfg(space="kinematic", steps=10, eval_every=10),
-                runtime=_rt())
+    train(dataset, tmp_path / "kin", _cfg(space="kinematic", steps=10, eval_every=10),
+          runtime=_rt())
     p = Policy.load(tmp_path / "kin")
     assert p.sample(np.zeros((2, 3))).shape == (2, 51, 2) and not p.predicts_rope
     assert "val_predicted_mean_m" not in run_metrics(tmp_path / "kin")[-1]
 
 
 def test_bad_requests_are_refused(dataset: Path, tiny_run: Path, tmp_path: Path) -> None:
-    with pytest.raises(train.TrainError, match="--strategy to: expected --space full"):
+    with pytest.raises(TrainError, match="--strategy to: expected --space full"):
         _cfg(space="kinematic", strategy="to")
-    with pytest.raises(train.TrainError, match="--lr: expected a finite number > 0"):
+    with pytest.raises(TrainError, match="--lr: expected a finite number > 0"):
         _cfg(lr=-1.0)
-    with pytest.raises(train.TrainError, match="--steps: expected an integer >= 1"):
+    with pytest.raises(TrainError, match="--steps: expected an integer >= 1"):
         _cfg(steps=0)
-    with pytest.raises(train.TrainError, match="--init: expected an il run"):
-        train.train(dataset, tmp_path / "a", _cfg(strategy="il+to"), runtime=_rt())
-    with pytest.raises(train.TrainError, match="expected a new run directory"):
-        train.train(dataset, tiny_run, _cfg(), runtime=_rt())
-    with pytest.raises(train.TrainError, match="--data: expected a dataset"):
-        train.train(tmp_path / "nowhere", tmp_path / "b", _cfg(), runtime=_rt())
+    with pytest.raises(TrainError, match="--init: expected an il run"):
+        train(dataset, tmp_path / "a", _cfg(strategy="il+to"), runtime=_rt())
+    with pytest.raises(TrainError, match="expected a new run directory"):
+        train(dataset, tiny_run, _cfg(), runtime=_rt())
+    with pytest.raises(TrainError, match="--data: expected a dataset"):
+        train(tmp_path / "nowhere", tmp_path / "b", _cfg(), runtime=_rt())
     # A foreign --init: another space (and so another model) is named in the message.
     kin = tmp_path / "kin"
-    train.train(dataset, kin, _cfg(space="kinematic", steps=5, eval_every=5), runtime=_rt())
-    with pytest.raises(train.TrainError, match="space 'kinematic' there, 'full' here"):
-        train.train(dataset, tmp_path / "c", _cfg(strategy="il+to"), init=kin, runtime=_rt())
+    train(dataset, kin, _cfg(space="kinematic", steps=5, eval_every=5), runtime=_rt())
+    with pytest.raises(TrainError, match="space 'kinematic' there, 'full' here"):
+        train(dataset, tmp_path / "c", _cfg(strategy="il+to"), init=kin, runtime=_rt())
     # --resume with settings that differ from the run's own.
-    with pytest.raises(train.TrainError, match="lr"):
-        train.train(dataset, tiny_run, _cfg(lr=1e-2), resume=True, runtime=_rt())
+    with pytest.raises(TrainError, match="lr"):
+        train(dataset, tiny_run, _cfg(lr=1e-2), resume=True, runtime=_rt())
 
 
 def test_damaged_run_directories_are_refused(tiny_run: Path, tmp_path: Path) -> None:
@@ -162,18 +164,18 @@ def test_damaged_run_directories_are_refused(tiny_run: Path, tmp_path: Path) -> 
     resumable = tmp_path / "resumable"
     shutil.copytree(tiny_run, resumable)
     (resumable / "state.safetensors").write_bytes(b"\x00" * 40)
-    with pytest.raises(train.TrainError, match="state.safetensors: expected a training state"):
-        train.train(None, resumable, None, resume=True, runtime=_rt())
+    with pytest.raises(TrainError, match="state.safetensors: expected a training state"):
+        train(None, resumable, None, resume=True, runtime=_rt())
 
 
 def test_command_line_errors(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    assert train.main(["--data", str(dataset), "--out", str(tmp_path / "r"), "--preset", "tiny",
-                       "--lr", "0"]) == 2
+    assert main(["--data", str(dataset), "--out", str(tmp_path / "r"), "--preset", "tiny",
+                 "--lr", "0"]) == 2
     assert "--lr: expected a finite number > 0, got 0.0" in capsys.readouterr().err
-    assert train.main(["--out", str(tmp_path / "r"), "--resume", "--lr", "1e-3"]) == 2
+    assert main(["--out", str(tmp_path / "r"), "--resume", "--lr", "1e-3"]) == 2
     assert "--resume: expected no settings" in capsys.readouterr().err
-    assert train.main(["--data", str(dataset), "--out", str(tmp_path / "r"), "--preset", "tiny",
-                       "--n-emb", "33"]) == 2
+    assert main(["--data", str(dataset), "--out", str(tmp_path / "r"), "--preset", "tiny",
+                 "--n-emb", "33"]) == 2
     assert "n_emb: expected a multiple of n_head" in capsys.readouterr().err
 
 
@@ -192,3 +194,18 @@ def test_torchrun_two_ranks_keep_identical_weights(dataset: Path, tmp_path: Path
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["world_size"] == 2
     assert Policy.load(run).sample(np.zeros((1, 3))).shape == (1, 51, 20)
+
+
+def test_package_names_load_lazily() -> None:
+    # The public names are the modules' own, imported when first asked for; reading a run
+    # directory (didp.train.rundir) imports neither the training loop nor torch.
+    import didp.train
+    from didp.train import loop, rundir
+
+    assert didp.train.train is loop.train and didp.train.Runtime is loop.Runtime
+    assert didp.train.METRICS_FILE == rundir.METRICS_FILE == "metrics.jsonl"
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        didp.train.nothing  # noqa: B018
+    code = ("import sys, didp.train.rundir; "
+            "assert not {'didp.train.loop', 'torch'} & set(sys.modules), sorted(sys.modules)")
+    subprocess.run([sys.executable, "-c", code], check=True)

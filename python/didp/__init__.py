@@ -9,8 +9,8 @@ Submodules:
 - :mod:`didp.datagen`, :mod:`didp.data`: the benchmark dataset.
 - :mod:`didp.train`, :mod:`didp.policy`, :mod:`didp.tta`: the DIDP policy (``model``,
   ``diffusion``, ``losses``): training, sampling, test-time adaptation (import torch).
-- :mod:`didp.eval`, :mod:`didp.refine`, :mod:`didp.metrics`: evaluation executed in the
-  simulator, baselines and refinement with exact derivatives.
+- :mod:`didp.eval`, :mod:`didp.execute`, :mod:`didp.refine`, :mod:`didp.metrics`: evaluation
+  executed in the simulator, baselines and refinement with exact derivatives.
 - :mod:`didp.quickstart`: ``python -m didp.quickstart``, a small demo.
 
 Errors raised by the simulator derive from :class:`GvsError`; :class:`ShapeError` and

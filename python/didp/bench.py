@@ -342,7 +342,7 @@ def bench_train_speed(sizes: list[str], batches: list[int], steps: int,
     import torch
 
     from didp.model import Denoiser, ModelConfig
-    from didp.train import measure_throughput
+    from didp.train.loop import measure_throughput
 
     if threads is not None:
         torch.set_num_threads(threads)
@@ -459,7 +459,8 @@ def bench_sampling(run: Path, data: Path, n_goals: int, goal_offset: int,
     each: the order in which refinement takes them). Prints a table; returns its rows (distances
     in metres)."""
     from didp.eval import load_goals
-    from didp.metrics import distance_summary, execute_joint_paths
+    from didp.execute import execute_joint_paths
+    from didp.metrics import distance_summary
     from didp.policy import Policy
 
     pol = Policy.load(run)

@@ -40,8 +40,8 @@ import numpy as np
 from didp import sim
 from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
 from didp.data import DatasetError
-from didp.metrics import (SUCCESS_THRESHOLDS_M, distance_summary, execute_joint_paths,
-                          execute_thetas)
+from didp.execute import execute_joint_paths, execute_thetas
+from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary
 
 __all__ = ["POLICY_DEFAULTS", "EvalResult", "cached_evaluation", "evaluate", "load_goals", "main",
            "policy_settings", "sample_policy", "write_outputs"]

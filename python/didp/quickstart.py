@@ -188,7 +188,7 @@ def stage_data(cfg: QuickstartConfig) -> Path:
 
 def train_config(cfg: QuickstartConfig, steps: int) -> Any:
     """The cpu preset's model, trained for ``steps`` steps with a warm-up to match."""
-    from didp.train import config_from_preset
+    from didp.train.config import config_from_preset
 
     return config_from_preset(
         "cpu", warmup_steps=min(100, max(steps // 10, 1)), steps=steps,
@@ -206,12 +206,13 @@ def planned_steps(cfg: QuickstartConfig, budget_s: float) -> int:
     time measured on synthetic batches (a few steps), times :data:`PLANNED_SHARE`."""
     import torch
 
-    from didp.train import config_from_preset, measure_throughput
+    from didp.train.config import config_from_preset
+    from didp.train.loop import measure_throughput
 
     tc = config_from_preset("cpu")
     before = torch.get_num_threads()
     if cfg.threads is not None:
-        torch.set_num_threads(cfg.threads)  # as the run will (didp.train.Runtime)
+        torch.set_num_threads(cfg.threads)  # as the run will (didp.train.loop.Runtime)
     try:
         rate = measure_throughput(tc.model, tc.batch_size, steps=4, warmup=1)  # samples/s
     finally:
@@ -223,7 +224,7 @@ def stage_train(cfg: QuickstartConfig, data: Path) -> Path:
     """A run trained within ``cfg.train_minutes`` of wall time (across resumptions): its step
     count is fixed when it starts (``cfg.steps``, or what the measured speed allows) and saved
     in its config.json, and the budget stops it if the machine turns out slower."""
-    from didp.train import Runtime, train
+    from didp.train.loop import Runtime, train
 
     run = cfg.out / "run"
     status_file = run / "status.json"

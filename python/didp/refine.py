@@ -44,7 +44,7 @@ import numpy as np
 
 from didp import sim
 from didp.goals import check_goals, warn_beyond_reach, warn_outside_extent
-from didp.metrics import execute_thetas
+from didp.execute import execute_thetas
 
 __all__ = ["RefineConfig", "RefineResult", "broyden_update", "joint_path_basis", "nearest_thetas",
            "project_to_theta", "refine", "refine_joint_knots", "screen_order"]

@@ -5,7 +5,7 @@
 
 The trajectory is proposed as ``python -m didp.eval`` proposes it (its sampling and test-time
 adaptation), and its joint path is executed as eval executes it
-(:func:`didp.metrics.simulate_joint_paths`: the joints follow the spline through the frames, the
+(:func:`didp.execute.simulate_joint_paths`: the joints follow the spline through the frames, the
 rope starts from rest). The predicted rope of a full-space policy is its rope coordinates put
 through the simulator's own forward kinematics (:func:`rope_points`); a kinematic-space policy
 predicts no rope, and its predicted panels say so.
@@ -139,7 +139,7 @@ def policy_trajectory(run: str | os.PathLike[str], goal: np.ndarray, *, tta: str
                       seed: int = 0) -> PolicyTrajectory:
     """Propose a trajectory for `goal` as ``didp.eval`` does and execute its joint path."""
     from didp import eval as didp_eval
-    from didp.metrics import simulate_joint_paths
+    from didp.execute import simulate_joint_paths
     from didp.policy import Policy
     from didp.tta import TTAConfig
 

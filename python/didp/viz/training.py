@@ -21,7 +21,7 @@ from didp.viz.common import check_out, save_figure
 
 def read_metrics(run: str | os.PathLike[str]) -> list[dict[str, Any]]:
     """The records of RUN/metrics.jsonl (a torn last line is dropped, as train does)."""
-    from didp.train import METRICS_FILE, read_metrics_lines
+    from didp.train.rundir import METRICS_FILE, read_metrics_lines
 
     run = Path(run)
     if not (run / METRICS_FILE).is_file():
