@@ -56,7 +56,7 @@ class QuickstartConfig:
 
     out: Path = Path("out/quickstart")
     n_traj: int = 2_000  # trajectories in the dataset (train + test)
-    train_minutes: float = 5.0  # the training stage's wall-clock budget, resumed runs included
+    train_minutes: float = 4.0  # the training stage's wall-clock budget, resumed runs included
     steps: int | None = None  # training steps (batch 128); None: as many as the budget allows
     n_goals: int = 50  # test goals evaluated
     samples: int = 4  # proposals per goal for the refined policies
@@ -198,7 +198,7 @@ def train_config(cfg: QuickstartConfig, steps: int) -> Any:
 
 #: Share of the training budget planned for training steps; the rest is left for the held-out
 #: evaluations, checkpoints and start-up, which the throughput measurement does not see.
-PLANNED_SHARE = 0.85
+PLANNED_SHARE = 0.9
 
 
 def planned_steps(cfg: QuickstartConfig, budget_s: float) -> int:
@@ -272,6 +272,7 @@ class Entry:
     policy: str
     tta: str = "none"
     samples: int = 1
+    rounds: int | None = None  # None: the policy's default (didp.eval.POLICY_DEFAULTS)
 
     def command(self, cfg: QuickstartConfig, data: Path, run: Path) -> str:
         return (f"python -m didp.eval --data {data} --policy {self.policy}"
@@ -279,6 +280,7 @@ class Entry:
                 + f" --n-goals {cfg.n_goals}"
                 + (f" --tta {self.tta} --priors ddp,kbc" if self.tta != "none" else "")
                 + (f" --samples {self.samples}" if self.samples > 1 else "")
+                + (f" --rounds {self.rounds}" if self.rounds is not None else "")
                 + f" --seed {cfg.seed} --out {cfg.out / 'eval' / self.key}")
 
 
@@ -288,8 +290,9 @@ def entries(cfg: QuickstartConfig) -> list[Entry]:
                   samples=cfg.samples),
             Entry("didp", "DIDP", "didp"),
             Entry("didp-tta", "DIDP + TTA (head, DDP + KBC)", "didp", tta="head"),
-            Entry("didp-refine", f"DIDP + refine ({cfg.samples} samples)", "didp+refine",
-                  samples=cfg.samples)]
+            # one round of proposals (the policy's default is three): the quickstart's budget
+            Entry("didp-refine", f"DIDP + refine ({cfg.samples} samples, 1 round)",
+                  "didp+refine", samples=cfg.samples, rounds=1)]
 
 
 def stage_evaluate(cfg: QuickstartConfig, data: Path, run: Path) -> dict[str, dict[str, Any]]:
@@ -303,7 +306,8 @@ def stage_evaluate(cfg: QuickstartConfig, data: Path, run: Path) -> dict[str, di
         key = {"command": cmd, "run_weights": _file_stamp(run / "model.safetensors")}
         m = cached_evaluation(cfg.out / "eval" / e.key, key, cmd, goals, policy=e.policy,
                               run=run if e.policy.startswith("didp") else None, data=data,
-                              tta=e.tta, seed=cfg.seed, threads=cfg.threads, samples=e.samples)
+                              tta=e.tta, seed=cfg.seed, threads=cfg.threads, samples=e.samples,
+                              rounds=e.rounds)
         ex = m["executed"]
         print(f"      {e.label:<34} executed mean {1e3 * ex['mean_m']:8.1f} mm, within 1 cm "
               f"{ex['success']['1cm']:.3f}   ({time.perf_counter() - t0:.1f} s)", flush=True)
