@@ -9,6 +9,8 @@ Commands::
     python -m didp.bench evals DIR [DIR ...]                             # a table of evaluations
     python -m didp.bench paper-tables --data DIR --runs DIR [--n-goals 1000]  # the paper's 4 tables
     python -m didp.bench sampling --run RUN --data DIR                   # DDIM steps, temperature, best of K
+    python -m didp.bench ropes [--n-ropes 40] [--n-theta 25]            # divergence of the rope family's box
+    python -m didp.bench throws DIR [DIR ...] [--figure PNG]           # throw evaluations against throws
 
 ``wellposed`` writes ``report.md``, ``report.json`` and PNG figures into ``--out`` and prints the
 report. It measures, for θ drawn from the benchmark's box (fixed seeds):
@@ -518,6 +520,54 @@ def bench_sampling(run: Path, data: Path, n_goals: int, goal_offset: int,
     return rows
 
 
+# ----------------------------------------------------------------------------------------------
+# ropes, throws: the rope family's well-posedness and evaluations on hidden ropes (docs/ropes.md)
+
+
+def print_ropes(n_ropes: int, n_theta: int, seed: int, threads: int | None) -> list[dict[str, float]]:
+    """The divergence of ropes drawn from the family's box without its damping bound, by their
+    damping rate η / (ρ L²) relative to the nominal rope (``didp.ropes.wellposedness_study``)."""
+    from didp.ropes import MAX_DAMPING_RATE, wellposedness_study
+
+    rows = sorted(wellposedness_study(n_ropes, n_theta, seed, threads),
+                  key=lambda r: r["damping_rate"])
+    print(f"# {n_ropes} ropes of the family's box, {n_theta} benchmark θ each, dt = 1 ms, "
+          f"{_machine()}")
+    print("| length | density | modulus | damping | damping rate η/(ρL²) | diverged |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['length_m']:.2f} m | ×{r['density']:.2f} | ×{r['youngs_modulus']:.2f} | "
+              f"×{r['damping']:.2f} | {r['damping_rate']:.2f} | "
+              f"{round(r['diverged'] * n_theta)} of {n_theta} |")
+    inside = sum(r["damping_rate"] <= MAX_DAMPING_RATE for r in rows)
+    lost = [r for r in rows if r["diverged"] > 0]
+    print(f"{inside} of {n_ropes} within the family's bound (damping rate ≤ {MAX_DAMPING_RATE:g}); "
+          f"lowest damping rate that lost a rollout: "
+          f"{min((r['damping_rate'] for r in lost), default=float('nan')):.2f}")
+    return rows
+
+
+def print_throws(dirs: list[Path], figure: Path | None) -> None:
+    """Success against the number of throws for throw evaluations (their metrics.json)."""
+    from didp.throws import throws_figure, throws_table
+
+    runs = [(d.name, json.loads((d / "metrics.json").read_text())) for d in dirs]
+    for name, m in runs:
+        print(f"## {name}: --policy {m['policy']}, --true-rope {m['hidden_rope']['spec']}, "
+              f"--obs-noise {m['throws']['obs_noise']}, {m['n_goals']} goals, "
+              f"{m['throws_made_mean']:.2f} throws made per goal")
+        print(throws_table(m))
+        ident = [e.get("identification_error") for e in m["by_throw"]]
+        if any(ident):
+            print("identification error (median |log ratio| of L, E/ρ, η/ρ) after throws "
+                  + ", ".join(f"{k - 1}: " + " / ".join(f"{v:.1e}" for v in e.values())
+                              for k, e in enumerate(ident) if e))
+        print()
+    if figure is not None:
+        throws_figure(runs, figure)
+        print(f"wrote {figure}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m didp.bench", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -568,7 +618,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dirs", type=Path, nargs="+")
     p = sub.add_parser("runs", help="a table of training runs (their metrics.jsonl)")
     p.add_argument("runs", type=Path, nargs="+")
+    p = sub.add_parser("ropes", help="divergence of the rope family's box at dt = 1 ms")
+    p.add_argument("--n-ropes", type=int, default=40)
+    p.add_argument("--n-theta", type=int, default=25)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None)
+    p = sub.add_parser("throws", help="throw evaluations on hidden ropes against the throws")
+    p.add_argument("dirs", type=Path, nargs="+")
+    p.add_argument("--figure", type=Path, default=None, help="also draw success against throws")
     args = parser.parse_args(argv)
+    if args.command == "ropes":
+        print_ropes(args.n_ropes, args.n_theta, args.seed, args.threads)
+        return 0
+    if args.command == "throws":
+        print_throws(args.dirs, args.figure)
+        return 0
     if args.command == "paper-tables":
         from didp.paper_tables import paper_tables
 

@@ -42,6 +42,8 @@ from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
 from didp.data import DatasetError
 from didp.execute import execute_joint_paths, execute_thetas
 from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary
+from didp.throws import THROW_METHODS
+from didp.throws import add_arguments as add_throw_arguments
 
 __all__ = ["POLICY_DEFAULTS", "EvalResult", "cached_evaluation", "evaluate", "load_goals", "main",
            "policy_settings", "sample_policy", "write_outputs"]
@@ -474,7 +476,9 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m didp.eval", description=__doc__.split("\n")[0])
     p.add_argument("--data", required=True, help="dataset directory (its goals are evaluated)")
     p.add_argument("--run", help="a training run or checkpoint folder (policy didp)")
-    p.add_argument("--policy", choices=POLICIES, default="didp")
+    p.add_argument("--policy", choices=POLICIES + THROW_METHODS, default="didp",
+                   help="a policy, or with --true-rope a method of throws on a hidden rope "
+                        "(ilc, secant, identify; docs/ropes.md)")
     p.add_argument("--n-goals", type=int, default=1000)
     p.add_argument("--split", choices=("test", "train"), default="test")
     p.add_argument("--goal-offset", type=int, default=0,
@@ -515,13 +519,40 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", required=True)
     p.add_argument("--no-figures", action="store_true")
+    add_throw_arguments(p)
     return p
+
+
+def _main_throws(args: argparse.Namespace, command: str) -> int:
+    """``--true-rope``: the throw protocol of :mod:`didp.throws`."""
+    from didp.throws import (config_from_args, evaluate_throws, throws_table,
+                             write_throw_outputs)
+
+    try:
+        if args.policy not in THROW_METHODS:
+            raise ValueError(f"--true-rope: expected --policy ilc, secant or identify (a method "
+                             f"of throws on the hidden rope), got --policy {args.policy}")
+        cfg = config_from_args(args)
+        goals = load_goals(args.data, args.split, args.n_goals, args.goal_offset)
+        m = evaluate_throws(goals, args.data, args.true_rope, cfg)
+    except DatasetError as e:
+        print(f"error: --data: {str(e).removeprefix('path: ')}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    write_throw_outputs(args.out, m, command)
+    print(throws_table(m))
+    print(f"wrote {args.out}/metrics.json, results.parquet, paths.safetensors, report.md")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     command = "python -m didp.eval " + " ".join(shlex.quote(a) for a in
                                                 (argv if argv is not None else sys.argv[1:]))
+    if args.true_rope is not None or args.policy in THROW_METHODS:
+        return _main_throws(args, command)
     try:
         goals = load_goals(args.data, args.split, args.n_goals, args.goal_offset)
         priors = [p for p in args.priors.split(",") if p] if args.tta != "none" else []

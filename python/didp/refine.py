@@ -46,11 +46,13 @@ from didp import sim
 from didp.goals import check_goals, warn_beyond_reach, warn_outside_extent
 from didp.execute import execute_thetas
 
-__all__ = ["RefineConfig", "RefineResult", "broyden_update", "joint_path_basis", "nearest_thetas",
-           "project_to_theta", "refine", "refine_joint_knots", "screen_order"]
+__all__ = ["RefineConfig", "RefineResult", "broyden_update", "damped_step", "joint_path_basis",
+           "nearest_thetas", "project_to_theta", "refine", "refine_joint_knots", "screen_order",
+           "theta_bounds"]
 
 
-def _bounds() -> tuple[np.ndarray, np.ndarray]:
+def theta_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """The benchmark's θ box (docs/benchmark.md) as (low, high), each (2, 4) [rad]."""
     lo = np.repeat(np.asarray(sim.THETA_LOW, dtype=np.float64)[:, None], 4, axis=1)
     hi = np.repeat(np.asarray(sim.THETA_HIGH, dtype=np.float64)[:, None], 4, axis=1)
     return lo, hi
@@ -143,7 +145,7 @@ def _finite_error(tip: np.ndarray, goals: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(err), err, np.inf)
 
 
-def _damped_step(jac: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
+def damped_step(jac: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """The minimum-norm LM step −Jᵀ (J Jᵀ + λ s I)⁻¹ r for J (n, 3, P), r (n, 3), λ (n,)."""
     jjt = jac @ jac.transpose(0, 2, 1)
     scale = np.trace(jjt, axis1=1, axis2=2)[:, None, None] / 3.0
@@ -201,7 +203,7 @@ def _lm(x: np.ndarray, goals: np.ndarray, cfg: RefineConfig, tip_and_jacobian: T
         if active.size == 0:
             break
         j = jac[active]
-        trial = np.clip(x[active] + _damped_step(j, (tip - goals)[active], lam[active]), lo, hi)
+        trial = np.clip(x[active] + damped_step(j, (tip - goals)[active], lam[active]), lo, hi)
         if exact_mode:
             t_tip, t_jac = tip_and_jacobian(trial, active)
             evals[active] += 1
@@ -252,7 +254,7 @@ def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: An
         return execute_thetas(x.reshape(-1, 2, 4), model, threads=cfg.threads,
                               ropes=_rows(ropes, rows))[0]
 
-    lo, hi = _bounds()
+    lo, hi = theta_bounds()
     x, *rest = _lm(theta.reshape(-1, 8), goals, cfg, tip_and_jacobian, tip_only, lo.ravel(),
                    hi.ravel())
     return (x.reshape(-1, 2, 4), *rest)
@@ -358,7 +360,7 @@ def screen_order(proposals: np.ndarray, goals: np.ndarray, model: Any = None,
     order (B, K) of each goal's proposals by executed tip error, nearest first (a diverged
     rollout goes last; ties keep the given order)."""
     b, k = proposals.shape[:2]
-    lo, hi = _bounds()
+    lo, hi = theta_bounds()
     flat = np.clip(proposals.reshape(b * k, 2, 4), lo, hi)
     per_proposal = None if ropes is None else np.repeat(ropes, k, axis=0)
     tips = execute_thetas(flat, model, threads=threads, ropes=per_proposal)[0]  # NaN: diverged
@@ -413,6 +415,6 @@ def project_to_theta(joint_path: np.ndarray, times: np.ndarray,
     theta, *_ = np.linalg.lstsq(basis, jp.reshape(jp.shape[0], -1).T, rcond=None)
     theta = theta.T.reshape(-1, 2, 4)
     if clip:
-        lo, hi = _bounds()
+        lo, hi = theta_bounds()
         theta = np.clip(theta, lo, hi)
     return theta
