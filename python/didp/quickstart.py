@@ -2,8 +2,8 @@
 
 ::
 
-    python -m didp.quickstart                       # ~10 min on 2 cores, into out/quickstart/
-    python -m didp.quickstart --steps 3000 --n-goals 200 --out out/longer
+    python -m didp.quickstart                       # ~5 min on 2 cores, into out/quickstart/
+    python -m didp.quickstart --train-minutes 20 --n-goals 200 --out out/longer
     python -m didp.quickstart --fresh               # start over
 
 Five stages, each with its progress shown, each reused when the command is run again (``--fresh``
@@ -14,18 +14,21 @@ deletes ``--out`` first):
    whip (``rollout.gif``);
 2. **data**: a small dataset (``--n-traj`` trajectories, the last tenth the test split) with
    ``python -m didp.datagen``'s generator;
-3. **train**: a short DIDP run (``--steps`` steps of the ``cpu`` model size) with
-   ``python -m didp.train``'s trainer;
+3. **train**: a short DIDP run of the ``cpu`` model size with ``python -m didp.train``'s
+   trainer, within a wall-clock budget (``--train-minutes``): its step count is planned from the
+   step time measured on this machine (or fixed by ``--steps``), and the budget stops it if the
+   machine is slower than measured;
 4. **evaluate**: on the first ``--n-goals`` test goals, executed in the simulator — the nearest
    training θ, DIDP, DIDP with test-time adaptation, and both proposals refined with exact
    derivatives;
 5. **report**: ``index.md``, a table of the results with the command of every row, and figures
    (training curves, distance histograms, a predicted-vs-executed trajectory).
 
-What to expect with the defaults (2 cores, about 10 minutes): the short run's DIDP trajectories
-land about 26 cm from their goals when executed, the nearest training θ about 4.5 cm (a small
-dataset covers the workspace sparsely), and refinement brings lookup to about 0.4 mm and DIDP to
-a few millimetres. A policy trained on the full 55,000-trajectory benchmark is in
+What to expect with the defaults (2 cores: 5 min 18 s on an AVX-512 Xeon, within 15 minutes
+with the install on a machine half as fast): the short run's DIDP trajectories land about 27 cm
+from their goals when executed, the nearest training θ about 4.5 cm (a small dataset covers the
+workspace sparsely), and refinement brings lookup to about 0.7 mm and DIDP to a few
+millimetres. A policy trained on the full 55,000-trajectory benchmark is in
 ``checkpoints/`` (see the README).
 """
 
