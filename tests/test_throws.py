@@ -130,6 +130,20 @@ def test_eval_runs_the_protocol_from_the_command_line(dataset: Path, tmp_path: P
     assert (tmp_path / "f.png").stat().st_size > 0
     assert bench.main(["ropes", "--n-ropes", "3", "--n-theta", "1", "--threads", "1"]) == 0
     assert "within the family's bound" in capsys.readouterr().out
+    # the nominal plan of an earlier nearest+refine evaluation is the same plan
+    common = ["--data", str(dataset), "--n-goals", "2", "--threads", "1", "--no-figures"]
+    assert didp_eval.main(common + ["--policy", "nearest+refine", "--out", str(tmp_path / "nn")]) == 0
+    assert didp_eval.main(common + ["--policy", "secant", "--true-rope", "density=1.2,damping=1.5",
+                                    "--throws", "2", "--nominal-plan", str(tmp_path / "nn"),
+                                    "--out", str(tmp_path / "t2")]) == 0
+    again = json.loads((tmp_path / "t2" / "metrics.json").read_text())
+    assert again["by_throw"][1:] == [{**e, "planning_seconds_per_goal": f["planning_seconds_per_goal"]}
+                                     for e, f in zip(m["by_throw"][1:], again["by_throw"][1:])]
+    capsys.readouterr()
+    assert didp_eval.main(common + ["--policy", "ilc", "--true-rope", "random", "--nominal-plan",
+                                    str(out), "--out", str(tmp_path / "bad")]) == 2
+    assert "--nominal-plan: expected a nearest+refine evaluation of these 2 goals (or of more, " \
+           "these first), got --policy secant" in capsys.readouterr().err
     assert didp_eval.main(["--data", str(dataset), "--policy", "identify", "--true-rope",
                            "stiffness=2", "--n-goals", "2", "--out", str(tmp_path / "x")]) == 2
     assert "--true-rope: expected comma-separated NAME=FACTOR" in capsys.readouterr().err

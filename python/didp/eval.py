@@ -534,7 +534,7 @@ def _main_throws(args: argparse.Namespace, command: str) -> int:
                              f"of throws on the hidden rope), got --policy {args.policy}")
         cfg = config_from_args(args)
         goals = load_goals(args.data, args.split, args.n_goals, args.goal_offset)
-        m = evaluate_throws(goals, args.data, args.true_rope, cfg)
+        m = evaluate_throws(goals, args.data, args.true_rope, cfg, args.nominal_plan)
     except DatasetError as e:
         print(f"error: --data: {str(e).removeprefix('path: ')}", file=sys.stderr)
         return 2

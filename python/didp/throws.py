@@ -332,11 +332,41 @@ def throw_metrics(goals: np.ndarray, res: ThrowResult, nominal_tip: np.ndarray,
 # --------------------------------------------------------------------------------------------------
 
 
-def evaluate_throws(goals: np.ndarray, data: Any, true_rope: str, cfg: ThrowConfig
-                    ) -> dict[str, Any]:
+def load_nominal_plan(folder: Any, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """θ (B, 2, 4), nominal tips (B, 3) and planning time [s] of an earlier ``python -m
+    didp.eval --policy nearest+refine`` evaluation in ``folder`` whose first goals are ``goals``
+    (its time per goal times B); ``ValueError`` naming ``--nominal-plan`` if it is not one."""
+    import json
+    from pathlib import Path
+
+    import polars as pl
+    from safetensors.numpy import load_file
+
+    folder = Path(folder)
+    try:
+        m = json.loads((folder / "metrics.json").read_text())
+        theta = load_file(str(folder / "paths.safetensors"))["theta"]
+        table = pl.read_parquet(folder / "results.parquet")
+    except (OSError, KeyError, ValueError) as e:
+        raise ValueError(f"--nominal-plan: expected the folder of a nearest+refine evaluation "
+                         f"(metrics.json, paths.safetensors with theta, results.parquet), got "
+                         f"{folder} ({e})") from None
+    planned = table.select("goal_x", "goal_y", "goal_z").to_numpy()
+    n = len(goals)
+    if m.get("policy") != "nearest+refine" or not np.array_equal(planned[:n], goals):
+        raise ValueError(f"--nominal-plan: expected a nearest+refine evaluation of these "
+                         f"{n} goals (or of more, these first), got --policy {m.get('policy')} "
+                         f"on {len(planned)} goals in {folder}")
+    tips = table.select("tip_x", "tip_y", "tip_z").to_numpy()[:n]
+    return theta[:n], tips, float(m["seconds_per_goal"]) * n
+
+
+def evaluate_throws(goals: np.ndarray, data: Any, true_rope: str, cfg: ThrowConfig,
+                    nominal_plan: Any = None) -> dict[str, Any]:
     """The throw protocol on ``goals`` (B, 3): the nominal plan (nearest θ + refine on the
-    nominal model, from the train split of ``data``), then ``cfg.throws`` throws on the hidden
-    ropes ``true_rope`` names. Returns metrics.json's content with the per-goal ``arrays``."""
+    nominal model, from the train split of ``data``, or read from the folder ``nominal_plan``
+    of an earlier evaluation of it), then ``cfg.throws`` throws on the hidden ropes
+    ``true_rope`` names. Returns metrics.json's content with the per-goal ``arrays``."""
     from didp.data import WhipDataset
     from didp.eval import POLICY_DEFAULTS
     from didp.refine import nearest_thetas
@@ -347,10 +377,13 @@ def evaluate_throws(goals: np.ndarray, data: Any, true_rope: str, cfg: ThrowConf
     k = int(POLICY_DEFAULTS["nearest+refine"]["samples"] or 1)
     t0 = time.perf_counter()
     proposals = nearest_thetas(goals, train.goals(), train.thetas(), k=k)
-    plan = refine(proposals, goals, RefineConfig(starts=k, threads=cfg.threads))
-    plan_seconds = time.perf_counter() - t0
-    res = run_throws(goals, plan.theta, hidden, cfg, plan_seconds, proposals=proposals)
-    m = throw_metrics(goals, res, plan.tip, hidden, cfg)
+    if nominal_plan is not None:
+        plan_theta, plan_tip, plan_seconds = load_nominal_plan(nominal_plan, goals)
+    else:
+        plan = refine(proposals, goals, RefineConfig(starts=k, threads=cfg.threads))
+        plan_theta, plan_tip, plan_seconds = plan.theta, plan.tip, time.perf_counter() - t0
+    res = run_throws(goals, plan_theta, hidden, cfg, plan_seconds, proposals=proposals)
+    m = throw_metrics(goals, res, plan_tip, hidden, cfg)
     final = res.true_distance(cfg.throws, goals)
     best = res.best_of_first(cfg.throws, goals)
     rows = np.arange(len(goals))
@@ -358,7 +391,7 @@ def evaluate_throws(goals: np.ndarray, data: Any, true_rope: str, cfg: ThrowConf
            "executed": distance_summary(final),
            "seconds_per_goal": float(res.planning_seconds.sum() / len(goals)), **m,
            "nominal_plan": {"policy": "nearest+refine", "samples": k,
-                            "jacobian_evaluations_mean": float(plan.evaluations.mean())}}
+                            "from": None if nominal_plan is None else str(nominal_plan)}}
     out["arrays"] = {"goal": goals, "theta": res.theta, "observed": res.observed,
                      "true_tip": res.true_tip, "ok": res.ok, "thrown": res.thrown,
                      "final_theta": res.theta[rows, best]}
@@ -442,6 +475,9 @@ def add_arguments(p: Any) -> None:
                    help="throws per goal on the hidden rope, the nominal plan first (default 5)")
     p.add_argument("--obs-noise", type=float, default=0.0, metavar="SIGMA",
                    help="Gaussian noise [m] on every observed tip coordinate (default 0)")
+    p.add_argument("--nominal-plan", default=None, metavar="DIR",
+                   help="take the nominal plan from an earlier --policy nearest+refine "
+                        "evaluation of the same goals instead of computing it")
 
 
 def config_from_args(args: Any) -> ThrowConfig:
