@@ -217,7 +217,8 @@ def run_throws(goals: np.ndarray, plan: np.ndarray, hidden: HiddenRopes, cfg: Th
     thrown = np.zeros((b, n_throws), dtype=bool)
     planning = np.zeros(n_throws)
     planning[0] = plan_seconds
-    identified = np.zeros((b, n_throws, 4)) if cfg.method == "identify" else None
+    # NaN for a goal not (yet) fitted: one the nominal plan already brought within the stop
+    identified = np.full((b, n_throws, 4), np.nan) if cfg.method == "identify" else None
     nominal = nominal_rope(nominal_model)
     z = np.zeros((b, 3))
     lam = np.full(b, cfg.lam0)
@@ -298,7 +299,8 @@ def throw_metrics(goals: np.ndarray, res: ThrowResult, nominal_tip: np.ndarray,
     """metrics.json's throw blocks: ``by_throw[k]`` (k = 0 … N) the executed summary of the best
     of the first k throws on the hidden ropes (k = 0: the nominal plan on the nominal model),
     with the planning time per goal of throw k and, for ``identify``, the identification error
-    (median |log ratio| of L, E/ρ and η/ρ against the hidden rope, when it is a family rope)."""
+    (median |log ratio| of L, E/ρ and η/ρ against the hidden rope, when it is a family rope,
+    over the goals fitted so far: a goal the nominal plan already hit is never fitted)."""
     b = len(goals)
     d0 = np.linalg.norm(nominal_tip - goals, axis=1)
     by_throw = [{"throws": 0, "executed": distance_summary(d0), "on": "nominal model",
@@ -318,9 +320,13 @@ def throw_metrics(goals: np.ndarray, res: ThrowResult, nominal_tip: np.ndarray,
             fit = np.column_stack([np.log(f[:, 0]), np.log(f[:, 2] / f[:, 1]),
                                    np.log(f[:, 3] / f[:, 1])])
             err = np.abs(fit - true)
-            entry["identification_error"] = {
-                name: float(np.median(err[:, i]))
-                for i, name in enumerate(("log_length", "log_E_over_rho", "log_eta_over_rho"))}
+            fitted = np.isfinite(err).all(axis=1)
+            if fitted.any():
+                entry["identification_error"] = {
+                    name: float(np.median(err[fitted, i]))
+                    for i, name in enumerate(("log_length", "log_E_over_rho",
+                                              "log_eta_over_rho"))}
+                entry["identified_goals"] = int(fitted.sum())
         by_throw.append(entry)
     made = res.thrown.sum(axis=1) if res.thrown is not None else np.full(b, cfg.throws)
     return {"by_throw": by_throw, "throws": asdict(cfg), "hidden_rope": hidden.describe(),
