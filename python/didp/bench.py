@@ -560,7 +560,8 @@ def print_throws(dirs: list[Path], figure: Path | None) -> None:
         ident = [e.get("identification_error") for e in m["by_throw"]]
         if any(ident):
             print("identification error (median |log ratio| of L, E/ρ, η/ρ) after throws "
-                  + ", ".join(f"{k - 1}: " + " / ".join(f"{v:.1e}" for v in e.values())
+                  + ", ".join(f"{k - 1}: " + " / ".join("–" if v is None else f"{v:.1e}"
+                                                      for v in e.values())
                               for k, e in enumerate(ident) if e))
         print()
     if figure is not None:

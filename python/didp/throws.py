@@ -512,6 +512,7 @@ def throws_figure(evaluations: list[tuple[str, dict[str, Any]]], path: Any) -> N
             ys = [e["within_2mm"] if key == "2mm" else e["executed"]["success"][key]
                   for e in m["by_throw"] if e["throws"] > 0]
             ax.plot(ks, ys, marker="o", label=label)
+            ax.set_xticks(ks)
         ax.set_xlabel("throws on the hidden rope")
         ax.set_title(f"success {title}")
         ax.set_ylim(0, 1.02)
