@@ -12,11 +12,13 @@ nearest+refine``'s setting). After each throw a method chooses the next θ from 
   nominal simulator's exact d tip(T)/dθ at that θ;
 - ``secant``: the same step with ``J`` carried by Broyden's update from throw to throw (the
   nominal exact J at the first throw);
-- ``identify``: fit the rope to every observed path so far, then plan on the fitted rope. With
-  the joints prescribed the rope's equations scale with its density, so a tip path fixes only the
-  length L, E/ρ and η/ρ: the fit is over ``z = log(L, E, η)`` of the nominal rope with ρ held
-  (damped Gauss–Newton on the stacked paths, exact d path / d z from forward-mode tangents,
-  ``sim.rope_jacobian``); the plan is ``didp.refine`` from the best θ so far on the fitted rope.
+- ``identify``: fit the rope to the observed paths of the latest throws, then plan on the
+  fitted rope. With the joints prescribed the rope's equations scale with its density, so a tip
+  path fixes only the length L, E/ρ and η/ρ: the fit is over ``z = log(L, E, η)`` of the
+  nominal rope with ρ held (damped Gauss–Newton on the stacked paths, exact d path / d z from
+  forward-mode tangents, ``sim.rope_jacobian``; :func:`identify_ropes`); the plan is
+  ``didp.refine`` on the fitted rope from the best θ so far, then from the nominal plan's
+  proposals.
 
 The best throw (by its observed distance, what a robot can know) of the first k is the result
 after k throws; the score is its true (noise-free) distance. Per goal, the step damping λ falls
@@ -25,20 +27,24 @@ after a throw that improved on the best and grows after one that did not.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from didp import sim
 from didp.metrics import distance_summary
-from didp.refine import RefineConfig, theta_bounds, damped_step, broyden_update, refine
-from didp.ropes import MAX_DAMPING_RATE, HiddenRopes, nominal_rope
+from didp.refine import (RefineConfig, broyden_update, damped_step, nearest_thetas, refine,
+                         theta_bounds)
+from didp.ropes import MAX_DAMPING_RATE, HiddenRopes, nominal_rope, parse_rope_spec
 
-__all__ = ["THROW_METHODS", "ThrowConfig", "ThrowResult", "identify_ropes", "observe",
-           "run_throws"]
+__all__ = ["THROW_METHODS", "ThrowConfig", "ThrowResult", "evaluate_throws", "identify_ropes",
+           "load_nominal_plan", "observe", "run_throws", "throw_metrics", "throws_figure",
+           "throws_table", "write_throw_outputs"]
 
 THROW_METHODS = ("ilc", "secant", "identify")
 
@@ -266,12 +272,12 @@ def run_throws(goals: np.ndarray, plan: np.ndarray, hidden: HiddenRopes, cfg: Th
         r_best = observed[active, best[active], -1] - goals[active]
         if cfg.method in ("ilc", "secant"):
             if cfg.method == "ilc" or jac is None:
-                _, j = sim.rollout_jacobian(th_best.reshape(-1, 2, 4), nominal_model,
-                                            threads=cfg.threads)
-                if cfg.method == "secant":
+                _, exact = sim.rollout_jacobian(th_best.reshape(-1, 2, 4), nominal_model,
+                                                threads=cfg.threads)
+                step_jac = exact.reshape(-1, 3, 8)
+                if cfg.method == "secant":  # the start of the carried Jacobian
                     jac = np.zeros((b, 3, 8))
-                    jac[active] = j.reshape(-1, 3, 8)
-                step_jac = j.reshape(-1, 3, 8)
+                    jac[active] = step_jac
             else:
                 step_jac = jac[active]
             step = damped_step(step_jac, r_best, lam[active])
@@ -342,9 +348,6 @@ def load_nominal_plan(folder: Any, goals: np.ndarray) -> tuple[np.ndarray, np.nd
     """θ (B, 2, 4), nominal tips (B, 3) and planning time [s] of an earlier ``python -m
     didp.eval --policy nearest+refine`` evaluation in ``folder`` whose first goals are ``goals``
     (its time per goal times B); ``ValueError`` naming ``--nominal-plan`` if it is not one."""
-    import json
-    from pathlib import Path
-
     import polars as pl
     from safetensors.numpy import load_file
 
@@ -374,9 +377,7 @@ def evaluate_throws(goals: np.ndarray, data: Any, true_rope: str, cfg: ThrowConf
     of an earlier evaluation of it), then ``cfg.throws`` throws on the hidden ropes
     ``true_rope`` names. Returns metrics.json's content with the per-goal ``arrays``."""
     from didp.data import WhipDataset
-    from didp.eval import POLICY_DEFAULTS
-    from didp.refine import nearest_thetas
-    from didp.ropes import parse_rope_spec
+    from didp.eval import POLICY_DEFAULTS  # (didp.eval imports this module)
 
     hidden = parse_rope_spec(true_rope, len(goals), cfg.seed)
     train = WhipDataset(data, split="train")
@@ -427,7 +428,6 @@ def write_throw_outputs(out: Any, m: dict[str, Any], command: str) -> None:
     """metrics.json, results.parquet (one row per goal and throw), paths.safetensors (the
     final θ, every throw's θ and observed path) and report.md into ``out``, atomically."""
     import polars as pl
-    from pathlib import Path
     from safetensors.numpy import save_file
 
     from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
@@ -498,8 +498,6 @@ def config_from_args(args: Any) -> ThrowConfig:
 def throws_figure(evaluations: list[tuple[str, dict[str, Any]]], path: Any) -> None:
     """Success within 1 cm and under 2 mm against the number of throws, one line per
     evaluation (label, metrics.json content), into the PNG ``path`` (atomically)."""
-    from pathlib import Path
-
     from matplotlib.figure import Figure
 
     from didp.viz.common import save_figure
