@@ -33,7 +33,8 @@ def check_goals(goals: Any, name: str = "goals") -> np.ndarray:
 
 def _first(goals: np.ndarray, rows: np.ndarray) -> str:
     i = int(rows[0])
-    return f"{rows.size} of {len(goals)} goals, the first goals[{i}] = ({', '.join(f'{v:.2f}' for v in goals[i])}) m,"
+    where = ", ".join(f"{v:.2f}" for v in goals[i])
+    return f"{rows.size} of {len(goals)} goals, the first goals[{i}] = ({where}) m,"
 
 
 def warn_outside_extent(goals: np.ndarray, low: Any, high: Any, what: str,

@@ -436,8 +436,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         cfg = QuickstartConfig(out=args.out, n_traj=args.n_traj, steps=args.steps,
-                               train_minutes=args.train_minutes, n_goals=args.n_goals, samples=args.samples, seed=args.seed,
-                               threads=args.threads)
+                               train_minutes=args.train_minutes, n_goals=args.n_goals,
+                               samples=args.samples, seed=args.seed, threads=args.threads)
         run_pipeline(cfg, fresh=args.fresh)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -44,6 +44,7 @@ import numpy as np
 
 from didp import sim
 from didp.goals import check_goals, warn_beyond_reach, warn_outside_extent
+from didp.ropes import rope_rows
 from didp.execute import execute_thetas
 
 __all__ = ["RefineConfig", "RefineResult", "broyden_update", "damped_step", "joint_path_basis",
@@ -236,10 +237,6 @@ def _lm(x: np.ndarray, goals: np.ndarray, cfg: RefineConfig, tip_and_jacobian: T
     return x, tip, err, evals, rollouts
 
 
-def _rows(ropes: np.ndarray | None, rows: np.ndarray) -> np.ndarray | None:
-    return None if ropes is None else np.ascontiguousarray(ropes[rows])
-
-
 def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: Any,
               ropes: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -247,12 +244,12 @@ def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: An
     error, Jacobian evaluations, trial rollouts)."""
     def tip_and_jacobian(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         tip, jac = sim.rollout_jacobian(x.reshape(-1, 2, 4), model, threads=cfg.threads,
-                                        ropes=_rows(ropes, rows))
+                                        ropes=rope_rows(ropes, rows))
         return tip, jac.reshape(-1, 3, 8)
 
     def tip_only(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         return execute_thetas(x.reshape(-1, 2, 4), model, threads=cfg.threads,
-                              ropes=_rows(ropes, rows))[0]
+                              ropes=rope_rows(ropes, rows))[0]
 
     lo, hi = theta_bounds()
     x, *rest = _lm(theta.reshape(-1, 8), goals, cfg, tip_and_jacobian, tip_only, lo.ravel(),
@@ -301,7 +298,8 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     for k in range(cfg.starts):
         if todo.size == 0:
             break
-        th, tip, err, ev, ro = _lm_theta(p[todo, k], goals[todo], cfg, model, _rows(ropes, todo))
+        th, tip, err, ev, ro = _lm_theta(p[todo, k], goals[todo], cfg, model,
+                                         rope_rows(ropes, todo))
         evals[todo] += ev
         rollouts[todo] += ro
         better = err < best_err[todo]

@@ -31,8 +31,8 @@ import numpy as np
 from didp import sim
 
 __all__ = ["FACTOR_RANGE", "LENGTH_RANGE_M", "MAX_DAMPING_RATE", "HiddenRopes",
-           "check_well_posed", "damping_rate", "nominal_rope", "parse_rope_spec", "sample_ropes",
-           "wellposedness_study"]
+           "check_well_posed", "damping_rate", "nominal_rope", "parse_rope_spec", "rope_rows",
+           "sample_ropes", "wellposedness_study"]
 
 #: The family's rope lengths [m] (uniform).
 LENGTH_RANGE_M = (0.8, 1.2)
@@ -47,6 +47,12 @@ def nominal_rope(model: sim.WhipModel | None = None) -> np.ndarray:
     """The model's own rope parameters (4,) in :data:`didp.sim.ROPE_PARAMS` order."""
     rope = (model or sim.default_model()).to_dict()["rope"]
     return np.array([float(rope[k]) for k in sim.ROPE_PARAMS])
+
+
+def rope_rows(ropes: np.ndarray | None, rows: np.ndarray) -> np.ndarray | None:
+    """The rows ``rows`` of per-sample ropes (B, 4) as a contiguous array, or None for None (every
+    sample on the model's own rope): what a batched call on a subset of samples takes."""
+    return None if ropes is None else np.ascontiguousarray(ropes[rows])
 
 
 def damping_rate(ropes: np.ndarray, model: sim.WhipModel | None = None) -> np.ndarray:

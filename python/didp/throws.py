@@ -40,7 +40,8 @@ from didp import sim
 from didp.metrics import distance_summary
 from didp.refine import (RefineConfig, broyden_update, damped_step, nearest_thetas, refine,
                          theta_bounds)
-from didp.ropes import MAX_DAMPING_RATE, HiddenRopes, nominal_rope, parse_rope_spec
+from didp.ropes import (MAX_DAMPING_RATE, HiddenRopes, nominal_rope, parse_rope_spec,
+                        rope_rows)
 
 __all__ = ["THROW_METHODS", "ThrowConfig", "ThrowResult", "evaluate_throws", "identify_ropes",
            "load_nominal_plan", "observe", "run_throws", "throw_metrics", "throws_figure",
@@ -90,17 +91,17 @@ class ThrowConfig:
 class ThrowResult:
     """Per goal and throw: θ (B, N, 2, 4), the observed tip paths (B, N, F, 3) [m], the true
     tips at T (B, N, 3) [m], whether the throw stayed finite (B, N), the planning time of each
-    throw [s] over the batch (N,: throw 1's is the nominal plan's), for ``identify`` the fitted
-    rope after each throw (B, N, 4) in ``sim.ROPE_PARAMS`` order, and which throws were made
-    (B, N)."""
+    throw [s] over the batch (N,: throw 1's is the nominal plan's), which throws were made
+    (B, N), and for ``identify`` the fitted rope after each throw (B, N, 4) in
+    ``sim.ROPE_PARAMS`` order (NaN where not fitted)."""
 
     theta: np.ndarray
     observed: np.ndarray
     true_tip: np.ndarray
     ok: np.ndarray
     planning_seconds: np.ndarray
+    thrown: np.ndarray  # (B, N): False where a done goal repeats its best throw
     identified: np.ndarray | None = None
-    thrown: np.ndarray | None = None  # (B, N): False where a done goal repeats its best throw
 
     def best_of_first(self, k: int, goals: np.ndarray) -> np.ndarray:
         """Per goal, the index of the throw among the first ``k`` whose observed tip(T) lands
@@ -116,17 +117,13 @@ class ThrowResult:
         return np.where(self.ok[rows, best], d, np.nan)
 
 
-def _hidden_rows(hidden: HiddenRopes, rows: np.ndarray) -> np.ndarray | None:
-    return None if hidden.ropes is None else np.ascontiguousarray(hidden.ropes[rows])
-
-
 def observe(theta: np.ndarray, hidden: HiddenRopes, rows: np.ndarray, noise: float,
             rng: np.random.Generator, threads: int | None = None
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Throws θ (n, 2, 4) of the goals ``rows`` on their hidden ropes: the observed tip paths
     (n, F, 3) [m] (with noise), the true tips at T (n, 3) and the finite flags (n,)."""
     r = sim.simulate(np.ascontiguousarray(theta), hidden.model, record_every=RECORD_EVERY,
-                     threads=threads, ropes=_hidden_rows(hidden, rows))
+                     threads=threads, ropes=rope_rows(hidden.ropes, rows))
     ok = np.asarray(r.ok, dtype=bool) & np.isfinite(r.tip).all(axis=(1, 2))
     path = r.tip + (rng.normal(0.0, noise, size=r.tip.shape) if noise > 0 else 0.0)
     return path, np.where(ok[:, None], r.tip[:, -1], np.nan), ok
@@ -297,7 +294,18 @@ def run_throws(goals: np.ndarray, plan: np.ndarray, hidden: HiddenRopes, cfg: Th
                 starts = np.concatenate([starts, proposals[active]], axis=1)
             theta = refine(starts, goals[active], rcfg, nominal_model, ropes=ropes).theta
         planning[k + 1] = time.perf_counter() - t0
-    return ThrowResult(thetas, observed, true_tip, ok, planning, identified, thrown)
+    return ThrowResult(thetas, observed, true_tip, ok, planning, thrown, identified)
+
+
+def _identifiable(ropes: np.ndarray) -> np.ndarray:
+    """What a tip path determines of ropes (B, 4): log L, log E/ρ, log η/ρ (B, 3)."""
+    return np.column_stack([np.log(ropes[:, 0]), np.log(ropes[:, 2] / ropes[:, 1]),
+                            np.log(ropes[:, 3] / ropes[:, 1])])
+
+
+def _within_2mm(distance: np.ndarray) -> float:
+    """The share of goals within 2 mm (a diverged, NaN, distance fails)."""
+    return float(np.mean(np.nan_to_num(distance, nan=np.inf) < 2e-3))
 
 
 def throw_metrics(goals: np.ndarray, res: ThrowResult, nominal_tip: np.ndarray,
@@ -310,22 +318,18 @@ def throw_metrics(goals: np.ndarray, res: ThrowResult, nominal_tip: np.ndarray,
     b = len(goals)
     d0 = np.linalg.norm(nominal_tip - goals, axis=1)
     by_throw = [{"throws": 0, "executed": distance_summary(d0), "on": "nominal model",
-                 "within_2mm": float(np.mean(np.nan_to_num(d0, nan=np.inf) < 2e-3))}]
+                 "within_2mm": _within_2mm(d0)}]
     true = None
     if hidden.ropes is not None:
-        h = hidden.ropes
-        true = np.column_stack([np.log(h[:, 0]), np.log(h[:, 2] / h[:, 1]),
-                                np.log(h[:, 3] / h[:, 1])])
+        true = _identifiable(hidden.ropes)
     for k in range(1, cfg.throws + 1):
         d = res.true_distance(k, goals)
         entry: dict[str, Any] = {"throws": k, "executed": distance_summary(d),
-                                 "within_2mm": float(np.mean(np.nan_to_num(d, nan=np.inf) < 2e-3)),
-                                 "planning_seconds_per_goal": float(res.planning_seconds[k - 1] / b)}
+                                 "within_2mm": _within_2mm(d),
+                                 "planning_seconds_per_goal":
+                                     float(res.planning_seconds[k - 1] / b)}
         if res.identified is not None and true is not None and k >= 2:
-            f = res.identified[:, k - 2]
-            fit = np.column_stack([np.log(f[:, 0]), np.log(f[:, 2] / f[:, 1]),
-                                   np.log(f[:, 3] / f[:, 1])])
-            err = np.abs(fit - true)
+            err = np.abs(_identifiable(res.identified[:, k - 2]) - true)
             fitted = np.isfinite(err).all(axis=1)
             if fitted.any():
                 entry["identification_error"] = {
@@ -334,13 +338,13 @@ def throw_metrics(goals: np.ndarray, res: ThrowResult, nominal_tip: np.ndarray,
                                               "log_eta_over_rho"))}
                 entry["identified_goals"] = int(fitted.sum())
         by_throw.append(entry)
-    made = res.thrown.sum(axis=1) if res.thrown is not None else np.full(b, cfg.throws)
+    made = res.thrown.sum(axis=1)
     return {"by_throw": by_throw, "throws": asdict(cfg), "hidden_rope": hidden.describe(),
             "throws_made_mean": float(made.mean())}
 
 
 # --------------------------------------------------------------------------------------------------
-# the evaluation: python -m didp.eval --policy ilc|secant|identify --true-rope SPEC --throws N
+# the evaluation: python -m didp.eval --policy ilc|secant|identify --true-rope ROPE --throws N
 # --------------------------------------------------------------------------------------------------
 
 
@@ -473,7 +477,7 @@ def write_throw_outputs(out: Any, m: dict[str, Any], command: str) -> None:
 
 def add_arguments(p: Any) -> None:
     """The throw protocol's options of ``python -m didp.eval``."""
-    p.add_argument("--true-rope", default=None, metavar="SPEC",
+    p.add_argument("--true-rope", default=None, metavar="ROPE",
                    help="evaluate on hidden ropes: 'random' (one per goal from the rope family, "
                         "with --seed), factors such as 'density=1.2,youngs_modulus=0.7', or a "
                         "model JSON file; needs --policy ilc, secant or identify")
