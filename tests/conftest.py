@@ -75,6 +75,18 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def rope_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """90 trajectories (60 train / 30 test), each on its own rope of the rope family."""
+    from didp import datagen
+    from didp.config import DatagenConfig
+
+    out = tmp_path_factory.mktemp("ds") / "ropes"
+    datagen.generate(out, DatagenConfig(preset="ropes", n=90, n_test=30, shard_size=30, seed=2,
+                                        ropes=True), progress=False)
+    return out
+
+
 def train_tiny(dataset: Path, tmp_path_factory: pytest.TempPathFactory, name: str,
                **over: object) -> Path:
     """A new run NAME of the `tiny` preset (``tiny_config(**over)``) on `dataset`, one thread."""

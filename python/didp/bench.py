@@ -10,6 +10,7 @@ Commands::
     python -m didp.bench paper-tables --data DIR --runs DIR [--n-goals 1000]  # the paper's 4 tables
     python -m didp.bench sampling --run RUN --data DIR                   # DDIM steps, temperature, best of K
     python -m didp.bench ropes [--n-ropes 40] [--n-theta 25]            # divergence of the rope family's box
+    python -m didp.bench ropes --sensitivity data/whip-ropes            # the tip's sensitivity to the rope
     python -m didp.bench throws DIR [DIR ...] [--figure PNG]           # throw evaluations against throws
 
 ``wellposed`` writes ``report.md``, ``report.json`` and PNG figures into ``--out`` and prints the
@@ -547,6 +548,24 @@ def print_ropes(n_ropes: int, n_theta: int, seed: int, threads: int | None) -> l
     return rows
 
 
+def print_sensitivity(data: Path, n: int, threads: int | None) -> np.ndarray:
+    """The median ‖d tip(T) / d feature‖ of the rope's features over the first ``n`` training
+    trajectories of a rope-family dataset: what ``didp.ropes.FEATURE_SCALE_M`` holds."""
+    from didp.data import WhipDataset
+    from didp.ropes import FEATURE_NAMES, FEATURE_SCALE_M, tip_sensitivity
+
+    train = WhipDataset(data, split="train")
+    n = min(n, len(train))
+    median = np.median(tip_sensitivity(train.thetas()[:n], train.ropes()[:n], threads), axis=0)
+    print(f"# median ‖d tip(T) / d feature‖ [m] over {n} training trajectories of {data}, "
+          f"{_machine()}")
+    print("| feature | measured | FEATURE_SCALE_M |")
+    print("|---|---|---|")
+    for name, value, used in zip(FEATURE_NAMES, median, FEATURE_SCALE_M):
+        print(f"| {name} | {value:.3g} | {used:g} |")
+    return median
+
+
 def print_throws(dirs: list[Path], figure: Path | None) -> None:
     """Success against the number of throws for throw evaluations (their metrics.json)."""
     from didp.throws import throws_figure, throws_table
@@ -624,10 +643,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n-theta", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--sensitivity", type=Path, default=None, metavar="DATA",
+                   help="instead: the tip's sensitivity to the rope's features over the first "
+                        "--n-theta training trajectories of the rope-family dataset DATA")
     p = sub.add_parser("throws", help="throw evaluations on hidden ropes against the throws")
     p.add_argument("dirs", type=Path, nargs="+")
     p.add_argument("--figure", type=Path, default=None, help="also draw success against throws")
     args = parser.parse_args(argv)
+    if args.command == "ropes" and args.sensitivity is not None:
+        print_sensitivity(args.sensitivity, args.n_theta, args.threads)
+        return 0
     if args.command == "ropes":
         print_ropes(args.n_ropes, args.n_theta, args.seed, args.threads)
         return 0

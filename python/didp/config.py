@@ -8,10 +8,13 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-# Named dataset sizes. `paper` is the benchmark (docs/benchmark.md, paper §4.1); `small` is the quickstart's.
-DATAGEN_PRESETS: dict[str, dict[str, int]] = {
+# Named datasets. `paper` is the benchmark (docs/benchmark.md, paper §4.1); `small` is the
+# quickstart's; `ropes` is the benchmark's size with every trajectory on its own rope of the rope
+# family (docs/ropes.md).
+DATAGEN_PRESETS: dict[str, dict[str, int | bool]] = {
     "paper": {"n": 55_000, "n_test": 5_000},
     "small": {"n": 2_000, "n_test": 200},
+    "ropes": {"n": 55_000, "n_test": 5_000, "ropes": True},
 }
 
 
@@ -28,6 +31,9 @@ class DatagenConfig:
     dt: float = 1e-3  # RK4 step [s] (1 ms for the benchmark, docs/benchmark.md)
     duration: float = 0.5  # horizon T [s] (0.5 s, 500 steps for the benchmark)
     threads: int | None = None  # simulator threads (None: all cores); never changes a single byte
+    # each trajectory on its own rope, drawn from the rope family (`didp.ropes.sample_ropes`);
+    # False: every trajectory on the model's rope
+    ropes: bool = False
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str, actual: object) -> ValueError:
@@ -43,6 +49,8 @@ class DatagenConfig:
             raise bad("n_test", f"an integer in [0, n) = [0, {self.n})", self.n_test)
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise bad("seed", "an integer >= 0", self.seed)
+        if not isinstance(self.ropes, bool):
+            raise bad("ropes", "a bool", self.ropes)
         if self.threads is not None and (not isinstance(self.threads, int) or self.threads < 1):
             raise bad("threads", "None or an integer >= 1", self.threads)
         if not (math.isfinite(self.dt) and self.dt > 0):
@@ -87,7 +95,10 @@ class DatagenConfig:
         return self.steps // self.stride + 1
 
     def identity(self) -> dict[str, object]:
-        """The fields that determine the dataset's bytes (all but `threads`)."""
+        """The fields that determine the dataset's bytes (all but `threads`; `ropes` only when set,
+        so that a one-rope dataset's meta.json keeps its bytes)."""
         d = asdict(self)
         d.pop("threads")
+        if not self.ropes:
+            d.pop("ropes")
         return d

@@ -33,6 +33,9 @@ FORMAT = "didp-whip-dataset"
 FORMAT_VERSION = 1
 # Per-trajectory arrays of a shard ("t" is shared by all rows and exposed as WhipDataset.t).
 FIELDS = ("theta", "q", "qd", "torque", "points", "points_vel", "goal")
+# The array only a rope-family dataset (``--preset ropes``) has: each trajectory's rope (4,).
+ROPE_FIELD = "rope"
+ROPE_COLUMNS = ("rope_length", "rope_density", "rope_youngs_modulus", "rope_damping")
 SPLITS = ("train", "test", "all")
 
 
@@ -72,7 +75,9 @@ class WhipDataset:
 
     `len(ds)` is the number of trajectories of the split, `ds[i]` a dict of numpy arrays of the
     i-th one (ids increase with i), `ds.array(name)` a field for the whole split, `ds.index` the
-    split's rows of index.parquet (a polars DataFrame), `ds.t` the frame times (F,) [s].
+    split's rows of index.parquet (a polars DataFrame), `ds.t` the frame times (F,) [s],
+    `ds.ropes()` each trajectory's rope (n, 4). A rope-family dataset (`has_ropes`) also has the
+    field "rope".
     """
 
     def __init__(self, path: str | os.PathLike[str], split: str = "train",
@@ -82,10 +87,13 @@ class WhipDataset:
         self.path = Path(path)
         self.meta = load_meta(self.path)
         self.split = split
-        self.fields = tuple(FIELDS if fields is None else fields)
-        unknown = [f for f in self.fields if f not in FIELDS]
+        self.has_ropes = ROPE_FIELD in self.meta["arrays"]
+        self.available_fields = FIELDS + ((ROPE_FIELD,) if self.has_ropes else ())
+        self.fields = tuple(self.available_fields if fields is None else fields)
+        unknown = [f for f in self.fields if f not in self.available_fields]
         if unknown:
-            raise ValueError(f"fields: expected names among {FIELDS}, got unknown {unknown}")
+            raise ValueError(f"fields: expected names among {self.available_fields}, got unknown "
+                             f"{unknown}")
         index = pl.read_parquet(self.path / "index.parquet")
         self.index = index if split == "all" else index.filter(pl.col("split") == split)
         self._shard = self.index["shard"].to_numpy().astype(np.int64)
@@ -128,8 +136,11 @@ class WhipDataset:
         return tuple(int(d) for d in spec[1:])
 
     def _check_field(self, field: str) -> None:
-        if field not in FIELDS:
-            raise ValueError(f"field: expected one of {FIELDS}, got {field!r}")
+        if field not in self.available_fields:
+            extra = (f" ({ROPE_FIELD!r} is in rope-family datasets only: --preset ropes)"
+                     if field == ROPE_FIELD else "")
+            raise ValueError(f"field: expected one of {self.available_fields}, got "
+                             f"{field!r}{extra}")
 
     def _open(self, shard: int) -> Any:
         handle = self._handles.get(shard)
@@ -201,6 +212,16 @@ class WhipDataset:
     def goals(self) -> np.ndarray:
         """Goals (n, 3) [m] (from index.parquet; identical to array("goal"))."""
         return self.index.select("goal_x", "goal_y", "goal_z").to_numpy()
+
+    def ropes(self) -> np.ndarray:
+        """Each trajectory's rope (n, 4) in ``sim.ROPE_PARAMS`` order [m, kg/m³, Pa, Pa s]: the
+        rope columns of index.parquet for a rope-family dataset, else the model's one rope on
+        every row."""
+        if self.has_ropes:
+            return self.index.select(ROPE_COLUMNS).to_numpy()
+        rope = self.meta["model"]["rope"]
+        row = [float(rope[k]) for k in ("length", "density", "youngs_modulus", "damping")]
+        return np.tile(np.asarray(row, dtype=np.float64), (len(self), 1))
 
     def thetas(self) -> np.ndarray:
         """θ (n, 2, 4) [rad] (from index.parquet; identical to array("theta"))."""

@@ -12,15 +12,19 @@ proposal refined in the simulator with exact derivatives, :mod:`didp.refine`; a 
 is projected onto θ first). A run of the θ learning space samples θ itself.
 
 The goals are the first ``--n-goals`` of the split, in index order, so every policy is judged on
-the same goals. Every headline number is *executed*: the joint path of the prediction (its two
+the same goals. On a rope-family dataset (``python -m didp.datagen --preset ropes``) each goal
+comes with its trajectory's rope, and the policies are **told the rope**: nearest looks up goal
+and rope together (:func:`didp.refine.nearest_thetas`), the refinement and the execution use the
+goal's rope, and a DIDP run trained with ``--rope-condition`` is conditioned on it. Every headline number is *executed*: the joint path of the prediction (its two
 joint rows at the frame times) is run through ``sim.simulate_joints``, or a θ through
 ``sim.simulate``, and the rope tip at T is compared with the goal. The *predicted* distance (the
 tip of the prediction's own final configuration, through the FK) is reported beside it for
 policies that predict the rope.
 
 ``--out`` receives ``metrics.json``, ``results.parquet`` (one row per goal), ``paths.safetensors``
-(the exact joint paths that were executed, and θ where a θ was executed: replaying them with
-``sim.simulate_joints`` or ``sim.simulate`` gives the same tips), ``report.md`` and figures.
+(the exact joint paths that were executed, θ where a θ was executed, and the goals' ropes where
+they were told: replaying them with ``sim.simulate_joints`` or ``sim.simulate`` (``ropes=``) gives
+the same tips), ``report.md`` and figures.
 """
 
 from __future__ import annotations
@@ -42,11 +46,12 @@ from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
 from didp.data import DatasetError
 from didp.execute import execute_joint_paths, execute_thetas
 from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary
+from didp.ropes import nominal_rope, rope_rows
 from didp.throws import THROW_METHODS
 from didp.throws import add_arguments as add_throw_arguments
 
-__all__ = ["POLICY_DEFAULTS", "EvalResult", "cached_evaluation", "evaluate", "load_goals", "main",
-           "policy_settings", "sample_policy", "write_outputs"]
+__all__ = ["POLICY_DEFAULTS", "EvalResult", "cached_evaluation", "evaluate", "load_goals",
+           "load_ropes", "main", "policy_settings", "sample_policy", "write_outputs"]
 
 POLICIES = ("nearest", "nearest+refine", "didp", "didp+refine")
 
@@ -93,8 +98,18 @@ def load_goals(data: str | os.PathLike[str], split: str, n_goals: int, offset: i
     return ds.goals()[offset:offset + n_goals].astype(np.float64)
 
 
+def load_ropes(data: str | os.PathLike[str], split: str, n_goals: int, offset: int = 0
+               ) -> np.ndarray | None:
+    """The ropes (n, 4) of the goals :func:`load_goals` returns, for a rope-family dataset; None
+    for a dataset whose trajectories share the model's rope."""
+    from didp.data import WhipDataset
+
+    ds = WhipDataset(data, split=split)
+    return ds.ropes()[offset:offset + n_goals] if ds.has_ropes else None
+
+
 def sample_policy(goals: np.ndarray, policy: Any, tcfg: Any, ddim_steps: int, seed: int,
-                  batch: int) -> np.ndarray:
+                  batch: int, ropes: np.ndarray | None = None) -> np.ndarray:
     """Trajectories (B, N, D) in physical units for goals (B, 3), sampled (and adapted, per the
     :class:`didp.tta.TTAConfig` ``tcfg``) in chunks of ``batch`` goals. Each chunk draws its
     initial noise from one generator seeded by ``seed`` plus the index of its first goal, so a
@@ -102,7 +117,9 @@ def sample_policy(goals: np.ndarray, policy: Any, tcfg: Any, ddim_steps: int, se
     from didp.tta import adapt_sample
 
     parts = [adapt_sample(policy, goals[lo:lo + batch], tcfg, ddim_steps=ddim_steps,
-                          seed=seed + lo) for lo in range(0, len(goals), batch)]
+                          seed=seed + lo, ropes=rope_rows(ropes, np.arange(lo, min(lo + batch,
+                                                                                 len(goals)))))
+             for lo in range(0, len(goals), batch)]
     return np.concatenate(parts)
 
 
@@ -112,7 +129,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
              threads: int | None = None, tta_options: dict[str, Any] | None = None,
              refine_options: dict[str, Any] | None = None, samples: int | None = None,
              starts: int | None = None, rounds: int | None = None, refine_space: str = "theta",
-             knot_every: int = 5, batch: int = 1000) -> EvalResult:
+             knot_every: int = 5, batch: int = 1000, ropes: np.ndarray | None = None
+             ) -> EvalResult:
     """Propose (sample, adapt, look up) and possibly refine trajectories for ``goals``, execute
     them in the simulator and summarise.
 
@@ -127,6 +145,9 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     itself, as spline knots at every ``knot_every``-th frame, of the sample that lands nearest.
     ``samples``, ``starts`` and ``rounds`` left at None take the policy's documented setting
     (:data:`POLICY_DEFAULTS`).
+
+    ``ropes`` (B, 4): each goal's rope, which the policy is told (module docstring) and which
+    executes its plan; None: the model's own rope for every goal.
     """
     from didp import refine as refine_mod
     from didp.tta import TTAConfig
@@ -151,6 +172,15 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
                          f"got {rounds} for --policy {policy}")
     if rounds > 1 and refine_space == "knots":
         raise ValueError(f"--rounds: expected 1 with --refine-space knots (one start), got {rounds}")
+    if ropes is not None:
+        ropes = np.ascontiguousarray(ropes, dtype=np.float64)
+        if ropes.shape != (len(goals), len(sim.ROPE_PARAMS)):
+            raise ValueError(f"ropes: expected shape ({len(goals)}, {len(sim.ROPE_PARAMS)}), got "
+                             f"{ropes.shape}")
+        if refine_space == "knots":
+            raise ValueError("--refine-space knots: expected the goals on the model's own rope "
+                             "(the knot refinement has no per-goal ropes), got a rope-family "
+                             "dataset")
     rcfg = refine_mod.RefineConfig(threads=threads, **{"starts": starts or samples,
                                                        **(refine_options or {})})
     settings: dict[str, Any] = {"ddim_steps": ddim_steps, "seed": seed, "threads": threads,
@@ -166,6 +196,11 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         from didp.policy import Policy
 
         pol = Policy.load(run)
+        told = ropes if pol.rope_conditioned else None
+        if pol.rope_conditioned and ropes is None:
+            raise ValueError(f"--run {run}: a rope-conditioned policy needs each goal's rope, "
+                             f"expected a rope-family --data (python -m didp.datagen --preset "
+                             f"ropes), got goals on one rope")
         if pol.space == "theta" and (tcfg.active or refine_space == "knots"):
             raise ValueError(f"--run {run}: a θ-space policy proposes set points, expected --tta "
                              f"none and --refine-space theta, got --tta {tta}, --refine-space "
@@ -175,7 +210,7 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         def didp_draws(rows: np.ndarray, r: int) -> list[np.ndarray]:
             """Round r's samples for the goals ``rows`` (round 0: all goals)."""
             return [sample_policy(goals[rows], pol, tcfg, ddim_steps,
-                                  seed + 1000 * (r * samples + k), batch)
+                                  seed + 1000 * (r * samples + k), batch, rope_rows(told, rows))
                     for k in range(samples if refined else 1)]
 
         def as_thetas(draws: list[np.ndarray]) -> np.ndarray:
@@ -213,14 +248,18 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         train = WhipDataset(data, split="train")
         k = samples if refined else 1
         train_goals, train_thetas = train.goals(), train.thetas()
-        theta = refine_mod.nearest_thetas(goals, train_goals, train_thetas, k=k)
+        train_ropes = train.ropes() if ropes is not None else None
+        theta = refine_mod.nearest_thetas(goals, train_goals, train_thetas, k=k, ropes=ropes,
+                                          train_ropes=train_ropes)
         frame_dt = float(train.t[1] - train.t[0])
         settings["starts"] = k
 
         def more_proposals(rows: np.ndarray, r: int) -> np.ndarray:
             """Round r's proposals: the r-th next ``samples`` nearest θ."""
             near = refine_mod.nearest_thetas(goals[rows], train_goals, train_thetas,
-                                             k=(r + 1) * samples, warn=False)  # warned once
+                                             k=(r + 1) * samples, warn=False,  # warned once
+                                             ropes=rope_rows(ropes, rows),
+                                             train_ropes=train_ropes)
             return near[:, r * samples:]
     seconds_proposal = time.perf_counter() - t0
     refine_info = None
@@ -233,7 +272,7 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         settings["refine_space"] = {"space": "knots", "knot_every": knot_every}
     elif refined:
         assert theta is not None
-        res_r = refine_mod.refine(theta, goals, rcfg)
+        res_r = refine_mod.refine(theta, goals, rcfg, ropes=ropes)
 
         def unconverged() -> np.ndarray:  # goals above the tolerance (a NaN error counts)
             return np.flatnonzero(~(res_r.error <= rcfg.tol))
@@ -248,7 +287,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
             todo = unconverged()
             if todo.size == 0:
                 break
-            again = refine_mod.refine(more_proposals(todo, r), goals[todo], rcfg)
+            again = refine_mod.refine(more_proposals(todo, r), goals[todo], rcfg,
+                                      ropes=rope_rows(ropes, todo))
             res_r = res_r.merged(todo, again, start_offset=r * theta.shape[1])
             by_round.append(round_record())
         settings["rounds"] = rounds
@@ -269,14 +309,14 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         ok = np.asarray(r.ok, dtype=bool)
         tips = np.where(ok[:, None], r.tip[:, -1], np.nan)
     elif theta is not None:
-        tips, ok = execute_thetas(theta, threads=threads)
+        tips, ok = execute_thetas(theta, threads=threads, ropes=ropes)
         joint_path = sim.theta_joint_path(theta, knot_times)[..., 0]
     else:
         assert q is not None
         joint_path = np.ascontiguousarray(q[:, :, :2])
-        tips, ok = execute_joint_paths(joint_path, frame_dt, threads=threads)
+        tips, ok = execute_joint_paths(joint_path, frame_dt, threads=threads, ropes=ropes)
     predicted_tip = None
-    if q is not None and q.shape[2] > 2:
+    if q is not None and q.shape[2] > 2 and ropes is None:  # the FK is the nominal rope's
         predicted_tip = sim.tip_pose(q[:, -1], threads=threads)[:, :3, 3]
     distance = np.linalg.norm(tips - goals, axis=1)
     predicted_distance = (np.linalg.norm(predicted_tip - goals, axis=1)
@@ -284,6 +324,9 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     executed = distance_summary(distance, ok)
     if refine_info is not None:
         settings["refine"] = refine_info
+    if ropes is not None:
+        settings["ropes"] = "nominal" if np.array_equal(
+            ropes, np.broadcast_to(nominal_rope(), ropes.shape)) else "own"
     res = EvalResult({
         "policy": policy, "run": None if run is None else str(run), "n_goals": int(len(goals)),
         "executed": {k: v for k, v in executed.items() if k != "diverged"},
@@ -297,6 +340,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     res.arrays = {"goal": goals, "tip": tips, "distance": distance,  # type: ignore[attr-defined]
                   "predicted_distance": predicted_distance, "ok": ok,
                   "knot_times": knot_times, "joint_knots": np.ascontiguousarray(joint_path)}
+    if ropes is not None:
+        res.arrays["rope"] = ropes  # type: ignore[attr-defined]
     if theta is not None:
         res.arrays["theta"] = theta  # type: ignore[attr-defined]
     return res
@@ -379,8 +424,10 @@ def _figures(out: Path, res: EvalResult) -> None:
         picks = {"best": order[0], "median": order[len(order) // 2], "worst": order[-1]}
         idx = np.array(list(picks.values()))
         every = int(round(a["knot_times"][-1] / 1e-3))
-        r = (sim.simulate(a["theta"][idx], record_every=every) if "theta" in a else
-             sim.simulate_joints(a["knot_times"], a["joint_knots"][idx], record_every=every))
+        on = np.ascontiguousarray(a["rope"][idx]) if "rope" in a else None  # the goals' ropes
+        r = (sim.simulate(a["theta"][idx], record_every=every, ropes=on) if "theta" in a else
+             sim.simulate_joints(a["knot_times"], a["joint_knots"][idx], record_every=every,
+                                 ropes=on))
         arm = sim.arm_points(r.q[:, -1])
         for k, (name, i) in enumerate(picks.items()):
             ax = fig.add_subplot(1, 3, k + 1, projection="3d")
@@ -414,14 +461,17 @@ def write_outputs(out: str | os.PathLike[str], res: EvalResult, command: str,
     table = pl.DataFrame({
         "goal_x": a["goal"][:, 0], "goal_y": a["goal"][:, 1], "goal_z": a["goal"][:, 2],
         "tip_x": a["tip"][:, 0], "tip_y": a["tip"][:, 1], "tip_z": a["tip"][:, 2],
-        "distance": a["distance"], "predicted_distance": a["predicted_distance"], "ok": a["ok"]})
+        "distance": a["distance"], "predicted_distance": a["predicted_distance"], "ok": a["ok"],
+        **({f"rope_{k}": a["rope"][:, j] for j, k in enumerate(sim.ROPE_PARAMS)}
+           if "rope" in a else {})})
     tmp = tmp_name(out / "results.parquet")
     table.write_parquet(tmp)
     commit(tmp, out / "results.parquet")
     tensors = {"knot_times": np.ascontiguousarray(a["knot_times"], dtype=np.float64),
                "joint_knots": np.ascontiguousarray(a["joint_knots"], dtype=np.float64)}
-    if "theta" in a:
-        tensors["theta"] = np.ascontiguousarray(a["theta"], dtype=np.float64)
+    for name in ("theta", "rope"):
+        if name in a:
+            tensors[name] = np.ascontiguousarray(a[name], dtype=np.float64)
     tmp = tmp_name(out / "paths.safetensors")
     save_file(tensors, str(tmp))
     commit(tmp, out / "paths.safetensors")
@@ -483,6 +533,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("test", "train"), default="test")
     p.add_argument("--goal-offset", type=int, default=0,
                    help="skip this many goals of the split (tune on goals outside the reported set)")
+    p.add_argument("--rope", choices=("own", "nominal"), default="own",
+                   help="on a rope-family dataset: tell each policy the goal's own rope (its "
+                        "trajectory's; default) or the nominal rope (the nominal plan of "
+                        "throws on hidden ropes)")
     p.add_argument("--tta", choices=("none", "head", "full"), default="none")
     p.add_argument("--priors", default="ddp,kbc", help="comma-separated: ddp, kbc, dyn")
     p.add_argument("--tta-lr", type=float, default=None)
@@ -555,6 +609,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _main_throws(args, command)
     try:
         goals = load_goals(args.data, args.split, args.n_goals, args.goal_offset)
+        ropes = load_ropes(args.data, args.split, args.n_goals, args.goal_offset)
+        if ropes is not None and args.rope == "nominal":
+            ropes = np.tile(nominal_rope(), (len(goals), 1))
         priors = [p for p in args.priors.split(",") if p] if args.tta != "none" else []
         opts = {k: v for k, v in (("lr", args.tta_lr), ("steps", args.tta_steps),
                                   ("w_kbc", args.tta_w_kbc), ("w_dyn", args.tta_w_dyn),
@@ -567,7 +624,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                        priors=priors or ("ddp", "kbc"), ddim_steps=args.ddim_steps,
                        seed=args.seed, threads=args.threads, tta_options=opts,
                        refine_options=ropts, samples=args.samples,
-                       starts=args.starts, rounds=args.rounds, refine_space=args.refine_space)
+                       starts=args.starts, rounds=args.rounds, refine_space=args.refine_space,
+                       ropes=ropes)
     except DatasetError as e:  # names its argument "path"; here that is --data
         print(f"error: --data: {str(e).removeprefix('path: ')}", file=sys.stderr)
         return 2

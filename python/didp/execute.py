@@ -22,11 +22,12 @@ __all__ = ["execute_joint_paths", "execute_thetas", "simulate_joint_paths"]
 
 def simulate_joint_paths(joint_path: np.ndarray, frame_dt: float,
                          model: sim.WhipModel | None = None, *, dt: float = 1e-3,
-                         record_every: int | None = None, threads: int | None = None
-                         ) -> sim.Rollout:
+                         record_every: int | None = None, threads: int | None = None,
+                         ropes: np.ndarray | None = None) -> sim.Rollout:
     """The rollouts of joint paths (B, N, 2) [rad] sampled every ``frame_dt`` seconds from t = 0:
-    the joints follow the spline through them, the rope responds. ``record_every`` simulator
-    steps are recorded (None: only t = 0 and the last frame)."""
+    the joints follow the spline through them, the rope (row b of ``ropes`` (B, 4) if given)
+    responds. ``record_every`` simulator steps are recorded (None: only t = 0 and the last
+    frame)."""
     joint_path = np.ascontiguousarray(joint_path, dtype=np.float64)
     if joint_path.ndim != 3 or joint_path.shape[2] != 2:
         raise ValueError(f"joint_path: expected shape (B, N, 2), got {joint_path.shape}")
@@ -35,16 +36,17 @@ def simulate_joint_paths(joint_path: np.ndarray, frame_dt: float,
     steps = int(round(knot_times[-1] / dt))
     return sim.simulate_joints(knot_times, joint_path, model, dt=dt,
                                record_every=steps if record_every is None else record_every,
-                               threads=threads)
+                               threads=threads, ropes=ropes)
 
 
 def execute_joint_paths(joint_path: np.ndarray, frame_dt: float,
                         model: sim.WhipModel | None = None, *, dt: float = 1e-3,
-                        threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+                        threads: int | None = None, ropes: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
     """Run joint paths (B, N, 2) [rad] sampled every ``frame_dt`` seconds from t = 0 through the
-    simulator; returns the rope tips at the last frame (B, 3) [m] (NaN where diverged) and the
-    per-sample success flags ``ok`` (B,)."""
-    r = simulate_joint_paths(joint_path, frame_dt, model, dt=dt, threads=threads)
+    simulator (each on its rope of ``ropes`` (B, 4) if given); returns the rope tips at the last
+    frame (B, 3) [m] (NaN where diverged) and the per-sample success flags ``ok`` (B,)."""
+    r = simulate_joint_paths(joint_path, frame_dt, model, dt=dt, threads=threads, ropes=ropes)
     tips = np.where(r.ok[:, None], r.tip[:, -1], np.nan)
     return tips, np.asarray(r.ok, dtype=bool)
 

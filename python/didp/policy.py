@@ -11,6 +11,14 @@
     theta_policy = Policy.load("checkpoints/didp-cpu-theta-il") # the θ learning space
     theta = theta_policy.sample(goals)                       # (B, 2, 4) set points: sim.simulate(theta)
 
+    rope_policy = Policy.load("runs/theta-ropes")            # trained with --rope-condition
+    theta = rope_policy.sample(goals, ropes=ropes)           # ropes (B, 4): sim.ROPE_PARAMS order
+
+A policy trained with ``--rope-condition`` on a rope-family dataset is conditioned on the rope
+as well as the goal: its condition is [goal, rope features] (:func:`didp.ropes.rope_features`:
+log L, log E/ρ, log η/ρ, what a tip path depends on), each part normalised by its training
+statistics (the normaliser's ``goal`` and ``rope_features``).
+
 A policy directory holds ``config.json`` (the model, training and dataset identity),
 ``normalizer.safetensors`` (a :class:`didp.data.Normalizer` of ``q``, ``qd`` and ``goal``) and
 ``model.safetensors`` (the EMA weights). Loading needs neither the dataset nor the training code,
@@ -121,6 +129,24 @@ def load_weights(module: torch.nn.Module, path: Path) -> None:
         raise PolicyError(f"{path}: the weights do not fit the model in {CONFIG_FILE} ({e})") from e
 
 
+#: The rope features a rope-conditioned denoiser takes after the goal (didp.ropes.rope_features).
+ROPE_FEATURES = 3
+
+
+def condition_affine(normalizer: Normalizer, goal_dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """(shift, scale) (goal_dim,) of a denoiser's condition: the goal's statistics, then, for a
+    rope-conditioned one (goal_dim 3 + ROPE_FEATURES), the rope features'."""
+    shift, scale = normalizer.affine("goal")
+    if goal_dim == 3:
+        return shift, scale
+    if goal_dim != 3 + ROPE_FEATURES or "rope_features" not in normalizer.stats:
+        raise PolicyError(f"model.goal_dim: expected 3, or {3 + ROPE_FEATURES} with the rope "
+                          f"features' statistics in the normaliser, got {goal_dim} with "
+                          f"{list(normalizer.fields)}")
+    r_shift, r_scale = normalizer.affine("rope_features")
+    return np.concatenate([shift, r_shift]), np.concatenate([scale, r_scale])
+
+
 class Policy:
     """A denoiser with its normaliser and diffusion schedule (see the module docstring)."""
 
@@ -136,8 +162,8 @@ class Policy:
         self.device = torch.device(device)
         self._q_shift, self._q_scale = (torch.as_tensor(a[: self.dim], dtype=torch.float64)
                                         for a in normalizer.affine(space_field(self.space)))
-        self._g_shift, self._g_scale = (torch.as_tensor(a, dtype=torch.float64)
-                                        for a in normalizer.affine("goal"))
+        self._g_shift, self._g_scale = (torch.as_tensor(a, dtype=torch.float64) for a in
+                                        condition_affine(normalizer, model.config.goal_dim))
         self.model.to(self.device)
 
     @property
@@ -160,6 +186,11 @@ class Policy:
     @property
     def predicts_rope(self) -> bool:
         return self.dim > 2
+
+    @property
+    def rope_conditioned(self) -> bool:
+        """Whether the policy takes the rope besides the goal (``sample(goals, ropes=...)``)."""
+        return self.model.config.goal_dim > 3
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], device: torch.device | str = "cpu") -> Policy:
@@ -202,9 +233,35 @@ class Policy:
         return (q - self._q_shift.to(q)) / self._q_scale.to(q)
 
     def normalize_goal(self, goal: torch.Tensor) -> torch.Tensor:
+        """The normalised condition of a physical one (B, goal_dim): the goal [m], then for a
+        rope-conditioned policy the rope features."""
         return (goal - self._g_shift.to(goal)) / self._g_scale.to(goal)
 
     # -- sampling ----------------------------------------------------------------------------
+
+    def condition(self, goals: Any, ropes: Any = None) -> torch.Tensor:
+        """The physical condition (B, goal_dim) of goals (B, 3) [m] and, for a rope-conditioned
+        policy, their ropes (B, 4) (``sim.ROPE_PARAMS`` order): ValueError for ropes missing,
+        of the wrong shape, or given to a policy that does not take them."""
+        g = self._goals(goals)
+        if not self.rope_conditioned:
+            if ropes is not None:
+                raise ValueError("ropes: expected None for a policy trained without "
+                                 "--rope-condition (it plans for the rope of its dataset), got "
+                                 f"an array of shape {np.shape(ropes)}")
+            return g
+        from didp.ropes import rope_features
+
+        if ropes is None:
+            raise ValueError("ropes: expected the goals' ropes (B, 4) for a rope-conditioned "
+                             "policy, got None")
+        r = np.asarray(ropes.detach().cpu() if isinstance(ropes, torch.Tensor) else ropes,
+                       dtype=np.float64)
+        if r.shape != (g.shape[0], 4) or not (np.isfinite(r).all() and (r > 0).all()):
+            raise ValueError(f"ropes: expected shape ({g.shape[0]}, 4) of positive finite "
+                             f"values (one rope per goal), got shape {r.shape}")
+        feats = torch.as_tensor(rope_features(r), device=self.device, dtype=self.dtype)
+        return torch.cat([g, feats], dim=1)
 
     def _goals(self, goals: Any) -> torch.Tensor:
         g = torch.as_tensor(np.asarray(goals) if not isinstance(goals, torch.Tensor) else goals)
@@ -239,10 +296,10 @@ class Policy:
 
     def sample_normalized(self, goals: Any, *, ddim_steps: int = 10, seed: int = 0,
                           hook: Hook | None = None, grad: bool = False,
-                          guidance: float | None = None, temperature: float = 1.0
-                          ) -> torch.Tensor:
+                          guidance: float | None = None, temperature: float = 1.0,
+                          ropes: Any = None) -> torch.Tensor:
         """Q̂ in normalised units (B, N, dim), in the policy's dtype and on its device."""
-        g = self.normalize_goal(self._goals(goals))
+        g = self.normalize_goal(self.condition(goals, ropes))
         gen = torch.Generator().manual_seed(int(seed))
         shape = (g.shape[0], self.horizon, self.dim)
         with torch.set_grad_enabled(grad or hook is not None), one_torch_thread(self.device):
@@ -252,8 +309,9 @@ class Policy:
 
     def sample(self, goals: Any, *, ddim_steps: int = 10, seed: int = 0,
                hook: Hook | None = None, guidance: float | None = None,
-               temperature: float = 1.0) -> Any:
-        """Trajectories for ``goals`` (B, 3) [m]: (B, N, dim) in physical units, float64 —
+               temperature: float = 1.0, ropes: Any = None) -> Any:
+        """Trajectories for ``goals`` (B, 3) [m] (on ``ropes`` (B, 4), for a rope-conditioned
+        policy; :meth:`condition`): (B, N, dim) in physical units, float64 —
         a NumPy array for NumPy input, a torch tensor (CPU) for torch input. ``guidance`` is the
         classifier-free guidance scale (default: the run's recommendation, 1 when it has none);
         ``temperature`` scales the initial noise (default 1; ``didp.diffusion.ddim_sample``).
@@ -262,7 +320,7 @@ class Policy:
         (``sim.simulate(theta)`` executes them), clipped to the benchmark's θ bounds
         (``sim.THETA_LOW`` … ``sim.THETA_HIGH``, docs/benchmark.md)."""
         x = self.sample_normalized(goals, ddim_steps=ddim_steps, seed=seed, hook=hook,
-                                   guidance=guidance, temperature=temperature)
+                                   guidance=guidance, temperature=temperature, ropes=ropes)
         q = self.to_physical(x.detach()).cpu().to(torch.float64)
         if self.space == "theta":
             q = self.theta_from_frames(q)

@@ -372,18 +372,37 @@ def screen_order(proposals: np.ndarray, goals: np.ndarray, model: Any = None,
 
 
 def nearest_thetas(goals: np.ndarray, train_goals: np.ndarray, train_thetas: np.ndarray,
-                   k: int = 1, chunk: int = 512, warn: bool = True) -> np.ndarray:
+                   k: int = 1, chunk: int = 512, warn: bool = True, *,
+                   ropes: np.ndarray | None = None, train_ropes: np.ndarray | None = None
+                   ) -> np.ndarray:
     """θ of the k training trajectories whose goals are nearest to each goal, nearest first:
-    (B, k, 2, 4). Warns (``warn``) about goals outside the box of ``train_goals``."""
+    (B, k, 2, 4). Warns (``warn``) about goals outside the box of ``train_goals``.
+
+    With ``ropes`` (B, 4) and ``train_ropes`` (n, 4) (trajectories on many ropes), the distance
+    is over the goal and the rope together: ‖Δgoal‖² + ‖Δ rope_key‖² (:func:`didp.ropes.rope_key`,
+    the rope's features weighed by how far they move the tip, in metres)."""
+    from didp.ropes import rope_key
+
     goals = check_goals(goals)
     if warn:
         warn_outside_extent(goals, train_goals.min(0), train_goals.max(0),
                             "the training goals looked up")
+    keys, train_keys = goals, np.asarray(train_goals, dtype=np.float64)
+    if (ropes is None) != (train_ropes is None):
+        raise ValueError("ropes, train_ropes: expected both (a lookup over goal and rope) or "
+                         f"neither, got {'ropes' if ropes is not None else 'train_ropes'} only")
+    if ropes is not None and train_ropes is not None:
+        for name, r, n in (("ropes", ropes, len(goals)), ("train_ropes", train_ropes,
+                                                           len(train_keys))):
+            if np.shape(r) != (n, 4):
+                raise ValueError(f"{name}: expected shape ({n}, 4), got {np.shape(r)}")
+        keys = np.concatenate([goals, rope_key(ropes)], axis=1)
+        train_keys = np.concatenate([train_keys, rope_key(train_ropes)], axis=1)
     out = np.empty((goals.shape[0], k), dtype=np.int64)
-    g2 = (train_goals**2).sum(1)
+    g2 = (train_keys**2).sum(1)
     for lo in range(0, goals.shape[0], chunk):
-        g = goals[lo:lo + chunk]
-        d = g2[None, :] - 2.0 * g @ train_goals.T  # + ‖g‖², which does not change the order
+        g = keys[lo:lo + chunk]
+        d = g2[None, :] - 2.0 * g @ train_keys.T  # + ‖g‖², which does not change the order
         part = np.argpartition(d, min(k, d.shape[1] - 1), axis=1)[:, :k] if k < d.shape[1] \
             else np.tile(np.arange(d.shape[1]), (len(g), 1))
         order = np.take_along_axis(d, part, 1).argsort(1)

@@ -30,9 +30,10 @@ import numpy as np
 
 from didp import sim
 
-__all__ = ["FACTOR_RANGE", "LENGTH_RANGE_M", "MAX_DAMPING_RATE", "HiddenRopes",
-           "check_well_posed", "damping_rate", "nominal_rope", "parse_rope_spec", "rope_rows",
-           "sample_ropes", "wellposedness_study"]
+__all__ = ["FACTOR_RANGE", "FEATURE_NAMES", "FEATURE_SCALE_M", "LENGTH_RANGE_M",
+           "MAX_DAMPING_RATE", "HiddenRopes", "check_well_posed", "damping_rate", "nominal_rope",
+           "parse_rope_spec", "rope_features", "rope_key", "rope_rows", "sample_ropes",
+           "tip_sensitivity", "wellposedness_study"]
 
 #: The family's rope lengths [m] (uniform).
 LENGTH_RANGE_M = (0.8, 1.2)
@@ -41,6 +42,41 @@ FACTOR_RANGE = (0.5, 2.0)
 #: The bound on :func:`damping_rate`: 2.0, a quarter below the 2.7 at which a rope of the
 #: family's box first lost rollouts at dt = 1 ms (docs/ropes.md).
 MAX_DAMPING_RATE = 2.0
+
+
+#: What a tip path determines of a rope (with the joints prescribed the rope's equations scale
+#: with its density): its length and the ratios E/ρ and η/ρ, as :func:`rope_features`.
+FEATURE_NAMES = ("log_length", "log_E_over_rho", "log_eta_over_rho")
+#: How far the tip at T moves [m] per unit of each feature: the median of ‖d tip(T)/d feature‖
+#: over the first 256 training trajectories of ``python -m didp.datagen --preset ropes``
+#: (``python -m didp.bench ropes --sensitivity DATA`` measures it). :func:`rope_key` weighs the
+#: features by it, so a distance between keys is about the tip's displacement in metres.
+FEATURE_SCALE_M = (2.1, 0.072, 0.014)
+
+
+def rope_features(ropes: np.ndarray) -> np.ndarray:
+    """``(log L, log E/ρ, log η/ρ)`` (B, 3) of ropes (B, 4): what a tip path determines
+    (:data:`FEATURE_NAMES`)."""
+    r = np.asarray(ropes, dtype=np.float64)
+    return np.column_stack([np.log(r[:, 0]), np.log(r[:, 2] / r[:, 1]),
+                            np.log(r[:, 3] / r[:, 1])])
+
+
+def rope_key(ropes: np.ndarray) -> np.ndarray:
+    """:func:`rope_features` times :data:`FEATURE_SCALE_M` (B, 3) [m]: appended to a goal, the
+    key of a nearest-neighbour lookup over trajectories on many ropes."""
+    return rope_features(ropes) * np.asarray(FEATURE_SCALE_M)
+
+
+def tip_sensitivity(thetas: np.ndarray, ropes: np.ndarray, threads: int | None = None
+                    ) -> np.ndarray:
+    """‖d tip(T) / d feature‖ (B, 3) [m] of θ (B, 2, 4) on ropes (B, 4), from the exact rope
+    tangents (``sim.rope_jacobian``): with ρ held, d/d log(E/ρ) = d/d log E and
+    d/d log(η/ρ) = d/d log η."""
+    _, jac = sim.rope_jacobian(np.ascontiguousarray(thetas), ropes=np.ascontiguousarray(ropes),
+                               record_every=500, threads=threads)
+    cols = [sim.ROPE_PARAMS.index(k) for k in ("length", "youngs_modulus", "damping")]
+    return np.linalg.norm(jac[:, -1][:, :, cols], axis=1)
 
 
 def nominal_rope(model: sim.WhipModel | None = None) -> np.ndarray:

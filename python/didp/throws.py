@@ -17,8 +17,10 @@ nearest+refine``'s setting). After each throw a method chooses the next θ from 
   path fixes only the length L, E/ρ and η/ρ: the fit is over ``z = log(L, E, η)`` of the
   nominal rope with ρ held (damped Gauss–Newton on the stacked paths, exact d path / d z from
   forward-mode tangents, ``sim.rope_jacobian``; :func:`identify_ropes`); the plan is
-  ``didp.refine`` on the fitted rope from the best θ so far, then from the nominal plan's
-  proposals.
+  ``didp.refine`` on the fitted rope from the best θ so far, then from the nearest training θ.
+  On a rope-family dataset (``python -m didp.datagen --preset ropes``) those are looked up by
+  goal *and* fitted rope, so the starts were thrown with a rope like the one in hand; on a
+  one-rope dataset they are the nominal plan's own proposals.
 
 The best throw (by its observed distance, what a robot can know) of the first k is the result
 after k throws; the score is its true (noise-free) distance. Per goal, the step damping λ falls
@@ -30,7 +32,8 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,8 +43,8 @@ from didp import sim
 from didp.metrics import distance_summary
 from didp.refine import (RefineConfig, broyden_update, damped_step, nearest_thetas, refine,
                          theta_bounds)
-from didp.ropes import (MAX_DAMPING_RATE, HiddenRopes, nominal_rope, parse_rope_spec,
-                        rope_rows)
+from didp.ropes import (FEATURE_NAMES, MAX_DAMPING_RATE, HiddenRopes, nominal_rope,
+                        parse_rope_spec, rope_features, rope_rows)
 
 __all__ = ["THROW_METHODS", "ThrowConfig", "ThrowResult", "evaluate_throws", "identify_ropes",
            "load_nominal_plan", "observe", "run_throws", "throw_metrics", "throws_figure",
@@ -197,14 +200,19 @@ def identify_ropes(z0: np.ndarray, thetas: list[np.ndarray], paths: list[np.ndar
     return z
 
 
+#: ``propose(rows, ropes)``: starts θ (n, K, 2, 4) for the goals ``rows`` on the fitted ropes
+#: (n, 4), best first.
+Proposer = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
 def run_throws(goals: np.ndarray, plan: np.ndarray, hidden: HiddenRopes, cfg: ThrowConfig,
                plan_seconds: float = 0.0, nominal_model: sim.WhipModel | None = None,
-               proposals: np.ndarray | None = None) -> ThrowResult:
+               propose: Proposer | None = None) -> ThrowResult:
     """The throw protocol for goals (B, 3) from the nominal plan θ (B, 2, 4) (its planning time
     ``plan_seconds`` over the batch), on the ``hidden`` ropes (module docstring). ``identify``
     plans on the fitted rope from the best θ so far and then, for goals it does not bring within
-    the refinement's tolerance, from each of ``proposals`` (B, K, 2, 4) in turn (the nominal
-    plan's own proposals: the nearest training θ).
+    the refinement's tolerance, from each of ``propose(rows, fitted ropes)`` in turn (the
+    nearest training θ).
 
     A goal whose best observed tip is within the refinement's tolerance (0.2 mm) plus three
     noise deviations is not thrown again: its later entries repeat its best throw (``thrown``
@@ -225,8 +233,7 @@ def run_throws(goals: np.ndarray, plan: np.ndarray, hidden: HiddenRopes, cfg: Th
     nominal = nominal_rope(nominal_model)
     z = np.zeros((b, 3))
     lam = np.full(b, cfg.lam0)
-    extra = 0 if proposals is None else proposals.shape[1]
-    rcfg = RefineConfig(starts=1 + extra, threads=cfg.threads, progress=False)
+    rcfg = RefineConfig(threads=cfg.threads, progress=False)
     stop = rcfg.tol + 3.0 * cfg.obs_noise
     jac = None  # secant: the carried d tip(T)/dθ (B, 3, 8) at each goal's best throw
     best = np.zeros(b, dtype=np.int64)
@@ -290,17 +297,12 @@ def run_throws(goals: np.ndarray, plan: np.ndarray, hidden: HiddenRopes, cfg: Th
             assert identified is not None
             identified[active, k] = ropes
             starts = th_best.reshape(-1, 1, 2, 4)
-            if proposals is not None:
-                starts = np.concatenate([starts, proposals[active]], axis=1)
-            theta = refine(starts, goals[active], rcfg, nominal_model, ropes=ropes).theta
+            if propose is not None:
+                starts = np.concatenate([starts, propose(active, ropes)], axis=1)
+            theta = refine(starts, goals[active], replace(rcfg, starts=starts.shape[1]),
+                           nominal_model, ropes=ropes).theta
         planning[k + 1] = time.perf_counter() - t0
     return ThrowResult(thetas, observed, true_tip, ok, planning, thrown, identified)
-
-
-def _identifiable(ropes: np.ndarray) -> np.ndarray:
-    """What a tip path determines of ropes (B, 4): log L, log E/ρ, log η/ρ (B, 3)."""
-    return np.column_stack([np.log(ropes[:, 0]), np.log(ropes[:, 2] / ropes[:, 1]),
-                            np.log(ropes[:, 3] / ropes[:, 1])])
 
 
 def _within_2mm(distance: np.ndarray) -> float:
@@ -321,7 +323,7 @@ def throw_metrics(goals: np.ndarray, res: ThrowResult, nominal_tip: np.ndarray,
                  "within_2mm": _within_2mm(d0)}]
     true = None
     if hidden.ropes is not None:
-        true = _identifiable(hidden.ropes)
+        true = rope_features(hidden.ropes)
     for k in range(1, cfg.throws + 1):
         d = res.true_distance(k, goals)
         entry: dict[str, Any] = {"throws": k, "executed": distance_summary(d),
@@ -329,13 +331,12 @@ def throw_metrics(goals: np.ndarray, res: ThrowResult, nominal_tip: np.ndarray,
                                  "planning_seconds_per_goal":
                                      float(res.planning_seconds[k - 1] / b)}
         if res.identified is not None and true is not None and k >= 2:
-            err = np.abs(_identifiable(res.identified[:, k - 2]) - true)
+            err = np.abs(rope_features(res.identified[:, k - 2]) - true)
             fitted = np.isfinite(err).all(axis=1)
             if fitted.any():
                 entry["identification_error"] = {
                     name: float(np.median(err[fitted, i]))
-                    for i, name in enumerate(("log_length", "log_E_over_rho",
-                                              "log_eta_over_rho"))}
+                    for i, name in enumerate(FEATURE_NAMES)}
                 entry["identified_goals"] = int(fitted.sum())
         by_throw.append(entry)
     made = res.thrown.sum(axis=1)
@@ -370,6 +371,11 @@ def load_nominal_plan(folder: Any, goals: np.ndarray) -> tuple[np.ndarray, np.nd
         raise ValueError(f"--nominal-plan: expected a nearest+refine evaluation of these "
                          f"{n} goals (or of more, these first), got --policy {m.get('policy')} "
                          f"on {len(planned)} goals in {folder}")
+    told = m.get("settings", {}).get("ropes", "nominal")
+    if told != "nominal":
+        raise ValueError(f"--nominal-plan: expected a plan on the nominal rope (--rope nominal "
+                         f"on a rope-family dataset), got one told each goal's {told} rope in "
+                         f"{folder}")
     tips = table.select("tip_x", "tip_y", "tip_z").to_numpy()[:n]
     return theta[:n], tips, float(m["seconds_per_goal"]) * n
 
@@ -379,21 +385,35 @@ def evaluate_throws(goals: np.ndarray, data: Any, true_rope: str, cfg: ThrowConf
     """The throw protocol on ``goals`` (B, 3): the nominal plan (nearest θ + refine on the
     nominal model, from the train split of ``data``, or read from the folder ``nominal_plan``
     of an earlier evaluation of it), then ``cfg.throws`` throws on the hidden ropes
-    ``true_rope`` names. Returns metrics.json's content with the per-goal ``arrays``."""
+    ``true_rope`` names. On a rope-family ``data`` the lookups are by goal and rope: the nominal
+    rope for the nominal plan, the fitted rope for ``identify``'s starts. Returns metrics.json's
+    content with the per-goal ``arrays``."""
     from didp.data import WhipDataset
     from didp.eval import POLICY_DEFAULTS  # (didp.eval imports this module)
 
     hidden = parse_rope_spec(true_rope, len(goals), cfg.seed)
     train = WhipDataset(data, split="train")
     k = int(POLICY_DEFAULTS["nearest+refine"]["samples"] or 1)
+    train_goals, train_thetas = train.goals(), train.thetas()
+    library = train.ropes() if train.has_ropes else None
+    nominal = np.tile(nominal_rope(), (len(goals), 1)) if library is not None else None
     t0 = time.perf_counter()
-    proposals = nearest_thetas(goals, train.goals(), train.thetas(), k=k)
+    proposals = nearest_thetas(goals, train_goals, train_thetas, k=k, ropes=nominal,
+                               train_ropes=library)
+
+    def propose(rows: np.ndarray, ropes: np.ndarray) -> np.ndarray:
+        if library is None:  # one rope in the data: the nominal plan's proposals
+            return proposals[rows]
+        return nearest_thetas(goals[rows], train_goals, train_thetas, k=k, warn=False,
+                              ropes=ropes, train_ropes=library)
+
     if nominal_plan is not None:
         plan_theta, plan_tip, plan_seconds = load_nominal_plan(nominal_plan, goals)
     else:
-        plan = refine(proposals, goals, RefineConfig(starts=k, threads=cfg.threads))
+        plan = refine(proposals, goals, RefineConfig(starts=k, threads=cfg.threads),
+                      ropes=nominal)
         plan_theta, plan_tip, plan_seconds = plan.theta, plan.tip, time.perf_counter() - t0
-    res = run_throws(goals, plan_theta, hidden, cfg, plan_seconds, proposals=proposals)
+    res = run_throws(goals, plan_theta, hidden, cfg, plan_seconds, propose=propose)
     m = throw_metrics(goals, res, plan_tip, hidden, cfg)
     final = res.true_distance(cfg.throws, goals)
     best = res.best_of_first(cfg.throws, goals)
@@ -402,7 +422,9 @@ def evaluate_throws(goals: np.ndarray, data: Any, true_rope: str, cfg: ThrowConf
            "executed": distance_summary(final),
            "seconds_per_goal": float(res.planning_seconds.sum() / len(goals)), **m,
            "nominal_plan": {"policy": "nearest+refine", "samples": k,
-                            "from": None if nominal_plan is None else str(nominal_plan)}}
+                            "from": None if nominal_plan is None else str(nominal_plan)},
+           "starts": ("nearest by goal and fitted rope" if library is not None else
+                      "the nominal plan's nearest θ")}
     out["arrays"] = {"goal": goals, "theta": res.theta, "observed": res.observed,
                      "true_tip": res.true_tip, "ok": res.ok, "thrown": res.thrown,
                      "final_theta": res.theta[rows, best]}

@@ -196,9 +196,12 @@ class _FullAdapter:
 
 
 def adapt_sample(policy: Policy, goals: Any, cfg: TTAConfig | None = None, *,
-                 ddim_steps: int = 10, seed: int = 0, x_T: torch.Tensor | None = None
-                 ) -> np.ndarray:
+                 ddim_steps: int = 10, seed: int = 0, x_T: torch.Tensor | None = None,
+                 ropes: Any = None) -> np.ndarray:
     """Trajectories (B, N, D) [physical, float64] for goals (B, 3) [m], adapted per goal.
+
+    ``ropes`` (B, 4) are the goals' ropes for a rope-conditioned policy (:meth:`Policy.condition`);
+    its samples are not adapted (the priors' kinematics are the nominal rope's).
 
     The initial noise is drawn from ``seed`` as :meth:`Policy.sample` draws it (so "none" and an
     adaptation start from the same noise), unless ``x_T`` (B, N, D) is given. Batched: all goals
@@ -206,8 +209,14 @@ def adapt_sample(policy: Policy, goals: Any, cfg: TTAConfig | None = None, *,
     goals in the batch (up to the rounding of batched matrix products). On the CPU, torch runs
     on one thread (:func:`didp.policy.one_torch_thread`), so the thread count never changes it.
     """
+    cfg = cfg or TTAConfig()
+    if ropes is not None or policy.rope_conditioned:
+        if cfg.active or x_T is not None:
+            raise ValueError(f"tta mode: expected 'none' for a rope-conditioned policy (the "
+                             f"priors' kinematics are the nominal rope's), got {cfg.mode!r}")
+        return policy.sample(goals, ddim_steps=ddim_steps, seed=seed, ropes=ropes)
     with one_torch_thread(policy.device):
-        return _adapt_sample(policy, goals, cfg or TTAConfig(), ddim_steps, seed, x_T)
+        return _adapt_sample(policy, goals, cfg, ddim_steps, seed, x_T)
 
 
 def _adapt_sample(policy: Policy, goals: Any, cfg: TTAConfig, ddim_steps: int, seed: int,

@@ -41,7 +41,8 @@ def dataset_card(meta: dict[str, Any]) -> str:
     lines = [
         f"# didp whip benchmark dataset ({c['preset']} preset, {c['n']:,} trajectories)",
         "",
-        "Simulated trajectories of a two-joint robot arm whipping a 1 m rope in 3D, the benchmark of",
+        "Simulated trajectories of a two-joint robot arm whipping a "
+        + ("rope" if cfg.ropes else "1 m rope") + " in 3D, the benchmark of",
         "the DIDP paper (“Dynamic Manipulation of Deformable Objects in 3D: Simulation, Benchmark and",
         "Learning Strategy”, §4.1), produced by the `didp` package's Geometric Variable Strain (GVS)",
         "simulator. The task: given a goal p ∈ R³, find a joint trajectory whose rope tip passes",
@@ -58,6 +59,7 @@ def dataset_card(meta: dict[str, Any]) -> str:
         "- θ ∈ R^{2×4}: θ[0, :] ~ U[−π, π], θ[1, :] ~ U[−π/2, π/4], independent; row j holds joint",
         "  j's set points for four equal segments of [0, T]; each joint follows a critically damped",
         "  third-order filter of that reference from rest (docs/benchmark.md).",
+        *(_rope_family_lines(meta["rope_family"]) if cfg.ropes else []),
         f"- RK4 with dt = {cfg.dt:g} s over T = {cfg.duration:g} s ({cfg.steps} steps), every "
         f"{cfg.stride}th step recorded: {cfg.n_frames} frames at {cfg.dt * cfg.stride * 1e3:g} ms.",
         f"- Seed {cfg.seed}; shard k (of {cfg.shard_size:,} rows) draws from "
@@ -108,6 +110,8 @@ def dataset_card(meta: dict[str, Any]) -> str:
         "train = WhipDataset(\"DIR\", split=\"train\")     # lazy: reads one row or one shard at a time",
         "item = train[0]                                  # dict: id, theta, q, qd, torque, points, …",
         "q = train.array(\"q\")                            # (n_train, 51, 20) float64",
+        *(["ropes = train.ropes()                            # (n_train, 4): length, density, E, damping"]
+          if cfg.ropes else []),
         "norm = Normalizer.fit(train, fields=(\"q\", \"qd\"))  # per-dimension mean / std",
         "torch_ds = train.as_torch()                      # a torch.utils.data.Dataset",
         "```",
@@ -125,6 +129,19 @@ def dataset_card(meta: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _rope_family_lines(family: dict[str, Any]) -> list[str]:
+    lo, hi = family["length_m"]
+    f_lo, f_hi = family["factor_range"]
+    return [
+        "- Every trajectory has its own rope (the `rope` array, the `rope_*` columns): length",
+        f"  U({lo:g}, {hi:g}) m; density, Young's modulus and damping log-uniform factors "
+        f"×{f_lo:g}–{f_hi:g} of the",
+        "  nominal rope's, kept where the damping rate η / (ρ L²) is at most "
+        f"{family['max_damping_rate']:g} × the nominal",
+        "  one's, so that every rope is well posed at dt = 1 ms (`rope_family` in meta.json).",
+    ]
 
 
 def _default_model_hash() -> str | None:

@@ -43,8 +43,9 @@ def _parser() -> argparse.ArgumentParser:
                         "share --out at the same time, on one machine or many; then --finalize "
                         "DIR. Without it a run makes all shards and finishes the dataset")
     p.add_argument("--preset", choices=sorted(DATAGEN_PRESETS), default=None,
-                   help="dataset size: small (2,000) or paper (55,000); default small, or the "
-                        "recorded one with --resume")
+                   help="small (2,000 trajectories), paper (55,000, the benchmark) or ropes "
+                        "(55,000, each on its own rope of the rope family: docs/ropes.md); "
+                        "default small, or the recorded one with --resume")
     p.add_argument("--n", type=int, default=None, help="accepted trajectories (overrides the preset)")
     p.add_argument("--n-test", type=int, default=None,
                    help="test-split size (default: the preset's fraction of --n)")

@@ -31,7 +31,7 @@ from didp.datagen.layout import (CARD_FILE, INDEX_FILE, META_FILE, PROGRESS_DIR,
 from didp.datagen.locks import directory_lock, shard_locks
 from didp.datagen.meta import complete_meta, didp_version, index_entry, read_meta
 from didp.datagen.sessions import Session
-from didp.datagen.shards import (INDEX_SOURCE_ARRAYS, read_shard, read_shard_header, shard_header,
+from didp.datagen.shards import (index_source_arrays, read_shard, read_shard_header, shard_header,
                                  shard_index, shard_rows)
 
 
@@ -118,7 +118,7 @@ def assemble(out: Path, cfg: DatagenConfig, meta: dict[str, Any], records: list[
     assert [r["shard"] for r in records] == list(range(cfg.n_shards))
     frames = []
     for rec in records:
-        arrays = read_shard(shard_path(out, rec["shard"]), INDEX_SOURCE_ARRAYS)
+        arrays = read_shard(shard_path(out, rec["shard"]), index_source_arrays(cfg.ropes))
         frames.append(shard_index(arrays, rec["shard"], cfg.n_train))
     index = pl.concat(frames, how="vertical")
     with directory_lock(out):

@@ -20,10 +20,11 @@ import numpy as np
 from didp.atomic import sha256_file
 from didp.config import DatagenConfig
 from didp.datagen.layout import FORMAT, FORMAT_VERSION, INDEX_FILE, META_FILE, DatagenError
-from didp.datagen.shards import ARRAYS, INDEX_COLUMNS_DOC, T_ARRAY
+from didp.datagen.shards import T_ARRAY, index_columns_doc, shard_arrays
 
 # Keys of meta["config"] that a run and the directory it writes into must agree on.
-IDENTITY_KEYS = ("preset", "n", "n_test", "seed", "shard_size", "stride", "dt", "duration")
+IDENTITY_KEYS = ("preset", "n", "n_test", "seed", "shard_size", "stride", "dt", "duration",
+                 "ropes")
 
 # Top-level keys of meta.json that a run and the directory it writes into must agree on.
 IDENTITY_META_KEYS = ("format", "format_version", "didp_version", "model_hash")
@@ -43,7 +44,7 @@ def didp_version() -> str:
 
 def _array_doc(cfg: DatagenConfig) -> dict[str, Any]:
     doc = {}
-    for name, (tail, unit, text) in ARRAYS.items():
+    for name, (tail, unit, text) in shard_arrays(cfg.ropes).items():
         shape = ["n"] + [cfg.n_frames if d == "F" else d for d in tail]
         doc[name] = {"shape": shape, "dtype": "int64" if name == "id" else "float64", "unit": unit,
                      "description": text}
@@ -72,7 +73,7 @@ def base_meta(cfg: DatagenConfig, model: Any) -> dict[str, Any]:
     """meta.json of a run before any shard exists (status "in_progress")."""
     from didp import sim
 
-    return {
+    meta: dict[str, Any] = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "status": "in_progress",
@@ -100,7 +101,29 @@ def base_meta(cfg: DatagenConfig, model: Any) -> dict[str, Any]:
                   "n_train": cfg.n_train, "n_test": cfg.n_test},
         "dtype": "float64 (as computed by the simulator)",
         "arrays": _array_doc(cfg),
-        "index_columns": INDEX_COLUMNS_DOC,
+        "index_columns": index_columns_doc(cfg.ropes),
+    }
+    if cfg.ropes:
+        meta["rope_family"] = rope_family_doc(model)
+    return meta
+
+
+def rope_family_doc(model: Any) -> dict[str, Any]:
+    """meta["rope_family"]: the ranges a rope-family dataset draws each trajectory's rope from."""
+    from didp import ropes
+
+    nominal = ropes.nominal_rope(model)
+    return {
+        "params": list(ropes.sim.ROPE_PARAMS),
+        "nominal": nominal.tolist(),
+        "length_m": list(ropes.LENGTH_RANGE_M),
+        "factor_range": list(ropes.FACTOR_RANGE),
+        "max_damping_rate": ropes.MAX_DAMPING_RATE,
+        "distribution": "length uniform in length_m; density, Young's modulus and damping "
+                        "log-uniform factors of the nominal values in factor_range; kept only if "
+                        "the damping rate η / (ρ L²) is at most max_damping_rate × the nominal "
+                        "rope's (docs/ropes.md)",
+        "rng": "the shard's generator, right after each batch's θ (didp.ropes.sample_ropes)",
     }
 
 

@@ -98,6 +98,41 @@ INDEX_COLUMNS_DOC = {
 # The arrays `shard_index` reads.
 INDEX_SOURCE_ARRAYS = ("id", "theta", "goal", "qd", "torque", "points_vel")
 
+# A dataset of the rope family (`DatagenConfig.ropes`, preset "ropes") holds one more array, each
+# trajectory's rope, and four more index columns. The names follow `sim.ROPE_PARAMS`.
+ROPE_PARAMS = ("length", "density", "youngs_modulus", "damping")
+ROPE_ARRAY: dict[str, tuple[tuple[int | str, ...], str, str]] = {
+    "rope": ((4,), "m, kg/m³, Pa, Pa s",
+             "the trajectory's rope: length, density, Young's modulus, damping (sim.ROPE_PARAMS "
+             "order), drawn from the rope family (docs/ropes.md); its 21 points are evenly spaced "
+             "over this length"),
+}
+ROPE_COLUMNS = [f"rope_{name}" for name in ROPE_PARAMS]
+ROPE_COLUMNS_DOC = {
+    "rope_length, rope_density, rope_youngs_modulus, rope_damping":
+        "the trajectory's rope [m, kg/m³, Pa, Pa s] (the `rope` array)",
+}
+
+
+def shard_arrays(ropes: bool) -> dict[str, tuple[tuple[int | str, ...], str, str]]:
+    """The arrays of a shard (ARRAYS, and the rope of each trajectory for a rope-family dataset)."""
+    return {**ARRAYS, **ROPE_ARRAY} if ropes else ARRAYS
+
+
+def index_schema(ropes: bool) -> dict[str, Any]:
+    """The columns of index.parquet (INDEX_SCHEMA, then the rope columns of a rope family)."""
+    return {**INDEX_SCHEMA, **dict.fromkeys(ROPE_COLUMNS, pl.Float64)} if ropes else INDEX_SCHEMA
+
+
+def index_columns_doc(ropes: bool) -> dict[str, str]:
+    """What each column of index.parquet means (meta.json's "index_columns")."""
+    return {**INDEX_COLUMNS_DOC, **ROPE_COLUMNS_DOC} if ropes else INDEX_COLUMNS_DOC
+
+
+def index_source_arrays(ropes: bool) -> tuple[str, ...]:
+    """The arrays `shard_index` reads."""
+    return (*INDEX_SOURCE_ARRAYS, "rope") if ropes else INDEX_SOURCE_ARRAYS
+
 
 # --------------------------------------------------------------------------------------------------
 # sampling
@@ -140,11 +175,16 @@ def simulate_shard(cfg: DatagenConfig, model: Any, k: int,
                    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Draw and simulate the candidates of shard `k` until it holds its rows (module docstring).
 
-    Returns the shard's arrays (ARRAYS plus `t`) and its accounting: rows, candidates, rejected and
+    A rope-family dataset (``cfg.ropes``) draws each candidate's rope right after the batch's θ,
+    from the same generator (`didp.ropes.sample_ropes`): a rejected candidate takes its rope with
+    it, and the bytes stay a function of (seed, k, K, model).
+
+    Returns the shard's arrays (`shard_arrays` plus `t`) and its accounting: rows, candidates, rejected and
     the first few rejection messages. `on_chunk(accepted, rejected)` is called after every
     simulator call (for the progress bar).
     """
     from didp import sim
+    from didp.ropes import sample_ropes
 
     first_id = k * cfg.shard_size
     rows = shard_rows(cfg, k)
@@ -159,6 +199,8 @@ def simulate_shard(cfg: DatagenConfig, model: Any, k: int,
         "points_vel": np.empty((rows, F, 21, 3)),
         "goal": np.empty((rows, 3)),
     }
+    if cfg.ropes:
+        out["rope"] = np.empty((rows, 4))
     t_frames: np.ndarray | None = None
     rng = shard_rng(cfg.seed, k)
     filled = candidates = rejected = 0
@@ -169,10 +211,12 @@ def simulate_shard(cfg: DatagenConfig, model: Any, k: int,
                 f"shard {k}: {rejected} of {candidates} candidates diverged (acceptance "
                 f"{1 - rejected / candidates:.1%}); the model cannot produce this dataset")
         batch = sample_theta(rng, rows - filled)
+        batch_ropes = sample_ropes(len(batch), rng, model) if cfg.ropes else None
         for start in range(0, len(batch), SIM_CHUNK):
             theta = batch[start:start + SIM_CHUNK]
+            ropes = None if batch_ropes is None else batch_ropes[start:start + SIM_CHUNK]
             r = sim.simulate(theta, model, dt=cfg.dt, duration=cfg.duration,
-                             record_every=cfg.stride, threads=cfg.threads)
+                             record_every=cfg.stride, threads=cfg.threads, ropes=ropes)
             if r.q.shape[1] != F:
                 raise DatagenError(f"simulator returned {r.q.shape[1]} frames, expected {F}")
             if t_frames is None:
@@ -197,6 +241,8 @@ def simulate_shard(cfg: DatagenConfig, model: Any, k: int,
             out["points"][sl] = r.points[keep]
             out["points_vel"][sl] = r.points_vel[keep]
             out["goal"][sl] = r.tip[keep, -1]
+            if ropes is not None:
+                out["rope"][sl] = ropes[keep]
             filled += len(keep)
             if on_chunk is not None:
                 on_chunk(len(keep), len(theta) - len(keep))
@@ -262,7 +308,8 @@ def _speed(v: np.ndarray) -> np.ndarray:
 
 
 def shard_index(arrays: dict[str, np.ndarray], shard: int, n_train: int) -> pl.DataFrame:
-    """The index.parquet rows of one shard, computed from its arrays (INDEX_SOURCE_ARRAYS)."""
+    """The index.parquet rows of one shard, computed from its arrays (`index_source_arrays`: with
+    a "rope" array, the rope columns too)."""
     ids = arrays["id"]
     n = len(ids)
     theta = arrays["theta"].reshape(n, 8)
@@ -283,4 +330,7 @@ def shard_index(arrays: dict[str, np.ndarray], shard: int, n_train: int) -> pl.D
         "peak_tip_speed": tip_speed.max(axis=1),
         "tip_speed_T": tip_speed[:, -1],
     }
-    return pl.DataFrame(cols, schema=INDEX_SCHEMA)
+    ropes = "rope" in arrays
+    if ropes:
+        cols.update({name: arrays["rope"][:, j] for j, name in enumerate(ROPE_COLUMNS)})
+    return pl.DataFrame(cols, schema=index_schema(ropes))

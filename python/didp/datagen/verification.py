@@ -13,11 +13,12 @@ from safetensors import safe_open
 from didp.atomic import sha256_file
 from didp.config import DatagenConfig
 from didp.datagen.layout import FORMAT, FORMAT_VERSION, INDEX_FILE, META_FILE, SHARD_DIR
-from didp.datagen.shards import ARRAYS, INDEX_SCHEMA, INDEX_SOURCE_ARRAYS, shard_index, shard_rows
+from didp.datagen.shards import (index_schema, index_source_arrays, shard_arrays, shard_index,
+                                 shard_rows)
 
 
 def _expected_shape(name: str, rows: int, n_frames: int) -> tuple[int, ...]:
-    tail = ARRAYS[name][0]
+    tail = shard_arrays(True)[name][0]
     return (rows, *(n_frames if d == "F" else int(d) for d in tail))
 
 
@@ -57,6 +58,7 @@ def verify(path: str | os.PathLike[str]) -> list[str]:
         cfg = DatagenConfig(**meta["config"])
     except (TypeError, ValueError) as e:
         return [f"{META_FILE}: invalid config ({e})"]
+    arrays_expected = shard_arrays(cfg.ropes)
 
     # counts
     shards = meta["shards"]
@@ -97,8 +99,9 @@ def verify(path: str | os.PathLike[str]) -> list[str]:
             problems.append(f"{INDEX_FILE}: unreadable ({type(e).__name__}: {e})")
         if index is not None:
             schema = dict(index.schema)
-            if list(schema) != list(INDEX_SCHEMA) or any(schema[k] != v for k, v in INDEX_SCHEMA.items()):
-                problems.append(f"{INDEX_FILE}: schema {schema}, expected {INDEX_SCHEMA}")
+            expected = index_schema(cfg.ropes)
+            if list(schema) != list(expected) or any(schema[k] != v for k, v in expected.items()):
+                problems.append(f"{INDEX_FILE}: schema {schema}, expected {expected}")
                 index = None
         if index is not None:
             if index.height != cfg.n:
@@ -137,18 +140,19 @@ def verify(path: str | os.PathLike[str]) -> list[str]:
         try:
             with safe_open(str(p), framework="np") as f:
                 names = set(f.keys())
-                expected_names = set(ARRAYS) | {"t"}
+                expected_names = set(arrays_expected) | {"t"}
                 if names != expected_names:
                     problems.append(f"{rel}: arrays {sorted(names)}, expected {sorted(expected_names)}")
                     continue
-                arrays = {name: f.get_tensor(name) for name in (*INDEX_SOURCE_ARRAYS, "t")}
-                shapes = {name: tuple(f.get_slice(name).get_shape()) for name in ARRAYS}
-                dtypes = {name: f.get_slice(name).get_dtype() for name in (*ARRAYS, "t")}
+                arrays = {name: f.get_tensor(name)
+                          for name in (*index_source_arrays(cfg.ropes), "t")}
+                shapes = {name: tuple(f.get_slice(name).get_shape()) for name in arrays_expected}
+                dtypes = {name: f.get_slice(name).get_dtype() for name in (*arrays_expected, "t")}
         except Exception as e:  # safetensors raises its own error type for damaged headers
             problems.append(f"{rel}: unreadable safetensors file ({type(e).__name__}: {e})")
             continue
         bad = [f"{name} {shapes[name]} (expected {_expected_shape(name, s['rows'], cfg.n_frames)})"
-               for name in ARRAYS if shapes[name] != _expected_shape(name, s["rows"], cfg.n_frames)]
+               for name in arrays_expected if shapes[name] != _expected_shape(name, s["rows"], cfg.n_frames)]
         bad += [f"{name} dtype {dt}" for name, dt in dtypes.items()
                 if dt != ("I64" if name == "id" else "F64")]
         if arrays["t"].shape != (cfg.n_frames,):
@@ -169,7 +173,7 @@ def verify(path: str | os.PathLike[str]) -> list[str]:
                 problems.append(f"{INDEX_FILE} has {mine.height} rows of shard {s['shard']}, "
                                 f"{rel} has {theirs.height}")
             elif not mine.equals(theirs):
-                cols = [col for col in INDEX_SCHEMA if not mine[col].equals(theirs[col])]
+                cols = [col for col in index_schema(cfg.ropes) if not mine[col].equals(theirs[col])]
                 problems.append(f"{INDEX_FILE} disagrees with {rel} in columns {', '.join(cols)}")
     shard_dir = out / SHARD_DIR
     if shard_dir.is_dir():

@@ -26,6 +26,8 @@ _CONFIG_FLAGS: _Flags = (  # TrainConfig's
     ("n_train", int, "use only the first N training trajectories"),
     ("val_size", int, None), ("val_goals", int, None), ("eval_every", int, None),
     ("log_every", int, None), ("checkpoint_minutes", float, None), ("seed", int, None),
+    ("rope_condition", bool, "condition on each trajectory's rope as well as its goal (a "
+                             "rope-family dataset: --preset ropes of didp.datagen; default 0)"),
 )
 _MODEL_FLAGS: _Flags = (  # ModelConfig's
     ("n_layer", int, None), ("n_head", int, None), ("n_emb", int, None),

@@ -51,6 +51,10 @@ class TrainConfig:
     log_every: int = 50  # steps between lines of metrics.jsonl
     checkpoint_minutes: float = 5.0  # wall time between checkpoints
     seed: int = 0
+    # condition on each trajectory's rope (didp.ropes.rope_features) besides its goal: needs a
+    # rope-family dataset (python -m didp.datagen --preset ropes), --strategy il and a model
+    # goal_dim of 6
+    rope_condition: bool = False
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
@@ -68,6 +72,15 @@ class TrainConfig:
             raise TrainError(f"--strategy {self.strategy}: expected --space full (L_pos needs the "
                              f"rope state, which the {self.space} space does not predict), got "
                              f"--space {self.space}")
+        if not isinstance(self.rope_condition, bool):
+            raise bad("rope_condition", "0 or 1")
+        if self.rope_condition and self.strategy != "il":
+            raise TrainError(f"--rope-condition: expected --strategy il (L_pos would need each "
+                             f"sample's rope in the kinematics), got --strategy {self.strategy}")
+        if self.model.goal_dim != 3 + 3 * self.rope_condition:
+            raise TrainError(f"model.goal_dim: expected {3 + 3 * self.rope_condition} (the goal"
+                             f"{' and the rope features' if self.rope_condition else ''}), got "
+                             f"{self.model.goal_dim}")
         for name in ("steps", "batch_size", "val_size", "val_goals", "eval_every", "log_every"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -147,7 +160,9 @@ def config_from_preset(preset: str, space: str = "full", strategy: str = "il",
         p.update(PRESETS[preset]["finetune"])
     theta = PRESETS[preset].get("theta", {}) if space == "theta" else {}
     p.update({k: v for k, v in theta.items() if k != "model"})
+    goal_dim = 6 if overrides.get("rope_condition") else 3  # the goal, then the rope's features
     model = {**PRESETS[preset]["model"], **theta.get("model", {}), "dim": SPACES.get(space, 20),
+             "goal_dim": goal_dim,
              **({"horizon": THETA_HORIZON} if space == "theta" else {}),
              **{k: v for k, v in (model_overrides or {}).items() if v is not None}}
     try:

@@ -13,6 +13,7 @@ import torch
 
 from didp.data import DatasetError, Normalizer, WhipDataset, load_meta, theta_frames
 from didp.policy import space_field
+from didp.ropes import rope_features
 from didp.train.config import TrainConfig, TrainError
 
 
@@ -22,13 +23,14 @@ class TrainingData:
 
     q: torch.Tensor  # (n, N, D) normalised (the θ space: θ as frames (n, 4, 2))
     qd: torch.Tensor  # (n, N, D) physical ((n, 0) in the θ space, which has no velocity)
-    goal: torch.Tensor  # (n, 3) physical [m]
+    goal: torch.Tensor  # (n, 3) physical [m]; with rope_condition (n, 6): then the rope features
     val_q: torch.Tensor
     val_qd: torch.Tensor
     val_goal: torch.Tensor
     normalizer: Normalizer
     frame_dt: float
     identity: dict[str, Any]
+    val_ropes: np.ndarray | None = None  # (n_val, 4) the held-out trajectories' ropes (rope_condition)
 
 
 def dataset_identity(data: str | os.PathLike[str]) -> dict[str, Any]:
@@ -50,10 +52,19 @@ def load_training_data(data: str | os.PathLike[str], cfg: TrainConfig,
         raise TrainError(f"--data: expected a dataset made by didp.datagen, got {str(data)!r} "
                          f"({e})") from e
     theta_space = cfg.space == "theta"
+    if cfg.rope_condition and not train.has_ropes:
+        raise TrainError(f"--rope-condition: expected a rope-family dataset (python -m "
+                         f"didp.datagen --preset ropes), got {data}, whose trajectories share "
+                         f"one rope")
     if normalizer is None:
         normalizer = Normalizer.fit(train, fields=("q", "qd", "goal"))
         if theta_space:
             normalizer = normalizer.with_arrays({"theta_frames": theta_frames(train.thetas())})
+        if cfg.rope_condition:
+            normalizer = normalizer.with_arrays({"rope_features": rope_features(train.ropes())})
+    elif cfg.rope_condition and "rope_features" not in normalizer.stats:
+        raise TrainError("--init: expected a rope-conditioned run (its normaliser has no rope "
+                         "features)")
     d = cfg.model.dim
     n = len(train) if cfg.n_train is None else min(cfg.n_train, len(train))
     if len(test) == 0:
@@ -68,6 +79,8 @@ def load_training_data(data: str | os.PathLike[str], cfg: TrainConfig,
             q = ds.array("q")[lo:hi, :, :d]
             qd = ds.array("qd")[lo:hi, :, :d]
         g = ds.goals()[lo:hi]
+        if cfg.rope_condition:
+            g = np.concatenate([g, rope_features(ds.ropes()[lo:hi])], axis=1)
         qn = (q - q_shift[:d]) / q_scale[:d]
         return tuple(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
                      for a in (qn, qd, g))
@@ -78,4 +91,6 @@ def load_training_data(data: str | os.PathLike[str], cfg: TrainConfig,
     frame_dt = float(train.t[1] - train.t[0])
     ident = dataset_identity(data)
     ident["n_train_used"] = n
-    return TrainingData(q, qd, goal, val_q, val_qd, val_goal, normalizer, frame_dt, ident)
+    val_ropes = test.ropes()[len(test) - v:] if cfg.rope_condition else None
+    return TrainingData(q, qd, goal, val_q, val_qd, val_goal, normalizer, frame_dt, ident,
+                        val_ropes)

@@ -48,7 +48,8 @@ def evaluate_heldout(cfg: TrainConfig, ema: Denoiser, objective: Objective, data
         out.update({f"val_{k}": v for k, v in totals.items()})
         # Sampled trajectories: what the policy would output for these goals.
         m = min(cfg.val_goals, n)
-        goals = data.val_goal[:m]
+        goals = data.val_goal[:m, :3]  # (a rope-conditioned run's condition holds the rope too)
+        ropes = None if data.val_ropes is None else data.val_ropes[:m]
         policy = Policy(ema, data.normalizer, {"frame_dt": data.frame_dt, "n_train_steps": 100,
                                                "space": cfg.space}, device)
         scales = [1.0] + (list(GUIDANCE_PROBES) if cfg.model.p_uncond > 0 else [])
@@ -57,15 +58,16 @@ def evaluate_heldout(cfg: TrainConfig, ema: Denoiser, objective: Objective, data
                 # training goals' box: that is what a held-out set is for, not news
                 warnings.filterwarnings("ignore", message=".*outside the goals this policy")
                 q = policy.sample(goals.numpy().astype(np.float64), ddim_steps=10,
-                                  seed=cfg.seed, guidance=scale)
+                                  seed=cfg.seed, guidance=scale, ropes=ropes)
             suffix = "" if scale == 1.0 else f"_g{scale:g}"
-            if cfg.space == "full":
+            if cfg.space == "full" and ropes is None:  # (the kinematics of the nominal rope)
                 tip = losses.tip_distance(torch.from_numpy(q[:, -1]), goals.double()).numpy()
                 out[f"val_predicted_mean_m{suffix}"] = float(np.mean(tip))
             if cfg.space == "theta":  # the policy's output is θ (B, 2, 4)
-                tips, ok = execute_thetas(q, threads=threads)
+                tips, ok = execute_thetas(q, threads=threads, ropes=ropes)
             else:
-                tips, ok = execute_joint_paths(q[:, :, :2], data.frame_dt, threads=threads)
+                tips, ok = execute_joint_paths(q[:, :, :2], data.frame_dt, threads=threads,
+                                               ropes=ropes)
             dist = np.linalg.norm(tips - goals.numpy(), axis=1)
             out[f"val_executed_mean_m{suffix}"] = (float(np.nanmean(dist)) if ok.any()
                                                    else float("nan"))

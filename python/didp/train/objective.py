@@ -14,7 +14,7 @@ from didp import losses
 from didp.data import Normalizer
 from didp.diffusion import DiffusionSchedule
 from didp.model import Denoiser
-from didp.policy import space_field
+from didp.policy import condition_affine, space_field
 from didp.train.config import TrainConfig, ema_decay, lr_at
 
 
@@ -32,7 +32,7 @@ class Objective:
         self.has_velocity = cfg.space != "theta"
         self.qd_scale = torch.as_tensor(normalizer.affine("qd")[1][:d], dtype=torch.float32,
                                         device=device)
-        g_shift, g_scale = normalizer.affine("goal")
+        g_shift, g_scale = condition_affine(normalizer, cfg.model.goal_dim)
         self.g_shift = torch.as_tensor(g_shift, dtype=torch.float32, device=device)
         self.g_scale = torch.as_tensor(g_scale, dtype=torch.float32, device=device)
         w = torch.ones(d, dtype=torch.float32, device=device)
@@ -41,6 +41,7 @@ class Objective:
         self.schedule = DiffusionSchedule(100)
 
     def normalize_goal(self, goal: torch.Tensor) -> torch.Tensor:
+        """The normalised condition: the goal (and, rope-conditioned, the rope features)."""
         return (goal - self.g_shift) / self.g_scale
 
     def physical(self, x: torch.Tensor) -> torch.Tensor:
