@@ -57,9 +57,15 @@ RECORD_EVERY = 10
 #: The identified log-factors z = log(L, E, η) / nominal stay within ± this.
 Z_BOUND = math.log(4.0)
 #: The rope fit after a throw uses the latest this many throws (their paths determine the rope;
-#: older ones only add cost). The first fit takes ``identify_iters`` Gauss–Newton iterations,
-#: the later ones two, from the previous fit.
+#: older ones only add cost). The first fit takes up to ``identify_iters`` Gauss–Newton
+#: iterations, the later ones up to :data:`WARM_FIT_ITERS`, from the previous fit.
 MAX_FIT_THROWS = 3
+#: Iterations of the first fit over which its window widens from half the frames to all.
+FIT_RAMP = 6
+#: A goal's fit has converged once a step changes no log-factor by more than this.
+FIT_STEP_TOL = 1e-6
+#: The most Gauss–Newton iterations of a fit after the first (from the previous fit).
+WARM_FIT_ITERS = 4
 #: The largest change of any log-factor in one Gauss–Newton iteration of the rope fit.
 MAX_Z_STEP = 0.3
 
@@ -72,7 +78,7 @@ class ThrowConfig:
     throws: int = 5  # throws per goal, the nominal plan included
     obs_noise: float = 0.0  # standard deviation of the observed tip coordinates [m]
     lam0: float = 1e-3  # initial step damping (relative to trace(J Jᵀ)/3)
-    identify_iters: int = 8  # Gauss–Newton iterations of the first rope fit (2 for later ones)
+    identify_iters: int = 30  # most Gauss–Newton iterations of the first rope fit
     seed: int = 0  # the observation noise's stream
     threads: int | None = None
 
@@ -150,24 +156,27 @@ def identify_ropes(z0: np.ndarray, thetas: list[np.ndarray], paths: list[np.ndar
 
     The tip path is nearly linear in z early in a throw and far from it after the whip (a
     millimetre of length moves the tip at T by centimetres), so a fit from afar (``warm``
-    False) first matches the paths' first half and takes in later frames over its iterations
-    (a continuation); a ``warm`` fit, from a z that already matches, uses every frame.
-    Returns the fitted z (n, 3)."""
+    False) first matches the paths' first half and takes in later frames over its first
+    :data:`FIT_RAMP` iterations (a continuation); a ``warm`` fit, from a z that already matches,
+    uses every frame. A goal stops once a step on every frame, taken or undone, would change no
+    log-factor by more than :data:`FIT_STEP_TOL` (or its damping has grown past any use), at
+    most after ``iters`` iterations. Returns the fitted z (n, 3)."""
     nominal = nominal_rope(nominal_model)
     n, n_frames = z0.shape[0], paths[0].shape[1]
     cols = [sim.ROPE_PARAMS.index(k) for k in ("length", "youngs_modulus", "damping")]
     max_rate = math.log(MAX_DAMPING_RATE)
     frame = np.arange(n_frames)
 
-    def residual_and_jacobian(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Residuals (n, J, F, 3) and their z-derivatives (n, J, F, 3, 3)."""
+    def residual_and_jacobian(z: np.ndarray, rows: np.ndarray
+                              ) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals (m, J, F, 3) and their z-derivatives (m, J, F, 3, 3) of the goals ``rows``."""
         ropes = _ropes_of(z, nominal)
         res, jac = [], []
         for th, path, ok in zip(thetas, paths, oks):
-            tip, d = sim.rope_jacobian(th, nominal_model, ropes=ropes, record_every=RECORD_EVERY,
-                                       threads=threads)
-            res.append(np.where(ok[:, None, None], tip - path, 0.0))
-            jac.append(np.where(ok[:, None, None, None], d[..., cols], 0.0))
+            tip, d = sim.rope_jacobian(np.ascontiguousarray(th[rows]), nominal_model,
+                                       ropes=ropes, record_every=RECORD_EVERY, threads=threads)
+            res.append(np.where(ok[rows, None, None], tip - path[rows], 0.0))
+            jac.append(np.where(ok[rows, None, None, None], d[..., cols], 0.0))
         r, j = np.stack(res, axis=1), np.stack(jac, axis=1)
         bad = ~(np.isfinite(r).all(axis=(1, 2, 3)) & np.isfinite(j).all(axis=(1, 2, 3, 4)))
         r[bad], j[bad] = np.inf, 0.0  # a rope on which a throw diverges fits worst
@@ -176,27 +185,35 @@ def identify_ropes(z0: np.ndarray, thetas: list[np.ndarray], paths: list[np.ndar
     def cost(r: np.ndarray, window: np.ndarray) -> np.ndarray:
         return np.einsum("njfc,njfc->n", np.where(np.isfinite(r), r * window, np.inf), r)
 
-    windows = np.ones(iters) if warm else np.minimum(1.0, np.linspace(0.5, 1.25, iters))
+    ramp = 0 if warm else min(FIT_RAMP, iters)
     z = np.array(z0, dtype=np.float64)
-    r, j = residual_and_jacobian(z)
+    r, j = residual_and_jacobian(z, np.arange(n))
     mu = np.full(n, 1e-3)
-    for w in windows:
+    active = np.arange(n)
+    for it in range(iters):
+        if active.size == 0:
+            break
+        w = 0.5 + 0.5 * it / (ramp - 1) if it < ramp - 1 else 1.0
         window = (frame <= w * (n_frames - 1)).astype(np.float64)[:, None]  # (F, 1)
-        rw = np.where(np.isfinite(r), r, 0.0) * window
-        jw = (j * window[..., None]).reshape(n, -1, 3)
+        a = active
+        rw = np.where(np.isfinite(r[a]), r[a], 0.0) * window
+        jw = (j[a] * window[..., None]).reshape(len(a), -1, 3)
         jtj = np.einsum("nki,nkj->nij", jw, jw)
-        g = np.einsum("nki,nk->ni", jw, rw.reshape(n, -1))
-        damp = mu[:, None, None] * (np.einsum("nii->ni", jtj)[:, :, None] + 1e-12) * np.eye(3)
+        g = np.einsum("nki,nk->ni", jw, rw.reshape(len(a), -1))
+        damp = mu[a, None, None] * (np.einsum("nii->ni", jtj)[:, :, None] + 1e-12) * np.eye(3)
         step = -np.linalg.solve(jtj + damp, g[:, :, None])[:, :, 0]
         # a trust region: the path is far from linear in z beyond a few tens of per cent
         step *= np.minimum(1.0, MAX_Z_STEP / np.maximum(np.abs(step).max(axis=1), 1e-300))[:, None]
-        trial = np.clip(z + step, -Z_BOUND, Z_BOUND)
+        trial = np.clip(z[a] + step, -Z_BOUND, Z_BOUND)
         # stay well posed: η / (ρ L²) at most MAX_DAMPING_RATE × the nominal rope's
         trial[:, 2] = np.minimum(trial[:, 2], max_rate + 2.0 * trial[:, 0])
-        t_r, t_j = residual_and_jacobian(trial)
-        better = cost(t_r, window) < cost(r, window)
-        z[better], r[better], j[better] = trial[better], t_r[better], t_j[better]
-        mu = np.where(better, mu / 3.0, mu * 4.0)
+        t_r, t_j = residual_and_jacobian(trial, a)
+        better = cost(t_r, window) < cost(r[a], window)
+        moved = np.abs(trial - z[a]).max(axis=1)
+        z[a[better]], r[a[better]], j[a[better]] = trial[better], t_r[better], t_j[better]
+        mu[a] = np.where(better, mu[a] / 3.0, mu[a] * 4.0)
+        done = (w == 1.0) & ((moved < FIT_STEP_TOL) | (mu[a] > 1e8))
+        active = a[~done]
     return z
 
 
@@ -291,7 +308,8 @@ def run_throws(goals: np.ndarray, plan: np.ndarray, hidden: HiddenRopes, cfg: Th
             z[active] = identify_ropes(z[active], [thetas[active, j] for j in fit],
                                        [observed[active, j] for j in fit],
                                        [ok[active, j] for j in fit], nominal_model,
-                                       cfg.identify_iters if k == 0 else 2, cfg.threads,
+                                       cfg.identify_iters if k == 0 else WARM_FIT_ITERS,
+                                       cfg.threads,
                                        warm=k > 0)
             ropes = _ropes_of(z[active], nominal)
             assert identified is not None
