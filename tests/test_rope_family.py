@@ -179,3 +179,18 @@ def test_rope_conditioned_didp_samples_for_the_rope_it_is_told(rope_dataset: Pat
                                    steps=4, eval_every=4))
     with raises_naming(ValueError, "ropes: expected None for a policy trained without"):
         plain.sample(goals, ropes=ropes)
+
+
+def test_reach_is_each_goals_own_rope_length() -> None:
+    import warnings
+
+    from didp.goals import warn_beyond_reach
+
+    goal = np.array([[0.0, 1.8, 0.0]])  # beyond whip20's 1.70 m, within a 1.2 m rope's 1.90 m
+    with pytest.warns(UserWarning, match="beyond the reach of the arm and rope \\(1.70 m"):
+        warn_beyond_reach(goal)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_beyond_reach(goal, ropes=(NOMINAL * [1.2, 1, 1, 1])[None])
+    with pytest.warns(UserWarning, match="\\(1.50 m from the base joint\\)"):
+        warn_beyond_reach(goal * 0.9, ropes=(NOMINAL * [0.8, 1, 1, 1])[None])

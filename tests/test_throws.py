@@ -10,8 +10,8 @@ import pytest
 
 from didp import sim
 from didp.ropes import (FACTOR_RANGE, LENGTH_RANGE_M, MAX_DAMPING_RATE, damping_rate,
-                        nominal_rope, parse_rope_spec, sample_ropes)
-from didp.throws import ThrowConfig, identify_ropes, run_throws, throw_metrics
+                        nominal_rope, parse_rope_spec, rope_features, sample_ropes)
+from didp.throws import ThrowConfig, _ropes_of, identify_ropes, run_throws, throw_metrics
 
 NOMINAL = nominal_rope()
 
@@ -69,6 +69,20 @@ def test_identification_recovers_length_and_the_ratios_from_noiseless_throws() -
                             np.log(true[:, 2] / true[:, 1] * NOMINAL[1] / NOMINAL[2]),
                             np.log(true[:, 3] / true[:, 1] * NOMINAL[1] / NOMINAL[3])])
     np.testing.assert_allclose(z, want, rtol=0, atol=1e-6)
+
+
+def test_one_throw_identifies_ropes_at_the_corners_of_the_family() -> None:
+    # Far from the nominal rope the path is far from linear in z: each goal iterates until its
+    # fit has converged, and the single throw determines L, E/ρ, η/ρ.
+    true = np.array([NOMINAL * f for f in ([0.8, 2.0, 0.5, 0.5], [1.2, 0.5, 2.0, 1.4],
+                                           [1.2, 2.0, 0.5, 2.0], [0.8, 0.5, 2.0, 0.5])])
+    assert (damping_rate(true) <= MAX_DAMPING_RATE).all()
+    theta = sim.sample_theta(4, rng=11)
+    path = sim.simulate(theta, record_every=10, ropes=true).tip
+    z = identify_ropes(np.zeros((4, 3)), [theta], [path], [np.ones(4, bool)],
+                       sim.default_model(), iters=ThrowConfig().identify_iters, threads=1)
+    fitted = _ropes_of(z, NOMINAL)
+    np.testing.assert_allclose(rope_features(fitted), rope_features(true), rtol=0, atol=1e-6)
 
 
 @pytest.fixture(scope="module")

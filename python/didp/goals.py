@@ -49,14 +49,19 @@ def warn_outside_extent(goals: np.ndarray, low: Any, high: Any, what: str,
                       "planned for them is extrapolation", UserWarning, stacklevel=stacklevel)
 
 
-def warn_beyond_reach(goals: np.ndarray, model: Any = None, stacklevel: int = 3) -> None:
+def warn_beyond_reach(goals: np.ndarray, model: Any = None, stacklevel: int = 3,
+                      ropes: np.ndarray | None = None) -> None:
     """Warns when goals are farther from the base joint than the arm and rope reach
-    (:attr:`didp.sim.WhipModel.reach`): no trajectory can bring the tip there."""
+    (:attr:`didp.sim.WhipModel.reach`, with goal b's rope length ``ropes[b, 0]`` where ``ropes``
+    (B, 4) are given): no trajectory can bring the tip there."""
     from didp import sim
 
-    reach = (model or sim.default_model()).reach
+    m = model or sim.default_model()
+    reach = np.full(len(goals), m.reach)
+    if ropes is not None:
+        reach += np.asarray(ropes, dtype=np.float64)[:, 0] - m.to_dict()["rope"]["length"]
     out = np.flatnonzero(np.linalg.norm(goals, axis=1) > reach)
     if out.size:
         warnings.warn(f"{_first(goals, out)} lie beyond the reach of the arm and rope "
-                      f"({reach:.2f} m from the base joint): no trajectory gets the tip there",
-                      UserWarning, stacklevel=stacklevel)
+                      f"({reach[out[0]]:.2f} m from the base joint): no trajectory gets the tip "
+                      "there", UserWarning, stacklevel=stacklevel)

@@ -265,7 +265,6 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     goal b's rope replaced by row b of ``ropes`` (B, 4) (``sim.ROPE_PARAMS`` order)."""
     cfg = cfg or RefineConfig()
     goals = check_goals(goals)
-    warn_beyond_reach(goals, model)
     p = np.asarray(proposals, dtype=np.float64)
     if p.ndim == 3:
         p = p[:, None]
@@ -279,6 +278,7 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
         if ropes.shape != (goals.shape[0], len(sim.ROPE_PARAMS)):
             raise ValueError(f"ropes: expected shape ({goals.shape[0]}, {len(sim.ROPE_PARAMS)}) "
                              f"(one rope per goal), got {ropes.shape}")
+    warn_beyond_reach(goals, model, ropes=ropes)
     if p.shape[1] < cfg.starts:
         raise ValueError(f"proposals: expected at least starts = {cfg.starts} per goal, got "
                          f"{p.shape[1]}")

@@ -47,10 +47,12 @@ MAX_DAMPING_RATE = 2.0
 #: What a tip path determines of a rope (with the joints prescribed the rope's equations scale
 #: with its density): its length and the ratios E/ρ and η/ρ, as :func:`rope_features`.
 FEATURE_NAMES = ("log_length", "log_E_over_rho", "log_eta_over_rho")
-#: How far the tip at T moves [m] per unit of each feature: the median of ‖d tip(T)/d feature‖
-#: over the first 256 training trajectories of ``python -m didp.datagen --preset ropes``
-#: (``python -m didp.bench ropes --sensitivity DATA`` measures it). :func:`rope_key` weighs the
-#: features by it, so a distance between keys is about the tip's displacement in metres.
+#: How far the tip at T moves [m] per unit of each feature, roughly: the median of
+#: ‖d tip(T)/d feature‖ over 32 trajectories of a small rope-family dataset, rounded.
+#: :func:`rope_key` weighs the features by it, so that a distance between keys is about the
+#: tip's displacement in metres. ``python -m didp.bench ropes --sensitivity DATA`` measures the
+#: medians on a dataset: 1.85, 0.077, 0.0155 over the first 256 training trajectories of
+#: ``--preset ropes`` (docs/ropes.md), within 15 % of these.
 FEATURE_SCALE_M = (2.1, 0.072, 0.014)
 
 

@@ -54,8 +54,9 @@ THROW_METHODS = ("ilc", "secant", "identify")
 
 #: The recorded frames of a throw's observed tip path: every 10 RK4 steps (10 ms), as the dataset.
 RECORD_EVERY = 10
-#: The identified log-factors z = log(L, E, η) / nominal stay within ± this.
-Z_BOUND = math.log(4.0)
+#: The identified log-factors z = log(L, E, η) / nominal stay within ± this: the family's
+#: E/ρ and η/ρ span ×0.25–4 of the nominal ratios (factors ×0.5–2 of each), with room beyond.
+Z_BOUND = math.log(8.0)
 #: The rope fit after a throw uses the latest this many throws (their paths determine the rope;
 #: older ones only add cost). The first fit takes up to ``identify_iters`` Gauss–Newton
 #: iterations, the later ones up to :data:`WARM_FIT_ITERS`, from the previous fit.
@@ -66,6 +67,13 @@ FIT_RAMP = 6
 FIT_STEP_TOL = 1e-6
 #: The most Gauss–Newton iterations of a fit after the first (from the previous fit).
 WARM_FIT_ITERS = 4
+#: The first fit starts from the best-fitting of these ropes, z = log(L, E/ρ, η/ρ) relative to
+#: the nominal rope (with ρ nominal): a 3 × 3 × 3 grid over the family's span (length ×0.85–1.15,
+#: the ratios ×0.4–2.5) less the ropes beyond the damping bound. Their plain rollouts cost about
+#: one Gauss–Newton iteration and keep the fit out of the wrong basin far from the nominal rope.
+START_GRID = tuple((math.log(a), math.log(b), math.log(c)) for a in (0.85, 1.0, 1.15)
+                   for b in (0.4, 1.0, 2.5) for c in (0.4, 1.0, 2.5)
+                   if c / a**2 <= MAX_DAMPING_RATE)
 #: The largest change of any log-factor in one Gauss–Newton iteration of the rope fit.
 MAX_Z_STEP = 0.3
 
@@ -186,7 +194,8 @@ def identify_ropes(z0: np.ndarray, thetas: list[np.ndarray], paths: list[np.ndar
         return np.einsum("njfc,njfc->n", np.where(np.isfinite(r), r * window, np.inf), r)
 
     ramp = 0 if warm else min(FIT_RAMP, iters)
-    z = np.array(z0, dtype=np.float64)
+    z = np.array(z0, dtype=np.float64) if warm else _best_start(
+        z0, thetas, paths, oks, nominal_model, threads)
     r, j = residual_and_jacobian(z, np.arange(n))
     mu = np.full(n, 1e-3)
     active = np.arange(n)
@@ -215,6 +224,26 @@ def identify_ropes(z0: np.ndarray, thetas: list[np.ndarray], paths: list[np.ndar
         done = (w == 1.0) & ((moved < FIT_STEP_TOL) | (mu[a] > 1e8))
         active = a[~done]
     return z
+
+
+def _best_start(z0: np.ndarray, thetas: list[np.ndarray], paths: list[np.ndarray],
+                oks: list[np.ndarray], nominal_model: sim.WhipModel, threads: int | None
+                ) -> np.ndarray:
+    """Per goal, whichever of ``z0`` (n, 3) and the :data:`START_GRID` ropes reproduces its
+    observed paths best (sum of squared residuals over every frame; plain rollouts)."""
+    nominal = nominal_rope(nominal_model)
+    n = z0.shape[0]
+    cands = np.concatenate([z0[:, None], np.broadcast_to(np.asarray(START_GRID),
+                                                         (n, len(START_GRID), 3))], axis=1)
+    c = cands.shape[1]
+    cost = np.zeros((n, c))
+    for th, path, ok in zip(thetas, paths, oks):
+        r = sim.simulate(np.repeat(np.ascontiguousarray(th), c, axis=0), nominal_model,
+                         record_every=RECORD_EVERY, threads=threads,
+                         ropes=_ropes_of(cands.reshape(-1, 3), nominal))
+        sq = ((r.tip.reshape(n, c, -1, 3) - path[:, None]) ** 2).sum(axis=(2, 3))
+        cost += np.where(ok[:, None], np.where(np.isfinite(sq), sq, np.inf), 0.0)
+    return cands[np.arange(n), np.argmin(cost, axis=1)]
 
 
 #: ``propose(rows, ropes)``: starts θ (n, K, 2, 4) for the goals ``rows`` on the fitted ropes
