@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
-# Ropes (docs/ropes.md): nearest + refine told each goal's own rope, then throws on hidden ropes:
-# the nominal plan once, every method on hidden ropes drawn from the rope family, and
+# Throws on hidden ropes (docs/ropes.md): the nominal plan once, every method on hidden ropes
+# drawn from the rope family, and
 # identification with 2 mm of observation noise on a rope outside the family and on family
 # ropes, on the first N_GOALS (default 1000) test goals (N_OTHER_GOALS for the rope outside the
 # family, N_NOISE_GOALS for the noisy family ropes, N_BASELINE_GOALS for secant and ilc; each
 # defaults to N_GOALS):
 #   scripts/throws_study.sh [DATA] [OUT]        (defaults: data/whip-ropes, runs/throws)
-# DATA is made by `python -m didp.datagen --out data/whip-ropes --preset ropes`; a one-rope
-# dataset (data/whip-paper) works too: then there is no told-rope run, and identify's starts are
-# the nominal plan's.
+# DATA is made by `python -m didp.datagen --out data/whip-ropes --preset ropes` (the planner's
+# library: identify's starts are looked up by goal and fitted rope); a one-rope dataset
+# (data/whip-paper) works too, with the nominal plan's proposals as the starts. The policies told
+# the rope are scripts/ropes_told.sh.
 # THREADS (default 2) sets the threads; a finished evaluation is not run again; every method
 # starts from the one nominal plan (--nominal-plan). Ends with
 # `python -m didp.bench throws`, the table and figure of docs/ropes.md.
@@ -29,9 +30,6 @@ run() {  # NAME N ARGS...
     python -m didp.eval --data "$DATA" --n-goals "$n" --threads "${THREADS:-2}" --no-figures \
         --out "$OUT/$name" "$@" > /dev/null
 }
-if python -c "import sys; from didp.data import WhipDataset; sys.exit(not WhipDataset(sys.argv[1]).has_ropes)" "$DATA"; then
-    run told "$N" --policy nearest+refine
-fi
 run nominal "$N" --policy nearest+refine --rope nominal
 run identify-random "$N" --policy identify --true-rope random --nominal-plan "$OUT/nominal"
 # A rope outside the family: 10 % thicker, damping x0.4, 28 integration points (whip20: 24).
@@ -46,5 +44,8 @@ for method in secant ilc; do
     run "$method-random" "$N_BASELINE" --policy "$method" --true-rope random \
         --nominal-plan "$OUT/nominal"
 done
-python -m didp.bench throws "$OUT"/identify-random "$OUT"/secant-random "$OUT"/ilc-random \
-    "$OUT"/identify-random-noise2mm "$OUT"/identify-other-noise2mm --figure docs/figures/throws.png
+dirs=()
+for name in identify-random identify-other-noise2mm identify-random-noise2mm secant-random ilc-random; do
+    [ -f "$OUT/$name/metrics.json" ] && dirs+=("$OUT/$name")
+done
+python -m didp.bench throws "${dirs[@]}" --figure docs/figures/throws.png
