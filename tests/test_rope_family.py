@@ -43,6 +43,13 @@ def test_each_trajectory_is_its_theta_on_its_own_family_rope(rope_dataset: Path)
     assert ds[0]["rope"].shape == (4,)
 
 
+def test_the_readers_rope_names_are_the_simulators() -> None:
+    from didp import data
+
+    assert data.ROPE_PARAMS == sim.ROPE_PARAMS
+    assert data.ROPE_COLUMNS == tuple(f"rope_{k}" for k in sim.ROPE_PARAMS)
+
+
 def test_rope_dataset_verifies_resumes_and_says_so(rope_dataset: Path, tmp_path: Path) -> None:
     assert datagen.verify(rope_dataset) == []
     meta = json.loads((rope_dataset / "meta.json").read_text())

@@ -35,7 +35,10 @@ FORMAT_VERSION = 1
 FIELDS = ("theta", "q", "qd", "torque", "points", "points_vel", "goal")
 # The array only a rope-family dataset (``--preset ropes``) has: each trajectory's rope (4,).
 ROPE_FIELD = "rope"
-ROPE_COLUMNS = ("rope_length", "rope_density", "rope_youngs_modulus", "rope_damping")
+# Its four parameters: `sim.ROPE_PARAMS` (named here too, so that reading data needs no simulator)
+# and their index.parquet columns.
+ROPE_PARAMS = ("length", "density", "youngs_modulus", "damping")
+ROPE_COLUMNS = tuple(f"rope_{name}" for name in ROPE_PARAMS)
 SPLITS = ("train", "test", "all")
 
 
@@ -220,7 +223,7 @@ class WhipDataset:
         if self.has_ropes:
             return self.index.select(ROPE_COLUMNS).to_numpy()
         rope = self.meta["model"]["rope"]
-        row = [float(rope[k]) for k in ("length", "density", "youngs_modulus", "damping")]
+        row = [float(rope[k]) for k in ROPE_PARAMS]
         return np.tile(np.asarray(row, dtype=np.float64), (len(self), 1))
 
     def thetas(self) -> np.ndarray:

@@ -34,6 +34,7 @@ from safetensors import safe_open
 from safetensors.numpy import save_file
 
 from didp.atomic import commit, sha256_file, tmp_name
+from didp.data import ROPE_COLUMNS
 from didp.config import DatagenConfig
 from didp.datagen.layout import FORMAT, FORMAT_VERSION, DatagenError, shard_file
 
@@ -99,15 +100,13 @@ INDEX_COLUMNS_DOC = {
 INDEX_SOURCE_ARRAYS = ("id", "theta", "goal", "qd", "torque", "points_vel")
 
 # A dataset of the rope family (`DatagenConfig.ropes`, preset "ropes") holds one more array, each
-# trajectory's rope, and four more index columns. The names follow `sim.ROPE_PARAMS`.
-ROPE_PARAMS = ("length", "density", "youngs_modulus", "damping")
+# trajectory's rope, and four more index columns (`didp.data.ROPE_COLUMNS`).
 ROPE_ARRAY: dict[str, tuple[tuple[int | str, ...], str, str]] = {
     "rope": ((4,), "m, kg/m³, Pa, Pa s",
              "the trajectory's rope: length, density, Young's modulus, damping (sim.ROPE_PARAMS "
              "order), drawn from the rope family (docs/ropes.md); its 21 points are evenly spaced "
              "over this length"),
 }
-ROPE_COLUMNS = [f"rope_{name}" for name in ROPE_PARAMS]
 ROPE_COLUMNS_DOC = {
     "rope_length, rope_density, rope_youngs_modulus, rope_damping":
         "the trajectory's rope [m, kg/m³, Pa, Pa s] (the `rope` array)",
