@@ -15,7 +15,9 @@ The goals are the first ``--n-goals`` of the split, in index order, so every pol
 the same goals. On a rope-family dataset (``python -m didp.datagen --preset ropes``) each goal
 comes with its trajectory's rope, and the policies are **told the rope**: nearest looks up goal
 and rope together (:func:`didp.refine.nearest_thetas`), the refinement and the execution use the
-goal's rope, and a DIDP run trained with ``--rope-condition`` is conditioned on it. Every headline number is *executed*: the joint path of the prediction (its two
+goal's rope, and a DIDP run trained with ``--rope-condition`` is conditioned on it.
+
+Every headline number is *executed*: the joint path of the prediction (its two
 joint rows at the frame times) is run through ``sim.simulate_joints``, or a θ through
 ``sim.simulate``, and the rope tip at T is compared with the goal. The *predicted* distance (the
 tip of the prediction's own final configuration, through the FK) is reported beside it for
