@@ -80,7 +80,8 @@ class WhipDataset:
     i-th one (ids increase with i), `ds.array(name)` a field for the whole split, `ds.index` the
     split's rows of index.parquet (a polars DataFrame), `ds.t` the frame times (F,) [s],
     `ds.ropes()` each trajectory's rope (n, 4). A rope-family dataset (`has_ropes`) also has the
-    field "rope".
+    field "rope"; a dataset with the Jacobian layer (`has_jacobians`, made by ``python -m
+    didp.datagen … --jacobians``) gives `ds.goal_jacobians()`, each trajectory's d goal / d θ.
     """
 
     def __init__(self, path: str | os.PathLike[str], split: str = "train",
@@ -91,6 +92,7 @@ class WhipDataset:
         self.meta = load_meta(self.path)
         self.split = split
         self.has_ropes = ROPE_FIELD in self.meta["arrays"]
+        self.has_jacobians = "jacobians" in self.meta
         self.available_fields = FIELDS + ((ROPE_FIELD,) if self.has_ropes else ())
         self.fields = tuple(self.available_fields if fields is None else fields)
         unknown = [f for f in self.fields if f not in self.available_fields]
@@ -225,6 +227,26 @@ class WhipDataset:
         rope = self.meta["model"]["rope"]
         row = [float(rope[k]) for k in ROPE_PARAMS]
         return np.tile(np.asarray(row, dtype=np.float64), (len(self), 1))
+
+    def goal_jacobians(self) -> np.ndarray:
+        """d goal / d θ of every trajectory of the split, (n, 3, 2, 4) [m/rad]: exact tangents of
+        its rollout, from the dataset's Jacobian layer (DatasetError if it has none)."""
+        if not self.has_jacobians:
+            raise DatasetError(f"{self.path}: this dataset has no Jacobian layer; add it with "
+                               f"`python -m didp.datagen --out {self.path} --jacobians`")
+        layer = self.meta["jacobians"]
+        name = layer["array"]
+        files = {f["shard"]: self.path / f["file"] for f in layer["files"]}
+        out = np.empty((len(self), *(int(d) for d in layer["shape"][1:])))
+        order = np.arange(len(self))
+        for shard in sorted(set(self._shard.tolist())):
+            sel = order[self._shard == shard]
+            file = files.get(shard)
+            if file is None or not file.exists():
+                raise DatasetError(f"shard {shard}: Jacobian file {file} is missing")
+            with safe_open(str(file), framework="np") as f:
+                out[sel] = f.get_tensor(name)[self._row[sel]]
+        return out
 
     def thetas(self) -> np.ndarray:
         """θ (n, 2, 4) [rad] (from index.parquet; identical to array("theta"))."""

@@ -97,6 +97,8 @@ def dataset_card(meta: dict[str, Any]) -> str:
     for name, spec in meta["arrays"].items():
         shape = "(" + ", ".join(str(d) for d in spec["shape"]) + ")"
         lines.append(f"| `{name}` | {shape} | {cell(spec['unit'])} | {cell(spec['description'])} |")
+    if "jacobians" in meta:
+        lines += _jacobian_lines(meta)
     lines += ["", "### Columns of index.parquet", "", "| column | meaning |", "|---|---|"]
     for name, text in meta["index_columns"].items():
         lines.append(f"| `{name}` | {cell(text)} |")
@@ -112,6 +114,8 @@ def dataset_card(meta: dict[str, Any]) -> str:
         "q = train.array(\"q\")                            # (n_train, 51, 20) float64",
         *(["ropes = train.ropes()                            # (n_train, 4): length, density, E, damping"]
           if cfg.ropes else []),
+        *(["jac = train.goal_jacobians()                     # (n_train, 3, 2, 4): d goal / d θ [m/rad]"]
+          if "jacobians" in meta else []),
         "norm = Normalizer.fit(train, fields=(\"q\", \"qd\"))  # per-dimension mean / std",
         "torch_ds = train.as_torch()                      # a torch.utils.data.Dataset",
         "```",
@@ -129,6 +133,26 @@ def dataset_card(meta: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _jacobian_lines(meta: dict[str, Any]) -> list[str]:
+    layer = meta["jacobians"]
+    shape = "(" + ", ".join(str(d) for d in layer["shape"]) + ")"
+    total = sum(f["bytes"] for f in layer["files"])
+    return [
+        "",
+        "### The Jacobian layer (`jacobians/jac-KKKKK.safetensors`, one file per shard)",
+        "",
+        "Added by `python -m didp.datagen --out DIR --jacobians`; each file holds `id` and the array",
+        f"below for the rows of its shard ({total / 1e6:,.1f} MB in all, "
+        f"{total / meta['counts']['accepted']:.0f} bytes per trajectory; tangent fingerprint",
+        f"`{layer['tangent_fingerprint']}`). `--verify` checks the checksums and recomputes one",
+        "trajectory's Jacobian per file.",
+        "",
+        "| name | shape | unit | meaning |",
+        "|---|---|---|---|",
+        f"| `{layer['array']}` | {shape} | {layer['unit']} | {layer['description']} |",
+    ]
 
 
 def _rope_family_lines(family: dict[str, Any]) -> list[str]:

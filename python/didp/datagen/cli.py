@@ -14,6 +14,7 @@ from didp.config import DATAGEN_PRESETS, DatagenConfig
 from didp.data import DatasetError
 from didp.datagen.finalization import finalize
 from didp.datagen.generation import generate
+from didp.datagen.jacobians import add_jacobians, finish_jacobians, layer_summary
 from didp.datagen.layout import META_FILE, DatagenError, parse_shard_range, record_path
 from didp.datagen.meta import read_meta
 from didp.datagen.summary import describe
@@ -58,6 +59,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="a sim.WhipModel description (JSON) instead of the default model")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out, with its recorded settings")
+    p.add_argument("--jacobians", action="store_true",
+                   help="also store each trajectory's exact d goal / d θ (3 × 8, forward-mode "
+                        "tangents) in DIR/jacobians/; adds them to a finished dataset given by "
+                        "--out, continues an interrupted layer, and with --finalize lists them "
+                        "(docs/benchmark.md, First-order track)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -74,9 +80,10 @@ def _config_from_args(args: argparse.Namespace, out: Path) -> tuple[DatagenConfi
             model = sim.WhipModel.from_dict(json.loads(Path(args.model).read_text(encoding="utf-8")))
         except (OSError, ValueError) as e:
             raise DatagenError(f"--model {args.model}: cannot load a model description ({e})") from e
-    old = read_meta(out) if args.resume and out.is_dir() else None
+    old = read_meta(out) if (args.resume or args.jacobians) and out.is_dir() else None
     if old is not None:
-        # --resume: whatever was not given on the command line is what the run started with.
+        # --resume (and --jacobians, which adds to the dataset there): whatever was not given on
+        # the command line is what the run started with.
         recorded = old["config"]
         preset = preset or recorded["preset"]
         for key in ("n", "n_test", "seed", "shard_size", "stride"):
@@ -113,14 +120,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"  - {prob}", file=sys.stderr)
                 return 1
             meta = json.loads((Path(args.verify) / META_FILE).read_text(encoding="utf-8"))
+            layer = (f"; Jacobian layer: {layer_summary(meta)}, checksums match and "
+                     "recomputed Jacobians agree" if "jacobians" in meta else "")
             print(f"{args.verify}: OK ({meta['counts']['accepted']:,} trajectories in "
-                  f"{len(meta['shards'])} shards; checksums, schema and index match)")
+                  f"{len(meta['shards'])} shards; checksums, schema and index match{layer})")
             return 0
         if args.describe is not None:
             print(describe(args.describe, args.out))
             return 0
+        if args.jacobians and (args.verify is not None or args.describe is not None):
+            raise DatagenError("--jacobians: expected with --out DIR or --finalize DIR")
         if args.finalize is not None:
             meta = finalize(args.finalize, argv=command)
+            if args.jacobians:
+                meta = finish_jacobians(args.finalize)
             _print_counts(args.finalize, meta)
             return 0
         if args.out is None:
@@ -131,6 +144,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         shards = None if args.shards is None else parse_shard_range(args.shards, cfg.n_shards)
         meta = generate(out, cfg, resume=args.resume, model=model, progress=not args.quiet,
                         argv=command, shards=shards)
+        if args.jacobians:
+            meta = add_jacobians(out, threads=cfg.threads, shards=shards,
+                                 progress=not args.quiet)
+            if "jacobians" in meta:
+                print(f"{out}: Jacobian layer complete: {layer_summary(meta)}")
         if meta.get("status") == "complete":
             _print_counts(out, meta)
         else:
@@ -138,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             assert shards is not None
             print(f"{out}: shards {shards.start}:{shards.stop} done; {done} of {cfg.n_shards} "
                   "shards of the dataset are done. Once all are, finish it with "
-                  f"`python -m didp.datagen --finalize {out}`")
+                  f"`python -m didp.datagen --finalize {out}{' --jacobians' * args.jacobians}`")
         return 0
     except (DatagenError, DatasetError) as e:
         print(f"error: {e}", file=sys.stderr)

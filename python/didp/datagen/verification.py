@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -12,6 +13,7 @@ from safetensors import safe_open
 
 from didp.atomic import sha256_file
 from didp.config import DatagenConfig
+from didp.datagen.jacobians import check_jacobian_file, spot_check
 from didp.datagen.layout import FORMAT, FORMAT_VERSION, INDEX_FILE, META_FILE, SHARD_DIR
 from didp.datagen.shards import (index_schema, index_source_arrays, shard_arrays, shard_index,
                                  shard_rows)
@@ -27,7 +29,8 @@ def verify(path: str | os.PathLike[str]) -> list[str]:
 
     Checks meta.json (present, complete, counts add up), every shard (present, size, sha256,
     arrays with the right names, shapes and dtypes, ids), index.parquet (present, checksum, schema,
-    ids, splits) and that the index rows equal those recomputed from the shards.
+    ids, splits) and that the index rows equal those recomputed from the shards; a dataset with a
+    Jacobian layer, its files too (`verify_jacobians`).
     """
     out = Path(path)
     problems: list[str] = []
@@ -180,4 +183,20 @@ def verify(path: str | os.PathLike[str]) -> list[str]:
         for p in sorted(shard_dir.iterdir()):
             if p.name not in expected_files:
                 problems.append(f"unexpected file {SHARD_DIR}/{p.name} (not listed in {META_FILE})")
+    if "jacobians" in meta and not problems:
+        problems += verify_jacobians(out, meta, cfg)
     return problems
+
+
+def verify_jacobians(out: Path, meta: dict[str, Any], cfg: DatagenConfig) -> list[str]:
+    """The problems of a dataset's Jacobian layer: every listed file's checksum, header, shape and
+    ids, then a fresh tangent rollout of one trajectory per file (`jacobians.spot_check`)."""
+    layer = meta["jacobians"]
+    files = layer.get("files", [])
+    if [f.get("shard") for f in files] != list(range(cfg.n_shards)):
+        return [f"{META_FILE}: the Jacobian layer lists shards "
+                f"{[f.get('shard') for f in files]}, expected 0 … {cfg.n_shards - 1}"]
+    problems = [p for f, s in zip(files, meta["shards"])
+                if (p := check_jacobian_file(out, s["shard"], cfg, s["sha256"],
+                                             layer.get("tangent_fingerprint"), f)) is not None]
+    return problems or spot_check(out, meta)
