@@ -108,3 +108,16 @@ def run_metrics(run: Path) -> list[dict[str, Any]]:
 def tiny_run(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 60-step full/IL run of the tiny preset on `dataset`."""
     return train_tiny(dataset, tmp_path_factory, "tiny", steps=60, eval_every=20)
+
+
+@pytest.fixture(scope="session")
+def jacobian_dataset(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`dataset` with its Jacobian layer (python -m didp.datagen --out DIR --jacobians)."""
+    import shutil
+
+    from didp.datagen.jacobians import add_jacobians
+
+    out = tmp_path_factory.mktemp("ds") / "whip-jacobians"
+    shutil.copytree(dataset, out)
+    add_jacobians(out, threads=2, progress=False)
+    return out

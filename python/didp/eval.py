@@ -36,7 +36,7 @@ import os
 import shlex
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -47,6 +47,7 @@ from didp import sim
 from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
 from didp.data import DatasetError
 from didp.execute import execute_joint_paths, execute_thetas
+from didp.firstorder import FIRST_ORDER_RULES, FirstOrderConfig
 from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary
 from didp.ropes import nominal_rope, rope_rows
 from didp.throws import THROW_METHODS
@@ -55,7 +56,7 @@ from didp.throws import add_arguments as add_throw_arguments
 __all__ = ["POLICY_DEFAULTS", "EvalResult", "cached_evaluation", "evaluate", "load_goals",
            "load_ropes", "main", "policy_settings", "sample_policy", "write_outputs"]
 
-POLICIES = ("nearest", "nearest+refine", "didp", "didp+refine")
+POLICIES = ("nearest", "nearest+refine", "first-order", "didp", "didp+refine")
 
 #: Each policy's default proposals per goal (``samples``), how many of them are refined in turn
 #: (``starts``; None: all) and sets of proposals (``rounds``): the settings behind the README's
@@ -63,6 +64,7 @@ POLICIES = ("nearest", "nearest+refine", "didp", "didp+refine")
 POLICY_DEFAULTS: dict[str, dict[str, int | None]] = {
     "nearest": {"samples": 1, "starts": None, "rounds": 1},
     "nearest+refine": {"samples": 4, "starts": None, "rounds": 1},
+    "first-order": {"samples": 1, "starts": None, "rounds": 1},
     "didp": {"samples": 1, "starts": None, "rounds": 1},
     "didp+refine": {"samples": 8, "starts": 4, "rounds": 3},
 }
@@ -131,8 +133,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
              threads: int | None = None, tta_options: dict[str, Any] | None = None,
              refine_options: dict[str, Any] | None = None, samples: int | None = None,
              starts: int | None = None, rounds: int | None = None, refine_space: str = "theta",
-             knot_every: int = 5, batch: int = 1000, ropes: np.ndarray | None = None
-             ) -> EvalResult:
+             knot_every: int = 5, batch: int = 1000, ropes: np.ndarray | None = None,
+             first_order: Any = None, stored_jacobians: bool = True) -> EvalResult:
     """Propose (sample, adapt, look up) and possibly refine trajectories for ``goals``, execute
     them in the simulator and summarise.
 
@@ -148,9 +150,18 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     ``samples``, ``starts`` and ``rounds`` left at None take the policy's documented setting
     (:data:`POLICY_DEFAULTS`).
 
+    ``first-order`` (needs ``data`` with a Jacobian layer): one damped step from each of the
+    nearest training θ with its stored Jacobian, one chosen without simulating
+    (:mod:`didp.firstorder`; ``first_order`` is its :class:`~didp.firstorder.FirstOrderConfig`).
+    With ``stored_jacobians`` (the default), ``nearest+refine`` on a dataset with a Jacobian
+    layer starts from the stored tips and Jacobians of its proposals instead of simulating them
+    (the same refinement, without its most expensive evaluations; one rope only, since a
+    training trajectory's Jacobian is on its own rope).
+
     ``ropes`` (B, 4): each goal's rope, which the policy is told (module docstring) and which
     executes its plan; None: the model's own rope for every goal.
     """
+    from didp.firstorder import first_order_thetas
     from didp import refine as refine_mod
     from didp.tta import TTAConfig
 
@@ -190,7 +201,12 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     t0 = time.perf_counter()
     q = None
     theta = None
+    known: tuple[np.ndarray, np.ndarray] | None = None  # tips and Jacobians at the proposals
+    # What is known at a later round's proposals (rows, round) -> (tips, Jacobians) or None.
+    more_known: Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray] | None] = \
+        lambda rows, r: None
     frame_dt = 0.01
+
     if base == "didp":  # a θ-space run proposes θ, the others trajectories
         if run is None:
             raise ValueError(f"--run: expected a run or checkpoint folder for --policy {policy}, "
@@ -248,21 +264,50 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         if data is None:
             raise ValueError("--data: expected the dataset whose train split is looked up")
         train = WhipDataset(data, split="train")
-        k = samples if refined else 1
+        if base == "first-order" and not train.has_jacobians:
+            raise ValueError(f"--policy first-order: expected a dataset with a Jacobian layer, got "
+                             f"{data} without one (add it with `python -m didp.datagen --out "
+                             f"{data} --jacobians`)")
+        fo_cfg = first_order or FirstOrderConfig()
+        k = samples if refined else fo_cfg.neighbours if base == "first-order" else 1
         train_goals, train_thetas = train.goals(), train.thetas()
         train_ropes = train.ropes() if ropes is not None else None
-        theta = refine_mod.nearest_thetas(goals, train_goals, train_thetas, k=k, ropes=ropes,
-                                          train_ropes=train_ropes)
+        # A training trajectory's stored tip and Jacobian hold on its own rope only.
+        seeded = refined and stored_jacobians and train.has_jacobians and ropes is None
+        train_jac = train.goal_jacobians() if base == "first-order" or seeded else None
+
+        def lookup(rows: np.ndarray, first: int, count: int, warn: bool) -> np.ndarray:
+            """Rows into the training set: the ``first`` … ``first + count − 1``-th nearest."""
+            return refine_mod.nearest_indices(goals[rows], train_goals, k=first + count,
+                                              warn=warn, ropes=rope_rows(ropes, rows),
+                                              train_ropes=train_ropes)[:, first:]
+
+        near = lookup(np.arange(len(goals)), 0, k, True)
+        theta = train_thetas[near]
+        if seeded:
+            assert train_jac is not None
+            known = (train_goals[near], train_jac[near])
+        if base == "first-order":
+            assert train_jac is not None
+            fo = first_order_thetas(goals, train_goals[near], theta, train_jac[near], fo_cfg)
+            theta = fo.theta[:, None]
+            settings["first_order"] = asdict(fo_cfg)
         frame_dt = float(train.t[1] - train.t[0])
         settings["starts"] = k
+        settings["stored_jacobians"] = bool(seeded or base == "first-order")
 
         def more_proposals(rows: np.ndarray, r: int) -> np.ndarray:
             """Round r's proposals: the r-th next ``samples`` nearest θ."""
-            near = refine_mod.nearest_thetas(goals[rows], train_goals, train_thetas,
-                                             k=(r + 1) * samples, warn=False,  # warned once
-                                             ropes=rope_rows(ropes, rows),
-                                             train_ropes=train_ropes)
-            return near[:, r * samples:]
+            return train_thetas[lookup(rows, r * samples, samples, False)]  # warned once
+
+        def stored_at(rows: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray] | None:
+            """The stored goals and Jacobians at round r's proposals."""
+            assert train_jac is not None
+            idx = lookup(rows, r * samples, samples, False)
+            return train_goals[idx], train_jac[idx]
+
+        if seeded:
+            more_known = stored_at
     seconds_proposal = time.perf_counter() - t0
     refine_info = None
     by_round: list[dict[str, Any]] | None = None  # θ refinement: the state after each round
@@ -274,7 +319,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         settings["refine_space"] = {"space": "knots", "knot_every": knot_every}
     elif refined:
         assert theta is not None
-        res_r = refine_mod.refine(theta, goals, rcfg, ropes=ropes)
+        res_r = refine_mod.refine(theta, goals, rcfg, ropes=ropes,
+                                  **_known_kwargs(known))
 
         def unconverged() -> np.ndarray:  # goals above the tolerance (a NaN error counts)
             return np.flatnonzero(~(res_r.error <= rcfg.tol))
@@ -290,7 +336,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
             if todo.size == 0:
                 break
             again = refine_mod.refine(more_proposals(todo, r), goals[todo], rcfg,
-                                      ropes=rope_rows(ropes, todo))
+                                      ropes=rope_rows(ropes, todo),
+                                      **_known_kwargs(more_known(todo, r)))
             res_r = res_r.merged(todo, again, start_offset=r * theta.shape[1])
             by_round.append(round_record())
         settings["rounds"] = rounds
@@ -347,6 +394,11 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     if theta is not None:
         res.arrays["theta"] = theta  # type: ignore[attr-defined]
     return res
+
+
+def _known_kwargs(known: tuple[np.ndarray, np.ndarray] | None) -> dict[str, Any]:
+    """`refine`'s keyword arguments for tips and Jacobians known at the proposals."""
+    return {} if known is None else {"known_tips": known[0], "known_jacobians": known[1]}
 
 
 def _table(m: dict[str, Any]) -> str:
@@ -570,6 +622,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--refine-space", choices=("theta", "knots"), default="theta",
                    help="didp+refine: refine θ fitted to the joint path (default) or the path's "
                         "spline knots at every 5th frame")
+    p.add_argument("--neighbours", type=int, default=None,
+                   help="first-order: nearest training goals, each proposing one step with its "
+                        "stored Jacobian (default 8)")
+    p.add_argument("--first-order-rule", choices=FIRST_ORDER_RULES, default=None,
+                   help="first-order: how one of the steps is chosen without simulating: step "
+                        "(the smallest) or consensus (the one all the neighbours' linear models "
+                        "expect nearest the goal; default)")
+    p.add_argument("--stored-jacobians", choices=("on", "off"), default="on",
+                   help="nearest+refine on a dataset with a Jacobian layer: start from its "
+                        "stored tips and Jacobians (on, default) or simulate them (off)")
     p.add_argument("--ddim-steps", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
@@ -622,12 +684,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    ("jacobian", args.refine_jacobian),
                                    ("max_rollouts", args.refine_rollouts),
                                    ("refresh_above", args.refine_refresh_above)) if v is not None}
+        fo_opts = {k: v for k, v in (("neighbours", args.neighbours),
+                                     ("rule", args.first_order_rule)) if v is not None}
         res = evaluate(goals, policy=args.policy, run=args.run, data=args.data, tta=args.tta,
                        priors=priors or ("ddp", "kbc"), ddim_steps=args.ddim_steps,
                        seed=args.seed, threads=args.threads, tta_options=opts,
                        refine_options=ropts, samples=args.samples,
                        starts=args.starts, rounds=args.rounds, refine_space=args.refine_space,
-                       ropes=ropes)
+                       ropes=ropes, first_order=FirstOrderConfig(**fo_opts),
+                       stored_jacobians=args.stored_jacobians == "on")
     except DatasetError as e:  # names its argument "path"; here that is --data
         print(f"error: --data: {str(e).removeprefix('path: ')}", file=sys.stderr)
         return 2

@@ -11,6 +11,10 @@ Which units each term is computed in is part of its definition (``docs/training.
   against its own Q̇) is not zero, because a finite difference is not a derivative;
   ``velocity_floor`` measures it.
 - ``tip_distance``: ‖FK(Q̂_{N−1}) − goal‖ in metres, through the Rust FK (:mod:`didp.fk`).
+- ``tip_metric_loss``: ‖J (θ̂ − θ)‖² in m², J = d goal/dθ the trajectory's exact Jacobian (a
+  dataset's Jacobian layer): the executed tip error of θ̂ to first order. It weighs the three
+  directions of θ that move the tip by how far they move it and is blind to the other five (the
+  goal → θ map's fibre, docs/training.md).
 - ``dynamics_residual``: the rope rows of the inverse dynamics M(q)q̈ − F(q, q̇) + Kq + Dq̇ at
   interior frames, with q̇ and q̈ by central differences: zero (up to the differences' error) for
   any trajectory the simulator can produce, since nothing actuates the rope.
@@ -22,8 +26,8 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["boundary_loss", "dynamics_residual", "frame_rate", "tip_distance", "trajectory_loss",
-           "velocity_floor", "velocity_loss"]
+__all__ = ["boundary_loss", "dynamics_residual", "frame_rate", "tip_distance", "tip_metric_loss",
+           "trajectory_loss", "velocity_floor", "velocity_loss"]
 
 
 def frame_rate(q: torch.Tensor, h: float) -> torch.Tensor:
@@ -45,6 +49,14 @@ def trajectory_loss(x0_hat: torch.Tensor, x0: torch.Tensor,
     if row_weight is not None:
         err = err * (row_weight / row_weight.mean())
     return err.mean()
+
+
+def tip_metric_loss(theta_error: torch.Tensor, jac: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of ‖J_b e_b‖² [m²]: the first-order executed tip error of set points
+    off by ``theta_error`` e (B, 8) [rad] (θ (2, 4) flattened row by row) at trajectories whose
+    exact d goal/dθ are ``jac`` (B, 3, 8) [m/rad]. Exact for a linear goal map; zero for errors
+    in J's null space."""
+    return torch.einsum("bcp,bp->bc", jac, theta_error).square().sum(-1).mean()
 
 
 def velocity_loss(q_hat: torch.Tensor, qd: torch.Tensor, h: float,

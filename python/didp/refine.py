@@ -48,8 +48,8 @@ from didp.ropes import rope_rows
 from didp.execute import execute_thetas
 
 __all__ = ["RefineConfig", "RefineResult", "broyden_update", "damped_step", "joint_path_basis",
-           "nearest_thetas", "project_to_theta", "refine", "refine_joint_knots", "screen_order",
-           "theta_bounds"]
+           "nearest_indices", "nearest_thetas", "project_to_theta", "refine", "refine_joint_knots",
+           "screen_order", "theta_bounds"]
 
 
 def theta_bounds() -> tuple[np.ndarray, np.ndarray]:
@@ -167,21 +167,33 @@ def broyden_update(jac: np.ndarray, d: np.ndarray, dtip: np.ndarray) -> np.ndarr
 
 
 def _lm(x: np.ndarray, goals: np.ndarray, cfg: RefineConfig, tip_and_jacobian: TipAndJacobian,
-        tip_only: TipOnly, lo: np.ndarray, hi: np.ndarray
+        tip_only: TipOnly, lo: np.ndarray, hi: np.ndarray,
+        known: tuple[np.ndarray, np.ndarray] | None = None
         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """LM on the parameters x (B, P) within [lo, hi] (P,) for goals (B, 3), all goals at once;
     ``tip_and_jacobian(x, rows)`` gives tip(T) (n, 3) and d tip/dx (n, 3, P) for the parameters
     x (n, P) of the goals ``rows``, ``tip_only`` the tip alone. Returns (x, tip, error, Jacobian
-    evaluations, trial rollouts).
+    evaluations, trial rollouts). ``known`` = (tip (B, 3), d tip/dx (B, 3, P)) at the starting
+    x, when they are already known (a dataset's Jacobian layer): then the first evaluation is not
+    made, and not counted, but it uses the budget of ``max_iter`` as it would have.
 
     ``cfg.jacobian == "exact"``: every trial point is a Jacobian evaluation. ``"broyden"``: a
     trial is a plain rollout (about 1/8 of the cost), after which J is carried to the trial point
     by Broyden's secant update; the exact J is evaluated again where a step fails on an updated
     J, and where an accepted step leaves more than ``cfg.refresh_above`` of the error."""
     exact_mode = cfg.jacobian == "exact"
-    x = np.clip(np.array(x, dtype=np.float64), lo, hi)
+    given = np.array(x, dtype=np.float64)
+    x = np.clip(given, lo, hi)
     b = x.shape[0]
-    tip, jac = tip_and_jacobian(x, np.arange(b))
+    if known is None:
+        tip, jac = tip_and_jacobian(x, np.arange(b))
+        seeded = np.zeros(b, dtype=bool)
+    else:  # what is known holds at the given x: a start the bounds moved is evaluated
+        tip, jac = np.array(known[0], dtype=np.float64), np.array(known[1], dtype=np.float64)
+        seeded = (x == given).all(axis=1)
+        moved = np.flatnonzero(~seeded)
+        if moved.size:
+            tip[moved], jac[moved] = tip_and_jacobian(x[moved], moved)
     err = _finite_error(tip, goals)
     evals = np.ones(b, dtype=np.int64)
     rollouts = np.zeros(b, dtype=np.int64)
@@ -234,14 +246,15 @@ def _lm(x: np.ndarray, goals: np.ndarray, cfg: RefineConfig, tip_and_jacobian: T
             exact[stale] = True
     if bar is not None:
         bar.close()
-    return x, tip, err, evals, rollouts
+    return x, tip, err, evals - seeded, rollouts
 
 
 def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: Any,
-              ropes: np.ndarray | None = None
+              ropes: np.ndarray | None = None, known: tuple[np.ndarray, np.ndarray] | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """LM from θ (B, 2, 4), each goal on its own rope of ``ropes`` (B, 4) if given: (θ, tip,
-    error, Jacobian evaluations, trial rollouts)."""
+    """LM from θ (B, 2, 4), each goal on its own rope of ``ropes`` (B, 4) if given, with the
+    tip (B, 3) and d tip/dθ (B, 3, 2, 4) at θ if ``known``: (θ, tip, error, Jacobian
+    evaluations, trial rollouts)."""
     def tip_and_jacobian(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         tip, jac = sim.rollout_jacobian(x.reshape(-1, 2, 4), model, threads=cfg.threads,
                                         ropes=rope_rows(ropes, rows))
@@ -252,17 +265,25 @@ def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: An
                               ropes=rope_rows(ropes, rows))[0]
 
     lo, hi = theta_bounds()
+    flat_known = None if known is None else (known[0], known[1].reshape(-1, 3, 8))
     x, *rest = _lm(theta.reshape(-1, 8), goals, cfg, tip_and_jacobian, tip_only, lo.ravel(),
-                   hi.ravel())
+                   hi.ravel(), flat_known)
     return (x.reshape(-1, 2, 4), *rest)
 
 
 def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = None,
-           model: sim.WhipModel | None = None, *, ropes: np.ndarray | None = None
+           model: sim.WhipModel | None = None, *, ropes: np.ndarray | None = None,
+           known_tips: np.ndarray | None = None, known_jacobians: np.ndarray | None = None
            ) -> RefineResult:
     """Refine proposals θ (B, 2, 4), or (B, K, 2, 4) with K ≥ ``cfg.starts`` starts per goal in
     order of preference, for goals (B, 3) [m], in ``model`` (default whip20) with, if given,
-    goal b's rope replaced by row b of ``ropes`` (B, 4) (``sim.ROPE_PARAMS`` order)."""
+    goal b's rope replaced by row b of ``ropes`` (B, 4) (``sim.ROPE_PARAMS`` order).
+
+    ``known_tips`` (B, K, 3) and ``known_jacobians`` (B, K, 3, 2, 4): tip(T) and d tip(T)/dθ at
+    every proposal, when they are known already (proposals that are training θ of a dataset with
+    a Jacobian layer: their goals and stored Jacobians, on the same rope). Then the screening
+    orders the proposals by the known tips, and each start's first Jacobian is the known one:
+    the same method, without those rollouts."""
     cfg = cfg or RefineConfig()
     goals = check_goals(goals)
     p = np.asarray(proposals, dtype=np.float64)
@@ -282,12 +303,31 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     if p.shape[1] < cfg.starts:
         raise ValueError(f"proposals: expected at least starts = {cfg.starts} per goal, got "
                          f"{p.shape[1]}")
+    if (known_tips is None) != (known_jacobians is None):
+        raise ValueError("known_tips, known_jacobians: expected both or neither")
+    if known_tips is not None and known_jacobians is not None:
+        b, k = p.shape[:2]
+        known_tips = np.asarray(known_tips, dtype=np.float64)
+        known_jacobians = np.asarray(known_jacobians, dtype=np.float64)
+        if known_tips.shape != (b, k, 3) or known_jacobians.shape != (b, k, 3, 2, 4):
+            raise ValueError(f"known_tips, known_jacobians: expected shapes ({b}, {k}, 3) and "
+                             f"({b}, {k}, 3, 2, 4) (one per proposal), got {known_tips.shape} "
+                             f"and {known_jacobians.shape}")
     t0 = time.perf_counter()
     b, n_prop = goals.shape[0], p.shape[1]
     order = np.tile(np.arange(n_prop), (b, 1))
-    if cfg.screen and n_prop > 1:
+    screened = cfg.screen and n_prop > 1
+    if screened and known_tips is not None:
+        err0 = _finite_error(known_tips.reshape(-1, 3), np.repeat(goals, n_prop, axis=0))
+        order = np.argsort(err0.reshape(b, n_prop), axis=1, kind="stable")
+    elif screened:
         order = screen_order(p, goals, model, cfg.threads, ropes=ropes)
+    if screened:
         p = np.take_along_axis(p, order[:, :, None, None], axis=1)
+        if known_tips is not None and known_jacobians is not None:
+            known_tips = np.take_along_axis(known_tips, order[:, :, None], axis=1)
+            known_jacobians = np.take_along_axis(known_jacobians,
+                                                 order[:, :, None, None, None], axis=1)
     best_theta = p[:, 0].copy()
     best_tip = np.full((b, 3), np.nan)
     best_err = np.full(b, np.inf)
@@ -298,8 +338,10 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     for k in range(cfg.starts):
         if todo.size == 0:
             break
+        known = (None if known_tips is None or known_jacobians is None
+                 else (known_tips[todo, k], known_jacobians[todo, k]))
         th, tip, err, ev, ro = _lm_theta(p[todo, k], goals[todo], cfg, model,
-                                         rope_rows(ropes, todo))
+                                         rope_rows(ropes, todo), known)
         evals[todo] += ev
         rollouts[todo] += ro
         better = err < best_err[todo]
@@ -308,7 +350,7 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
         start[idx] = order[idx, k]
         todo = todo[best_err[todo] > cfg.tol]
     return RefineResult(best_theta, best_tip, best_err, evals, start, time.perf_counter() - t0,
-                        screen_rollouts=b * n_prop if cfg.screen and n_prop > 1 else 0,
+                        screen_rollouts=b * n_prop if screened and known_tips is None else 0,
                         trial_rollouts=rollouts)
 
 
@@ -381,6 +423,15 @@ def nearest_thetas(goals: np.ndarray, train_goals: np.ndarray, train_thetas: np.
     With ``ropes`` (B, 4) and ``train_ropes`` (n, 4) (trajectories on many ropes), the distance
     is over the goal and the rope together: ‖Δgoal‖² + ‖Δ rope_key‖² (:func:`didp.ropes.rope_key`,
     the rope's features weighed by how far they move the tip, in metres)."""
+    return train_thetas[nearest_indices(goals, train_goals, k, chunk, warn, ropes=ropes,
+                                        train_ropes=train_ropes)]
+
+
+def nearest_indices(goals: np.ndarray, train_goals: np.ndarray, k: int = 1, chunk: int = 512,
+                    warn: bool = True, *, ropes: np.ndarray | None = None,
+                    train_ropes: np.ndarray | None = None) -> np.ndarray:
+    """The rows (B, k) of ``train_goals`` nearest to each goal, nearest first: the lookup of
+    :func:`nearest_thetas`, as indices into the training set."""
     from didp.ropes import rope_key
 
     goals = check_goals(goals)
@@ -407,7 +458,7 @@ def nearest_thetas(goals: np.ndarray, train_goals: np.ndarray, train_thetas: np.
             else np.tile(np.arange(d.shape[1]), (len(g), 1))
         order = np.take_along_axis(d, part, 1).argsort(1)
         out[lo:lo + chunk] = np.take_along_axis(part, order, 1)
-    return train_thetas[out]
+    return out
 
 
 def joint_path_basis(times: np.ndarray, model: sim.WhipModel | None = None,

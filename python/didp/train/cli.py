@@ -22,6 +22,9 @@ _CONFIG_FLAGS: _Flags = (  # TrainConfig's
     ("lambda_q", float, "weight of ‖Q − Q̂0‖² (default 1)"),
     ("lambda_qd", float, "weight of ‖Q̇ − dQ̂0/dt‖² (default 0.1)"),
     ("lambda_pos", float, "weight of L_pos in metres (default 1)"),
+    ("lambda_tip", float, "weight of the tip-metric loss ‖J (θ̂ − θ)‖² / σ_goal², J the stored "
+                          "d goal/dθ (a dataset made with --jacobians; then --lambda-q is the "
+                          "ridge; default 0)"),
     ("joint_weight", float, "relative weight of the joint rows (default 1)"),
     ("n_train", int, "use only the first N training trajectories"),
     ("val_size", int, None), ("val_goals", int, None), ("eval_every", int, None),

@@ -43,6 +43,11 @@ class TrainConfig:
     lambda_q: float = 1.0  # weight of ‖Q − Q̂0‖² (normalised units)
     lambda_qd: float = 0.1  # weight of ‖Q̇ − dQ̂0/dt‖² (normalised by the spread of Q̇)
     lambda_pos: float = 1.0  # weight of L_pos [m] (to, il+to)
+    # weight of the tip-metric loss ‖J (θ̂ − θ)‖² / σ_goal² (losses.tip_metric_loss, in units of
+    # the goals' variance): the imitation error as the rope tip sees it, to first order. Needs a
+    # dataset with a Jacobian layer (python -m didp.datagen … --jacobians) and --strategy il;
+    # with it, lambda_q is the ridge that holds the directions the tip does not see.
+    lambda_tip: float = 0.0
     joint_weight: float = 1.0  # relative weight of the joint rows in ‖Q − Q̂0‖² (1: all equal)
     n_train: int | None = None  # use only the first n training trajectories (None: all)
     val_size: int = 512  # held-out trajectories for the held-out loss (the last of the test split)
@@ -93,8 +98,11 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise bad(name, "a finite number > 0")
-        for name in ("weight_decay", "lambda_q", "lambda_qd", "lambda_pos", "joint_weight",
-                     "min_lr_ratio"):
+        if self.lambda_tip and self.strategy != "il":
+            raise TrainError(f"--lambda-tip: expected --strategy il (an imitation loss), got "
+                             f"--strategy {self.strategy}")
+        for name in ("weight_decay", "lambda_q", "lambda_qd", "lambda_pos", "lambda_tip",
+                     "joint_weight", "min_lr_ratio"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise bad(name, "a finite number >= 0")

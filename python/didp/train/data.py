@@ -31,6 +31,8 @@ class TrainingData:
     frame_dt: float
     identity: dict[str, Any]
     val_ropes: np.ndarray | None = None  # (n_val, 4) the held-out trajectories' ropes (rope_condition)
+    jac: torch.Tensor | None = None  # (n, 3, 8) d goal/dθ [m/rad], for the tip metric (lambda_tip)
+    val_jac: torch.Tensor | None = None
 
 
 def dataset_identity(data: str | os.PathLike[str]) -> dict[str, Any]:
@@ -56,6 +58,10 @@ def load_training_data(data: str | os.PathLike[str], cfg: TrainConfig,
         raise TrainError(f"--rope-condition: expected a rope-family dataset (python -m "
                          f"didp.datagen --preset ropes), got {data}, whose trajectories share "
                          f"one rope")
+    if cfg.lambda_tip and not train.has_jacobians:
+        raise TrainError(f"--lambda-tip: expected a dataset with a Jacobian layer, got {data} "
+                         f"without one (add it with `python -m didp.datagen --out {data} "
+                         f"--jacobians`)")
     if normalizer is None:
         normalizer = Normalizer.fit(train, fields=("q", "qd", "goal"))
         if theta_space:
@@ -92,5 +98,10 @@ def load_training_data(data: str | os.PathLike[str], cfg: TrainConfig,
     ident = dataset_identity(data)
     ident["n_train_used"] = n
     val_ropes = test.ropes()[len(test) - v:] if cfg.rope_condition else None
+    jac = val_jac = None
+    if cfg.lambda_tip:
+        jac, val_jac = (torch.from_numpy(np.ascontiguousarray(
+            j.reshape(-1, 3, 8), dtype=np.float32)) for j in
+            (train.goal_jacobians()[:n], test.goal_jacobians()[len(test) - v:]))
     return TrainingData(q, qd, goal, val_q, val_qd, val_goal, normalizer, frame_dt, ident,
-                        val_ropes)
+                        val_ropes, jac, val_jac)

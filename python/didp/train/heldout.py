@@ -39,7 +39,9 @@ def evaluate_heldout(cfg: TrainConfig, ema: Denoiser, objective: Objective, data
         for lo in range(0, n, 256):
             sl = slice(lo, min(lo + 256, n))
             loss, terms = objective(ema, data.val_q[sl].to(device), data.val_qd[sl].to(device),
-                                    data.val_goal[sl].to(device), t[sl], noise[sl])
+                                    data.val_goal[sl].to(device), t[sl], noise[sl],
+                                    jac=None if data.val_jac is None
+                                    else data.val_jac[sl].to(device))
             w = (sl.stop - sl.start) / n
             loss_sum += float(loss) * w
             for k, v in terms.items():

@@ -313,9 +313,10 @@ def _one_step(r: _Run, order: BatchOrder, shape: tuple[int, int, int]
     idx, t, noise = idx[mine], t_all[mine].to(device), noise_all[mine].to(device)
     drop = None if drop_all is None else drop_all[mine].to(device)
     x0, qd, goal = (td.q[idx].to(device), td.qd[idx].to(device), td.goal[idx].to(device))
+    jac = None if td.jac is None else td.jac[idx].to(device)
     seed_dropout(cfg, r.step)
     out = train_step(cfg, r.step, r.model, r.ddp_model, r.ema, r.opt, r.objective, x0, qd, goal,
-                     t, noise, drop)
+                     t, noise, drop, jac)
     r.step += 1
     return out
 
@@ -329,7 +330,8 @@ def _untrained_record(r: _Run, order: BatchOrder, shape: tuple[int, int, int]) -
         t0, noise0, drop0 = step_draws(cfg, 0, shape)
         loss0, terms0 = r.objective(r.model, td.q[idx].to(device), td.qd[idx].to(device),
                                     td.goal[idx].to(device), t0.to(device), noise0.to(device),
-                                    None if drop0 is None else drop0.to(device))
+                                    None if drop0 is None else drop0.to(device),
+                                    None if td.jac is None else td.jac[idx].to(device))
     return {"step": 0, "loss": float(loss0), **terms0, "lr": 0.0, "elapsed_s": 0.0,
             **evaluate_heldout(cfg, r.ema, r.objective, td, device, r.rt.threads)}
 

@@ -8,6 +8,7 @@ so a resumed run draws what the uninterrupted one drew, bit for bit.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from didp import losses
@@ -15,6 +16,7 @@ from didp.data import Normalizer
 from didp.diffusion import DiffusionSchedule
 from didp.model import Denoiser
 from didp.policy import condition_affine, space_field
+from didp.refine import joint_path_basis
 from didp.train.config import TrainConfig, ema_decay, lr_at
 
 
@@ -35,6 +37,15 @@ class Objective:
         g_shift, g_scale = condition_affine(normalizer, cfg.model.goal_dim)
         self.g_shift = torch.as_tensor(g_shift, dtype=torch.float32, device=device)
         self.g_scale = torch.as_tensor(g_scale, dtype=torch.float32, device=device)
+        # The tip metric (lambda_tip): θ errors in the goals' variance; a trajectory space's
+        # joint-path error is first projected onto θ (least squares over the frames).
+        self.goal_var = float(np.mean(np.asarray(g_scale[:3], dtype=np.float64)**2))
+        self.path_to_theta: torch.Tensor | None = None
+        if cfg.lambda_tip and cfg.space != "theta":
+            times = np.arange(cfg.model.horizon) * frame_dt
+            basis = joint_path_basis(times).reshape(8, -1).T  # (F·2, 8)
+            self.path_to_theta = torch.as_tensor(np.linalg.pinv(basis), dtype=torch.float32,
+                                                 device=device)
         w = torch.ones(d, dtype=torch.float32, device=device)
         w[:2] = cfg.joint_weight
         self.row_weight = None if cfg.joint_weight == 1.0 else w
@@ -47,9 +58,20 @@ class Objective:
     def physical(self, x: torch.Tensor) -> torch.Tensor:
         return x * self.q_scale + self.q_shift
 
+    def theta_error(self, x0_hat: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+        """θ̂ − θ (B, 8) [rad] of a prediction in normalised units: the θ space's frames as θ
+        (2, 4) row by row, a trajectory space's joint paths projected onto θ."""
+        err = (x0_hat - x0) * self.q_scale
+        if self.path_to_theta is None:
+            return err.transpose(1, 2).reshape(err.shape[0], 8)
+        return err[:, :, :2].reshape(err.shape[0], -1) @ self.path_to_theta.T
+
     def __call__(self, model: torch.nn.Module, x0: torch.Tensor, qd: torch.Tensor,
                  goal: torch.Tensor, t: torch.Tensor, noise: torch.Tensor,
-                 drop: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+                 drop: torch.Tensor | None = None, jac: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The loss of predicting ``x0`` from its noised version at steps ``t``; ``jac``
+        (B, 3, 8) [m/rad]: the trajectories' d goal/dθ, for the tip metric (lambda_tip)."""
         cfg = self.cfg
         x_t = self.schedule.add_noise(x0, noise, t)
         x0_hat = model(x_t, t, self.normalize_goal(goal), drop)
@@ -59,6 +81,12 @@ class Objective:
             if self.has_velocity:
                 terms["loss_qd"] = losses.velocity_loss(self.physical(x0_hat), qd, self.h,
                                                         self.qd_scale)
+        if cfg.lambda_tip:
+            if jac is None:
+                raise ValueError("jac: expected the batch's d goal/dθ (B, 3, 8) for the tip "
+                                 "metric (lambda_tip > 0), got None")
+            terms["loss_tip"] = losses.tip_metric_loss(self.theta_error(x0_hat, x0),
+                                                       jac) / self.goal_var
         if cfg.strategy in ("to", "il+to"):
             q_final = self.physical(x0_hat[:, -1, :])
             dist = losses.tip_distance(q_final, goal)
@@ -66,7 +94,8 @@ class Objective:
             keep = torch.ones_like(dist) if drop is None else (~drop).to(dist)
             terms["loss_pos"] = (dist * keep).sum() / keep.sum().clamp(min=1.0)
         total = (cfg.lambda_q * terms.get("loss_q", 0.0) + cfg.lambda_qd * terms.get("loss_qd", 0.0)
-                 + cfg.lambda_pos * terms.get("loss_pos", 0.0))
+                 + cfg.lambda_pos * terms.get("loss_pos", 0.0)
+                 + cfg.lambda_tip * terms.get("loss_tip", 0.0))
         assert isinstance(total, torch.Tensor)
         return total, {k: float(v.detach()) for k, v in terms.items()}
 
@@ -74,12 +103,13 @@ class Objective:
 def train_step(cfg: TrainConfig, step: int, model: Denoiser, ddp_model: torch.nn.Module,
                ema: Denoiser, opt: torch.optim.Optimizer, objective: Objective, x0: torch.Tensor,
                qd: torch.Tensor, goal: torch.Tensor, t: torch.Tensor, noise: torch.Tensor,
-               drop: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float], float]:
+               drop: torch.Tensor | None = None, jac: torch.Tensor | None = None
+               ) -> tuple[torch.Tensor, dict[str, float], float]:
     """One optimiser step (learning rate of ``step``, clipped gradients) and the EMA update;
     returns (loss, its terms, the gradient norm before clipping)."""
     for group in opt.param_groups:
         group["lr"] = lr_at(cfg, step)
-    loss, terms = objective(ddp_model, x0, qd, goal, t, noise, drop)
+    loss, terms = objective(ddp_model, x0, qd, goal, t, noise, drop, jac)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))

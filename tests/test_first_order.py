@@ -1,0 +1,233 @@
+"""The first-order track: the lookup with stored Jacobians (`didp.firstorder`, ``--policy
+first-order``), refinement seeded with them, and the tip-metric imitation loss.
+
+The dataset fixture is conftest's 120-trajectory `dataset` with its Jacobian layer.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from didp import eval as didp_eval
+from didp import losses, refine, sim
+from didp.data import WhipDataset
+from didp.firstorder import FirstOrderConfig, first_order_candidates, first_order_thetas
+
+from conftest import run_metrics, train_tiny
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+
+# --------------------------------------------------------------------------------------------------
+# the candidates and the rules
+# --------------------------------------------------------------------------------------------------
+
+
+def linear_library(rng: np.random.Generator, b: int, k: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Any]:
+    """Goals (B, 3) and K neighbours (goals, θ, Jacobians) of a linear goal map g(θ) = c + A θ
+    (θ well inside the box); returns the map too."""
+    a = rng.normal(size=(3, 8))
+    c = rng.normal(size=3)
+
+    def g(theta: np.ndarray) -> np.ndarray:
+        return c + theta.reshape(*theta.shape[:-2], 8) @ a.T
+
+    thetas = rng.uniform(-0.5, 0.2, size=(b, k, 2, 4))
+    jac = np.broadcast_to(a.reshape(3, 2, 4), (b, k, 3, 2, 4)).copy()
+    target = rng.uniform(-0.5, 0.2, size=(b, 2, 4))
+    return g(target), g(thetas), thetas, jac, g
+
+
+@pytest.mark.parametrize("rule", ["step", "consensus"])
+def test_every_candidate_of_a_linear_map_lands_on_the_goal(rule: str) -> None:
+    rng = np.random.default_rng(0)
+    goals, near_goals, thetas, jac, g = linear_library(rng, 5, 4)
+    cand, steps = first_order_candidates(goals, near_goals, thetas, jac, damping=0.0)
+    np.testing.assert_allclose(g(cand), np.repeat(goals[:, None], 4, axis=1), atol=1e-10)
+    # The step is the minimum-norm one, of norm ‖J⁺ r‖.
+    pinv = np.linalg.pinv(jac[0, 0].reshape(3, 8))
+    expect = np.linalg.norm((goals[:, None] - near_goals) @ pinv.T, axis=2)
+    np.testing.assert_allclose(steps, expect, rtol=1e-10)
+    res = first_order_thetas(goals, near_goals, thetas, jac, FirstOrderConfig(rule=rule,
+                                                                              damping=0.0))
+    np.testing.assert_allclose(g(res.theta), goals, atol=1e-10)
+
+
+def test_step_rule_takes_the_smallest_step() -> None:
+    rng = np.random.default_rng(1)
+    goals, near_goals, thetas, jac, _ = linear_library(rng, 6, 5)
+    res = first_order_thetas(goals, near_goals, thetas, jac, FirstOrderConfig(rule="step"))
+    np.testing.assert_array_equal(res.choice, np.argmin(res.steps, axis=1))
+
+
+def test_consensus_prefers_the_candidate_another_model_confirms() -> None:
+    """Two candidates with equal steps on the fibre of a goal map that sees only θ's first three
+    entries: the one near which a second model agrees wins over the one near which a second model
+    says the tip is 5 cm off."""
+    a = np.zeros((3, 8))
+    a[0, 0] = a[1, 1] = a[2, 2] = 1.0
+    goal = np.zeros((1, 3))
+    thetas = np.zeros((1, 4, 8))
+    thetas[0, :, 3] = 1.0, -1.0, 1.0, -1.0  # two places along the fibre
+    thetas[0, :, 0] = 0.1, -0.1, 0.01, -0.01
+    near_goals = thetas @ a.T
+    near_goals[0, 3, 1] += 0.05  # the map is not linear near candidate 1
+    jac = np.broadcast_to(a, (1, 4, 3, 8)).reshape(1, 4, 3, 2, 4).copy()
+    res = first_order_thetas(goal, near_goals, thetas.reshape(1, 4, 2, 4), jac,
+                             FirstOrderConfig(rule="consensus", damping=0.0))
+    np.testing.assert_allclose(res.steps[0, :2], [0.1, 0.1])
+    assert res.scores[0, 1] > 10 * res.scores[0, 0]
+    assert res.scores[0, 3] > 10 * res.scores[0, 2]
+    assert res.choice[0] in (0, 2)
+    assert first_order_thetas(goal, near_goals, thetas.reshape(1, 4, 2, 4), jac,
+                              FirstOrderConfig(rule="step", damping=0.0)).choice[0] == 2
+
+
+def test_config_is_checked() -> None:
+    for bad in ({"neighbours": 0}, {"damping": -1.0}, {"rule": "best"}, {"curvature": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            FirstOrderConfig(**bad)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------------------------------
+# the policy and the seeded refinement on a dataset with the layer
+# --------------------------------------------------------------------------------------------------
+
+
+def test_first_order_policy_beats_the_nearest_theta(jacobian_dataset: Path, tmp_path: Path) -> None:
+    args = ["--data", str(jacobian_dataset), "--n-goals", "20", "--no-figures"]
+    assert didp_eval.main([*args, "--policy", "nearest", "--out", str(tmp_path / "nn")]) == 0
+    assert didp_eval.main([*args, "--policy", "first-order", "--out", str(tmp_path / "fo")]) == 0
+    nn = json.loads((tmp_path / "nn" / "metrics.json").read_text())
+    fo = json.loads((tmp_path / "fo" / "metrics.json").read_text())
+    assert fo["settings"]["first_order"]["neighbours"] == FirstOrderConfig().neighbours
+    assert fo["settings"]["stored_jacobians"] is True
+    assert fo["executed"]["median_m"] < 0.5 * nn["executed"]["median_m"]
+    # executed means executed: replaying the recorded θ gives the recorded tips
+    from safetensors.numpy import load_file
+
+    paths = load_file(str(tmp_path / "fo" / "paths.safetensors"))
+    tips, _ = sim.rollout_jacobian(paths["theta"], threads=1)
+    import polars as pl
+
+    res = pl.read_parquet(tmp_path / "fo" / "results.parquet")
+    np.testing.assert_allclose(tips, res.select("tip_x", "tip_y", "tip_z").to_numpy(), atol=1e-9)
+
+
+def test_first_order_policy_needs_the_layer(dataset: Path, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    assert didp_eval.main(["--data", str(dataset), "--policy", "first-order", "--n-goals", "2",
+                           "--out", str(tmp_path / "x")]) == 2
+    assert "--policy first-order: expected a dataset with a Jacobian layer" in \
+        capsys.readouterr().err
+
+
+def test_refinement_seeded_with_stored_jacobians_saves_the_evaluations(
+        jacobian_dataset: Path) -> None:
+    train, test = WhipDataset(jacobian_dataset, "train"), WhipDataset(jacobian_dataset, "test")
+    goals = test.goals()[:12]
+    idx = refine.nearest_indices(goals, train.goals(), k=2)
+    proposals = train.thetas()[idx]
+    cfg = refine.RefineConfig(starts=2, threads=1, progress=False)
+    plain = refine.refine(proposals, goals, cfg)
+    seeded = refine.refine(proposals, goals, cfg, known_tips=train.goals()[idx],
+                           known_jacobians=train.goal_jacobians()[idx])
+    assert seeded.screen_rollouts == 0 < plain.screen_rollouts
+    # the same method: the same results, one Jacobian evaluation fewer per start refined
+    np.testing.assert_allclose(seeded.theta, plain.theta, atol=1e-8)
+    np.testing.assert_allclose(seeded.error, plain.error, atol=1e-9)
+    assert (seeded.evaluations < plain.evaluations).all()
+    with pytest.raises(ValueError, match="known_tips, known_jacobians"):
+        refine.refine(proposals, goals, cfg, known_tips=train.goals()[idx][:, :1],
+                      known_jacobians=train.goal_jacobians()[idx])
+
+
+def test_nearest_refine_uses_the_layer_unless_told_not_to(jacobian_dataset: Path,
+                                                          tmp_path: Path) -> None:
+    args = ["--data", str(jacobian_dataset), "--policy", "nearest+refine", "--n-goals", "6",
+            "--no-figures"]
+    assert didp_eval.main([*args, "--out", str(tmp_path / "on")]) == 0
+    assert didp_eval.main([*args, "--stored-jacobians", "off", "--out", str(tmp_path / "off")]) == 0
+    on = json.loads((tmp_path / "on" / "metrics.json").read_text())
+    off = json.loads((tmp_path / "off" / "metrics.json").read_text())
+    assert on["settings"]["stored_jacobians"] and not off["settings"]["stored_jacobians"]
+    assert on["settings"]["refine"]["screen_rollouts"] == 0
+    assert on["settings"]["refine"]["iterations_mean"] < off["settings"]["refine"]["iterations_mean"]
+    assert abs(on["executed"]["mean_m"] - off["executed"]["mean_m"]) < 1e-6
+
+
+# --------------------------------------------------------------------------------------------------
+# the tip-metric loss
+# --------------------------------------------------------------------------------------------------
+
+
+def test_tip_metric_is_the_first_order_executed_error_of_a_linear_map() -> None:
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(4, 3, 8, generator=g, dtype=torch.float64)
+    theta, theta_hat = (torch.randn(4, 8, generator=g, dtype=torch.float64) for _ in range(2))
+    executed = torch.einsum("bcp,bp->bc", a, theta_hat) - torch.einsum("bcp,bp->bc", a, theta)
+    loss = losses.tip_metric_loss(theta_hat - theta, a)
+    torch.testing.assert_close(loss, executed.square().sum(-1).mean())
+
+
+def test_tip_metric_is_blind_to_the_null_directions() -> None:
+    g = torch.Generator().manual_seed(1)
+    a = torch.randn(5, 3, 8, generator=g, dtype=torch.float64)
+    err = torch.randn(5, 8, generator=g, dtype=torch.float64)
+    # the error's component in each J's null space: (I − J⁺J) e
+    null = err - torch.einsum("bpc,bc->bp", torch.linalg.pinv(a), torch.einsum("bcp,bp->bc", a, err))
+    assert float(losses.tip_metric_loss(null, a)) < 1e-24
+    assert float(losses.tip_metric_loss(err - null, a)) > 0.1
+
+
+@pytest.mark.parametrize("space", ["theta", "full"])
+def test_objective_measures_theta_errors_in_radians(jacobian_dataset: Path, space: str) -> None:
+    """The objective's θ error of a prediction: the θ space's frames read back as θ, a joint path
+    of the θ family projected back onto its θ."""
+    from didp.train.config import config_from_preset
+    from didp.train.data import load_training_data
+    from didp.train.objective import Objective
+
+    cfg = config_from_preset("tiny", space=space, lambda_tip=1.0)
+    td = load_training_data(jacobian_dataset, cfg)
+    obj = Objective(cfg, td.normalizer, td.frame_dt, torch.device("cpu"))
+    train = WhipDataset(jacobian_dataset, "train")
+    dtheta = np.random.default_rng(2).normal(scale=0.01, size=(4, 2, 4))
+    theta = train.thetas()[:4]
+    if space == "theta":
+        x_hat = (torch.from_numpy(np.swapaxes(theta + dtheta, 1, 2)).float()
+                 - obj.q_shift) / obj.q_scale
+    else:  # the joint rows of the path of θ + δθ (the rope rows as they are)
+        times = np.arange(cfg.model.horizon) * td.frame_dt
+        path = sim.theta_joint_path(theta + dtheta, times)[..., 0]
+        x_hat = td.q[:4].clone()
+        x_hat[:, :, :2] = (torch.from_numpy(path).float() - obj.q_shift[:2]) / obj.q_scale[:2]
+    err = obj.theta_error(x_hat, td.q[:4])
+    np.testing.assert_allclose(err.numpy(), dtheta.reshape(4, 8), atol=2e-5)
+
+
+def test_tip_metric_training_runs_and_lowers_its_loss(jacobian_dataset: Path,
+                                                      tmp_path_factory: pytest.TempPathFactory
+                                                      ) -> None:
+    run = train_tiny(jacobian_dataset, tmp_path_factory, "tip", space="theta", lambda_tip=1.0,
+                     lambda_q=0.01, steps=60, eval_every=30)
+    recs = [r for r in run_metrics(run) if "loss_tip" in r]
+    assert recs and recs[-1]["loss_tip"] < recs[0]["loss_tip"]
+    assert "val_loss_tip" in run_metrics(run)[-1]
+
+
+def test_tip_metric_needs_the_layer_and_imitation(dataset: Path) -> None:
+    from didp.train.config import TrainError, config_from_preset
+    from didp.train.data import load_training_data
+
+    with pytest.raises(TrainError, match="--lambda-tip: expected a dataset with a Jacobian layer"):
+        load_training_data(dataset, config_from_preset("tiny", lambda_tip=1.0))
+    with pytest.raises(TrainError, match="--lambda-tip: expected --strategy il"):
+        config_from_preset("tiny", strategy="to", lambda_tip=1.0)
