@@ -138,6 +138,7 @@ def test_paper_tables_on_tiny_runs(dataset: Path, tiny_run: Path, tmp_path: Path
     assert "missing run `didp-cpu-kin-il`" in text and "missing run `didp-cpu-full-to`" in text
     assert text.count("| executed |") == 13  # every row of the full/IL run, and the baselines
     assert "nearest θ + refine" in text and "DIDP + refine" in text
+    assert "first-order lookup (stored Jacobians, no rollout) | – | needs the Jacobian layer" in text
     assert "| 2 | executed |" in text  # full adaptation on its own, smaller goal set
     assert (tmp_path / "out" / "tables.md").read_text().strip() == text.strip()
     before = (tmp_path / "out" / "full" / "metrics.json").stat().st_mtime_ns

@@ -49,21 +49,63 @@ def linear_library(rng: np.random.Generator, b: int, k: int
 def test_every_candidate_of_a_linear_map_lands_on_the_goal(rule: str) -> None:
     rng = np.random.default_rng(0)
     goals, near_goals, thetas, jac, g = linear_library(rng, 5, 4)
-    cand, steps = first_order_candidates(goals, near_goals, thetas, jac, damping=0.0)
+    cand, steps = first_order_candidates(goals, near_goals, thetas, jac, damping=0.0,
+                                         chart="cartesian")
     np.testing.assert_allclose(g(cand), np.repeat(goals[:, None], 4, axis=1), atol=1e-10)
     # The step is the minimum-norm one, of norm ‖J⁺ r‖.
     pinv = np.linalg.pinv(jac[0, 0].reshape(3, 8))
     expect = np.linalg.norm((goals[:, None] - near_goals) @ pinv.T, axis=2)
     np.testing.assert_allclose(steps, expect, rtol=1e-10)
-    res = first_order_thetas(goals, near_goals, thetas, jac, FirstOrderConfig(rule=rule,
-                                                                              damping=0.0))
+    res = first_order_thetas(goals, near_goals, thetas, jac, FirstOrderConfig(
+        rule=rule, damping=0.0, chart="cartesian"))
     np.testing.assert_allclose(g(res.theta), goals, atol=1e-10)
+
+
+def test_cylindrical_chart_is_exact_for_a_turn_about_the_vertical_axis() -> None:
+    """g(θ) = R_z(a·θ) p0: the tip moves on a circle, so the linear model in (ρ, ρ₀φ, z) is
+    exact where the Cartesian one cuts the chord."""
+    a = np.zeros(8)
+    a[:4] = 0.1, 0.3, 0.4, 0.2
+    p0 = np.array([1.2, 0.0, -0.4])
+
+    def g(theta: np.ndarray) -> np.ndarray:
+        phi = theta.reshape(*theta.shape[:-2], 8) @ a
+        return np.stack([p0[0] * np.cos(phi), p0[0] * np.sin(phi),
+                         np.full_like(phi, p0[2])], axis=-1)
+
+    theta_k = np.zeros((1, 1, 2, 4))
+    jac = np.zeros((1, 1, 3, 8))
+    jac[0, 0, 1] = p0[0] * a  # at φ = 0 the tip moves along +y
+    jac = jac.reshape(1, 1, 3, 2, 4)
+    goal = g(np.full((1, 2, 4), 0.5))  # φ = 0.5 rad away
+    for chart, tol in (("cylindrical", 1e-9), ("cartesian", None)):
+        cand, _ = first_order_candidates(goal, g(theta_k), theta_k, jac, 1e-12, chart=chart)
+        miss = np.linalg.norm(g(cand[:, 0]) - goal)
+        assert (miss < tol) if tol else (miss > 1e-2), (chart, miss)
+
+
+def test_bounded_step_lands_without_leaving_the_box() -> None:
+    """A neighbour at θ[1, 0]'s upper bound whose free step would push that entry further out:
+    the step keeps it at the bound and reaches the goal with the other entries."""
+    rng = np.random.default_rng(3)
+    jac = rng.normal(size=(1, 3, 8))
+    lo, hi = refine.theta_bounds()
+    theta = np.zeros((1, 8))
+    theta[0, 4] = hi.ravel()[4]
+    r = jac[:, :, 4] * 0.2  # most cheaply reached by moving entry 4 further up
+    free = first_order_candidates(np.zeros((1, 3)) + r, np.zeros((1, 1, 3)),
+                                  theta.reshape(1, 1, 2, 4), jac.reshape(1, 1, 3, 2, 4), 0.0,
+                                  chart="cartesian")[0].reshape(1, 8)
+    assert free[0, 4] == hi.ravel()[4]
+    assert ((free >= lo.ravel()) & (free <= hi.ravel())).all()
+    np.testing.assert_allclose(jac[0] @ (free[0] - theta[0]), r[0], atol=1e-10)
 
 
 def test_step_rule_takes_the_smallest_step() -> None:
     rng = np.random.default_rng(1)
     goals, near_goals, thetas, jac, _ = linear_library(rng, 6, 5)
-    res = first_order_thetas(goals, near_goals, thetas, jac, FirstOrderConfig(rule="step"))
+    res = first_order_thetas(goals, near_goals, thetas, jac, FirstOrderConfig(rule="step",
+                                                                              chart="cartesian"))
     np.testing.assert_array_equal(res.choice, np.argmin(res.steps, axis=1))
 
 
@@ -81,17 +123,19 @@ def test_consensus_prefers_the_candidate_another_model_confirms() -> None:
     near_goals[0, 3, 1] += 0.05  # the map is not linear near candidate 1
     jac = np.broadcast_to(a, (1, 4, 3, 8)).reshape(1, 4, 3, 2, 4).copy()
     res = first_order_thetas(goal, near_goals, thetas.reshape(1, 4, 2, 4), jac,
-                             FirstOrderConfig(rule="consensus", damping=0.0))
+                             FirstOrderConfig(rule="consensus", damping=0.0, chart="cartesian"))
     np.testing.assert_allclose(res.steps[0, :2], [0.1, 0.1])
     assert res.scores[0, 1] > 10 * res.scores[0, 0]
     assert res.scores[0, 3] > 10 * res.scores[0, 2]
     assert res.choice[0] in (0, 2)
     assert first_order_thetas(goal, near_goals, thetas.reshape(1, 4, 2, 4), jac,
-                              FirstOrderConfig(rule="step", damping=0.0)).choice[0] == 2
+                              FirstOrderConfig(rule="step", damping=0.0,
+                                               chart="cartesian")).choice[0] == 2
 
 
 def test_config_is_checked() -> None:
-    for bad in ({"neighbours": 0}, {"damping": -1.0}, {"rule": "best"}, {"curvature": 0.0}):
+    for bad in ({"neighbours": 0}, {"damping": -1.0}, {"rule": "best"}, {"curvature": 0.0},
+                {"chart": "polar"}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             FirstOrderConfig(**bad)  # type: ignore[arg-type]
 
@@ -119,6 +163,17 @@ def test_first_order_policy_beats_the_nearest_theta(jacobian_dataset: Path, tmp_
 
     res = pl.read_parquet(tmp_path / "fo" / "results.parquet")
     np.testing.assert_allclose(tips, res.select("tip_x", "tip_y", "tip_z").to_numpy(), atol=1e-9)
+
+
+def test_paper_tables_gain_the_first_order_row(jacobian_dataset: Path, tmp_path: Path) -> None:
+    from didp.paper_tables import paper_tables
+
+    text = paper_tables(jacobian_dataset, tmp_path / "runs", tmp_path / "out", n_goals=3,
+                        n_goals_full=2, threads=1)
+    row = next(line for line in text.splitlines() if line.startswith("| first-order lookup"))
+    assert "| 3 | executed |" in row
+    nn = json.loads((tmp_path / "out" / "nn-refine" / "metrics.json").read_text())
+    assert nn["settings"]["stored_jacobians"] is True
 
 
 def test_first_order_policy_needs_the_layer(dataset: Path, tmp_path: Path,

@@ -9,7 +9,9 @@
 Policies: ``didp`` (a trained run's samples, optionally adapted at test time), ``nearest`` (the θ
 of the training trajectory whose goal is nearest), and either followed by ``+refine`` (the
 proposal refined in the simulator with exact derivatives, :mod:`didp.refine`; a DIDP joint path
-is projected onto θ first). A run of the θ learning space samples θ itself.
+is projected onto θ first). A run of the θ learning space samples θ itself. ``first-order``
+(a dataset with a Jacobian layer, ``python -m didp.datagen … --jacobians``) steps from the
+nearest training θ with their stored Jacobians, without simulating (:mod:`didp.firstorder`).
 
 The goals are the first ``--n-goals`` of the split, in index order, so every policy is judged on
 the same goals. On a rope-family dataset (``python -m didp.datagen --preset ropes``) each goal
@@ -47,7 +49,7 @@ from didp import sim
 from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
 from didp.data import DatasetError
 from didp.execute import execute_joint_paths, execute_thetas
-from didp.firstorder import FIRST_ORDER_RULES, FirstOrderConfig
+from didp.firstorder import CHARTS, FIRST_ORDER_RULES, FirstOrderConfig
 from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary
 from didp.ropes import nominal_rope, rope_rows
 from didp.throws import THROW_METHODS
@@ -627,8 +629,11 @@ def _parser() -> argparse.ArgumentParser:
                         "stored Jacobian (default 8)")
     p.add_argument("--first-order-rule", choices=FIRST_ORDER_RULES, default=None,
                    help="first-order: how one of the steps is chosen without simulating: step "
-                        "(the smallest) or consensus (the one all the neighbours' linear models "
-                        "expect nearest the goal; default)")
+                        "(the smallest; default) or consensus (the one all the neighbours' "
+                        "linear models expect nearest the goal)")
+    p.add_argument("--first-order-chart", choices=CHARTS, default=None,
+                   help="first-order: the goal's coordinates in which each neighbour's map is "
+                        "linear: cylindrical about joint 1's axis (default) or cartesian")
     p.add_argument("--stored-jacobians", choices=("on", "off"), default="on",
                    help="nearest+refine on a dataset with a Jacobian layer: start from its "
                         "stored tips and Jacobians (on, default) or simulate them (off)")
@@ -685,7 +690,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    ("max_rollouts", args.refine_rollouts),
                                    ("refresh_above", args.refine_refresh_above)) if v is not None}
         fo_opts = {k: v for k, v in (("neighbours", args.neighbours),
-                                     ("rule", args.first_order_rule)) if v is not None}
+                                     ("rule", args.first_order_rule),
+                                     ("chart", args.first_order_chart)) if v is not None}
         res = evaluate(goals, policy=args.policy, run=args.run, data=args.data, tta=args.tta,
                        priors=priors or ("ddp", "kbc"), ddim_steps=args.ddim_steps,
                        seed=args.seed, threads=args.threads, tta_options=opts,

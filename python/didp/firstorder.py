@@ -1,24 +1,28 @@
 """The first-order lookup: θ for a goal from the nearest training trajectories and their exact
-Jacobians, without simulating (docs/benchmark.md, "First-order track").
+Jacobians, without simulating (docs/benchmark.md, "The first-order track").
 
 A dataset with a Jacobian layer (``python -m didp.datagen … --jacobians``) stores, beside every
 training θ_k and its goal g_k = tip(T; θ_k), the exact J_k = d tip(T)/dθ at θ_k (3 × 8, m/rad).
 Around θ_k the goal map is g_k + J_k (θ − θ_k) to first order, so for a goal g each of its K
 nearest training goals proposes the damped minimum-norm step onto it,
 
-    δ_k = J_kᵀ (J_k J_kᵀ + λ I)⁻¹ (g − g_k),   θ̂_k = clip(θ_k + δ_k, bounds)   (λ in m²),
+    δ_k = J_kᵀ (J_k J_kᵀ + λ I)⁻¹ (g − g_k)   (λ in m²),
 
-which its own linear model says lands on g. The models are only first-order: θ̂_k misses by about
-½ δ_kᵀ H δ_k (H the goal map's curvature, not stored), so the question is which candidate to
-trust. The rules (`FirstOrderConfig.rule`):
+kept inside the sampling box (`bounded_step`: an entry the step would push out is held at its
+bound and the others solve again). The goal's coordinates matter at second order: by default the
+map is linearised in cylindrical coordinates (ρ, ρ₀ φ, z) about joint 1's vertical axis
+(`cylindrical`), in which the tip swinging around that axis, the largest motion of a whip, is a
+straight line instead of a chord.
+
+The models are only first-order: θ̂_k misses by about ½ δ_kᵀ H δ_k (H the goal map's curvature,
+not stored), so the question is which candidate to trust. The rules (`FirstOrderConfig.rule`):
 
 - ``"step"``: the smallest step ‖δ_k‖ [rad] (the second-order miss grows as its square);
-- ``"consensus"``: each candidate is scored by what *all* K linear models predict at it,
-  weighed by how near their θ_j are to θ̂_k — a candidate that several neighbours' models agree
-  lands on the goal is more trustworthy than one only its own model vouches for (below).
+- ``"consensus"``: each candidate is scored by what *all* K linear models predict at it, each
+  trusted less the farther its θ_j is from the candidate (`consensus_scores`).
 
-docs/benchmark.md reports the rules and K measured on the benchmark's test goals; a tuning set
-(test goals 2000 …) chose the defaults.
+docs/benchmark.md defines the policy; the README reports it on the benchmark's test goals, and
+docs/refine.md what the alternatives measured (on tuning goals, test goals 2000 …).
 """
 
 from __future__ import annotations
@@ -30,10 +34,11 @@ import numpy as np
 
 from didp.refine import nearest_indices, theta_bounds
 
-__all__ = ["FIRST_ORDER_RULES", "FirstOrderConfig", "FirstOrderResult", "first_order_candidates",
+__all__ = ["CHARTS", "FIRST_ORDER_RULES", "bounded_step", "cylindrical", "FirstOrderConfig", "FirstOrderResult", "first_order_candidates",
            "first_order_thetas"]
 
 FIRST_ORDER_RULES = ("step", "consensus")
+CHARTS = ("cartesian", "cylindrical")
 
 
 @dataclass(frozen=True)
@@ -42,7 +47,8 @@ class FirstOrderConfig:
 
     neighbours: int = 8  # K nearest training goals, each proposing one step
     damping: float = 1e-4  # λ [m²] of the damped step
-    rule: str = "consensus"  # how one of the K candidates is chosen (module docstring)
+    chart: str = "cylindrical"  # the goal's coordinates of the linear models (first_order_candidates)
+    rule: str = "step"  # how one of the K candidates is chosen (module docstring)
     curvature: float = 0.05  # "consensus": the second-order miss per rad² of step [m/rad²]
     floor: float = 1e-4  # "consensus": a model's uncertainty at its own θ [m]
 
@@ -51,6 +57,8 @@ class FirstOrderConfig:
             raise ValueError(f"neighbours: expected an integer >= 1, got {self.neighbours!r}")
         if not (math.isfinite(self.damping) and self.damping >= 0):
             raise ValueError(f"damping: expected a finite number >= 0 [m²], got {self.damping!r}")
+        if self.chart not in CHARTS:
+            raise ValueError(f"chart: expected one of {CHARTS}, got {self.chart!r}")
         if self.rule not in FIRST_ORDER_RULES:
             raise ValueError(f"rule: expected one of {FIRST_ORDER_RULES}, got {self.rule!r}")
         for name in ("curvature", "floor"):
@@ -72,10 +80,53 @@ class FirstOrderResult:
     scores: np.ndarray
 
 
+def bounded_step(jac: np.ndarray, theta: np.ndarray, r: np.ndarray, damping: float,
+                 lo: np.ndarray, hi: np.ndarray, max_passes: int = 8) -> np.ndarray:
+    """The damped minimum-norm step δ with J δ ≈ r that keeps θ + δ inside [lo, hi]: an
+    active-set loop that fixes every entry the free step would push out of the box at its
+    bound, and solves again for the others on what is left of r.
+
+    Args:
+        jac: (n, 3, P); theta: (n, P); r: (n, 3); lo, hi: (P,).
+
+    Returns:
+        δ (n, P).
+    """
+    n, _, p = jac.shape
+    fixed = np.zeros((n, p), dtype=bool)
+    delta = np.zeros((n, p))
+    for _ in range(max_passes):
+        free_jac = np.where(fixed[:, None, :], 0.0, jac)
+        rest = r - np.einsum("ncp,np->nc", jac, np.where(fixed, delta, 0.0))
+        jjt = free_jac @ free_jac.transpose(0, 2, 1) + damping * np.eye(3)
+        step = (free_jac.transpose(0, 2, 1) @ np.linalg.solve(jjt, rest[..., None]))[..., 0]
+        step = np.where(fixed, delta, step)
+        out = ((theta + step < lo) | (theta + step > hi)) & ~fixed
+        delta = np.clip(theta + step, lo, hi) - theta
+        if not out.any():
+            break
+        fixed |= out
+    return delta
+
+
+def cylindrical(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points p (..., 3) [m] in the chart (ρ, ρ₀ φ, z) about the vertical axis, ρ₀ = ρ(p), and the
+    chart's derivative d(ρ, ρ₀ φ, z)/dp (..., 3, 3) at p (φ scaled by ρ₀ so every coordinate is
+    a length; a residual's φ is wrapped by the caller)."""
+    x, y = p[..., 0], p[..., 1]
+    rho = np.hypot(x, y)
+    chart = np.stack([rho, rho * np.arctan2(y, x), p[..., 2]], axis=-1)
+    d = np.zeros(p.shape[:-1] + (3, 3))
+    d[..., 0, 0], d[..., 0, 1] = x / rho, y / rho
+    d[..., 1, 0], d[..., 1, 1] = -y / rho, x / rho
+    d[..., 2, 2] = 1.0
+    return chart, d
+
+
 def first_order_candidates(goals: np.ndarray, near_goals: np.ndarray, near_thetas: np.ndarray,
-                           near_jacobians: np.ndarray, damping: float = 1e-4
-                           ) -> tuple[np.ndarray, np.ndarray]:
-    """Each neighbour's damped step onto its goal (module docstring).
+                           near_jacobians: np.ndarray, damping: float = 1e-4,
+                           chart: str = "cylindrical") -> tuple[np.ndarray, np.ndarray]:
+    """Each neighbour's damped step onto its goal (module docstring), kept in the sampling box.
 
     Args:
         goals: (B, 3) [m].
@@ -83,18 +134,31 @@ def first_order_candidates(goals: np.ndarray, near_goals: np.ndarray, near_theta
         near_thetas: (B, K, 2, 4) their θ [rad].
         near_jacobians: (B, K, 3, 2, 4) their d goal/dθ [m/rad].
         damping: λ [m²].
+        chart: the coordinates of the goal in which the map is linearised: "cartesian" (x, y,
+            z) or "cylindrical" (ρ, ρ₀ φ, z) about the vertical axis of the first joint, in
+            which a move of the tip around that axis is a straight line.
 
     Returns:
-        ``(candidates, steps)``: θ̂ (B, K, 2, 4) [rad], clipped to the sampling box, and the
-        unclipped steps ‖δ_k‖ (B, K) [rad].
+        ``(candidates, steps)``: θ̂ (B, K, 2, 4) [rad] and the steps ‖θ̂_k − θ_k‖ (B, K) [rad].
     """
     b, k = near_goals.shape[:2]
     jac = near_jacobians.reshape(b, k, 3, 8)
     r = goals[:, None, :] - near_goals
-    jjt = jac @ jac.transpose(0, 1, 3, 2) + damping * np.eye(3)
-    delta = (jac.transpose(0, 1, 3, 2) @ np.linalg.solve(jjt, r[..., None]))[..., 0]
+    if chart == "cylindrical":
+        there, d = cylindrical(near_goals)
+        here = cylindrical(np.broadcast_to(goals[:, None, :], near_goals.shape))[0]
+        rho = there[..., 0]
+        r = here - there
+        # the azimuth difference, wrapped into (−π, π], as an arc length at the neighbour's ρ
+        dphi = here[..., 1] / np.maximum(here[..., 0], 1e-12) - there[..., 1] / rho
+        r[..., 1] = rho * ((dphi + np.pi) % (2 * np.pi) - np.pi)
+        jac = d @ jac
+    elif chart != "cartesian":
+        raise ValueError(f"chart: expected 'cartesian' or 'cylindrical', got {chart!r}")
     lo, hi = theta_bounds()
-    cand = np.clip(near_thetas.reshape(b, k, 8) + delta, lo.ravel(), hi.ravel())
+    delta = bounded_step(jac.reshape(b * k, 3, 8), near_thetas.reshape(b * k, 8),
+                         r.reshape(b * k, 3), damping, lo.ravel(), hi.ravel()).reshape(b, k, 8)
+    cand = near_thetas.reshape(b, k, 8) + delta
     return cand.reshape(b, k, 2, 4), np.linalg.norm(delta, axis=2)
 
 
@@ -135,7 +199,7 @@ def first_order_thetas(goals: np.ndarray, near_goals: np.ndarray, near_thetas: n
     """
     cfg = cfg or FirstOrderConfig()
     cand, steps = first_order_candidates(goals, near_goals, near_thetas, near_jacobians,
-                                         cfg.damping)
+                                         cfg.damping, cfg.chart)
     if cfg.rule == "step":
         scores = steps
     else:

@@ -11,8 +11,9 @@
 
 Tables (paper §4): 1 — learning space (kinematic / full, with and without TTA); 2 — strategy
 (IL / TO / IL+TO); 3 — priors of TTA (none / DDP / DDP+KBC); 4 — head vs full adaptation, with
-seconds per goal; and a fifth, the baselines: the nearest training θ, either proposal refined in
-the simulator (`didp.refine`), beside DIDP itself. Every row is an evaluation executed in the simulator (`didp.eval`) on the first
+seconds per goal; and a fifth, the baselines: the nearest training θ, the first-order lookup
+with stored Jacobians (a dataset made with ``--jacobians``: `didp.firstorder`), either proposal
+refined in the simulator (`didp.refine`), beside DIDP itself. Every row is an evaluation executed in the simulator (`didp.eval`) on the first
 ``--n-goals`` test goals; executed and predicted numbers stand side by side with the paper's
 (which are predicted-style numbers: the paper scores its own final configurations). A row whose
 run is missing is listed as missing. Each evaluation is kept in ``--out/ROW/`` and reused when
@@ -99,6 +100,8 @@ def _rows(n_full: int) -> dict[str, list[Row]]:
         ],
         "Baselines — executed in the simulator, and refined with exact derivatives": [
             Row("nn", "nearest training θ", None, policy="nearest"),
+            Row("fo", "first-order lookup (stored Jacobians, no rollout)", None,
+                policy="first-order"),
             Row("nn-refine", f"nearest θ + refine ({NN_SAMPLES} starts)", None,
                 policy="nearest+refine", samples=NN_SAMPLES),
             Row("full", "DIDP (kinematic + dynamics, IL)", "full-il"),
@@ -120,13 +123,19 @@ def _evaluate_row(row: Row, data: str, runs: Path, out: Path, n_goals: int, seed
                   threads: int | None) -> dict[str, Any] | None:
     from didp import eval as didp_eval
 
+    from didp.data import WhipDataset
+
     run = None if row.run is None else runs / RUNS[row.run]
     if run is not None and not (run / "config.json").is_file():
+        return None
+    layer = WhipDataset(data, split="test").has_jacobians
+    if row.policy == "first-order" and not layer:
         return None
     n = row.n_goals or n_goals
     settings = {"policy": row.policy, "run": None if run is None else str(run), "tta": row.tta,
                 "priors": list(row.priors), "n_goals": n, "seed": seed, "options": row.options,
-                "samples": row.samples, "starts": row.starts, "rounds": row.rounds}
+                "samples": row.samples, "starts": row.starts, "rounds": row.rounds,
+                "stored_jacobians": layer}
     cmd = (f"python -m didp.eval --data {data} --policy {row.policy}"
            + (f" --run {run}" if run is not None else "") + f" --n-goals {n}"
            + (f" --tta {row.tta} --priors {','.join(row.priors)}" if row.tta != "none" else "")
@@ -165,8 +174,10 @@ def paper_tables(data: str | os.PathLike[str], runs: str | os.PathLike[str],
                 done[row.key] = _evaluate_row(row, str(data), runs, out, n_goals, seed, threads)
             m = done[row.key]
             if m is None:
-                assert row.run is not None
-                lines.append(f"| {row.label} | – | missing run `{RUNS[row.run]}` | "
+                lack = (f"missing run `{RUNS[row.run]}`" if row.run is not None else
+                        f"needs the Jacobian layer (`python -m didp.datagen --out {data} "
+                        "--jacobians`)")
+                lines.append(f"| {row.label} | – | {lack} | "
                              + " | ".join("–" for _ in range(5)) + " |" + (" – |" if with_time else ""))
                 continue
             secs = f" {m['seconds_per_goal']:.3f} |" if with_time else ""

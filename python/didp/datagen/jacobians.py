@@ -170,15 +170,16 @@ def _shard_checksums(out: Path, cfg: DatagenConfig, meta: dict[str, Any], shards
 
 def _recorded_fingerprint(out: Path, cfg: DatagenConfig) -> str | None:
     """The tangent fingerprint the layer's existing files carry (None if there are none)."""
-    seen = set()
+    seen: set[str] = set()
     for k in range(cfg.n_shards):
         path = jacobian_path(out, k)
         if path.exists():
             try:
-                seen.add(read_shard_header(path).get("tangent_fingerprint"))
+                fingerprint = read_shard_header(path).get("tangent_fingerprint")
             except Exception:
                 continue  # damaged: it will be computed again
-    seen.discard(None)
+            if isinstance(fingerprint, str):
+                seen.add(fingerprint)
     if len(seen) > 1:
         raise DatagenError(f"{out}/{JACOBIAN_DIR}: its files were computed by simulators with "
                            f"different tangent fingerprints ({', '.join(sorted(seen))}); remove "
