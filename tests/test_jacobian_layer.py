@@ -71,6 +71,9 @@ def test_layer_leaves_the_dataset_bytes_alone(plain: Path, layered: Path) -> Non
     assert {k: v for k, v in meta.items() if k != "jacobians"} == plain_meta
     assert "goal_jacobians()" in (layered / "README.md").read_text()
     assert not (layered / ".progress").exists()
+    session = json.loads((layered / "generation.json").read_text())["sessions"][-1]
+    assert session["jacobian_files_written"] == 2 and session["trajectories_differentiated"] == 16
+    assert session["finished"] is True
 
 
 def test_made_with_the_dataset_equals_added_later(layered: Path, tmp_path: Path) -> None:

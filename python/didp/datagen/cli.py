@@ -146,7 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         argv=command, shards=shards)
         if args.jacobians:
             meta = add_jacobians(out, threads=cfg.threads, shards=shards,
-                                 progress=not args.quiet)
+                                 progress=not args.quiet, argv=command)
             if "jacobians" in meta:
                 print(f"{out}: Jacobian layer complete: {layer_summary(meta)}")
         if meta.get("status") == "complete":

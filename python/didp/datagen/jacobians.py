@@ -29,7 +29,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +41,7 @@ from didp.datagen.layout import (CARD_FILE, META_FILE, PROGRESS_DIR, DatagenErro
                                  shard_file, shard_path)
 from didp.datagen.locks import directory_lock, shard_locks
 from didp.datagen.meta import FINGERPRINT_THETA, read_meta
+from didp.datagen.sessions import Session
 from didp.datagen.shards import read_shard, read_shard_header, shard_rows, write_shard
 
 JACOBIAN_DIR = "jacobians"
@@ -188,10 +189,12 @@ def _recorded_fingerprint(out: Path, cfg: DatagenConfig) -> str | None:
 
 
 def fill_jacobians(out: str | os.PathLike[str], cfg: DatagenConfig, model: Any, *,
-                   shards: range | None = None, progress: bool = True) -> int:
+                   shards: range | None = None, progress: bool = True,
+                   argv: Sequence[str] | None = None) -> int:
     """Compute the Jacobian files of `shards` (default all) that are missing or do not check out;
     returns how many were written. The shards themselves must be done (a finished dataset, or the
-    shards of a ``--shards`` run)."""
+    shards of a ``--shards`` run). The run is recorded in generation.json (`argv` is only
+    recorded there)."""
     from tqdm import tqdm
 
     out = Path(out)
@@ -216,13 +219,20 @@ def fill_jacobians(out: str | os.PathLike[str], cfg: DatagenConfig, model: Any, 
                    initial=sum(shard_rows(cfg, k) for k in todo if k not in missing),
                    unit="traj", desc="jacobians", disable=not progress, dynamic_ncols=True,
                    smoothing=0.05)
+        session = Session(argv, shards=None if shards is None else f"{todo.start}:{todo.stop}",
+                          threads=cfg.threads, jacobian_files_reused=len(todo) - len(missing),
+                          jacobian_files_written=0, trajectories_differentiated=0)
         try:
             for k in missing:
                 arrays = compute_jacobians(out, k, cfg, model, bar.update)
                 write_shard(jacobian_path(out, k), arrays,
                             jacobian_header(cfg, k, checksums[k], fingerprint))
+                session.entry["jacobian_files_written"] += 1
+                session.entry["trajectories_differentiated"] += len(arrays["id"])
+                session.record(out)
         finally:
             bar.close()
+        session.record(out, finished=True)
     return len(missing)
 
 
@@ -276,9 +286,10 @@ def finish_jacobians(out: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def add_jacobians(out: str | os.PathLike[str], *, threads: int | None = None,
-                  shards: range | None = None, progress: bool = True) -> dict[str, Any]:
+                  shards: range | None = None, progress: bool = True,
+                  argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Fill the layer of the dataset in `out` (its `shards`, default all) and, over all shards of a
-    finished dataset, list it in meta.json; returns meta.json."""
+    finished dataset, list it in meta.json; returns meta.json (`argv`: for generation.json)."""
     from didp import sim
 
     out = Path(out)
@@ -287,7 +298,7 @@ def add_jacobians(out: str | os.PathLike[str], *, threads: int | None = None,
         raise DatagenError(f"--jacobians: {out} holds no dataset ({META_FILE} is missing)")
     cfg = DatagenConfig(**{**meta["config"], "threads": threads})
     model = sim.WhipModel.from_dict(meta["model"])
-    fill_jacobians(out, cfg, model, shards=shards, progress=progress)
+    fill_jacobians(out, cfg, model, shards=shards, progress=progress, argv=argv)
     if shards is None and meta.get("status") == "complete":
         return finish_jacobians(out)
     return read_meta(out) or meta
