@@ -286,3 +286,29 @@ def test_tip_metric_needs_the_layer_and_imitation(dataset: Path) -> None:
         load_training_data(dataset, config_from_preset("tiny", lambda_tip=1.0))
     with pytest.raises(TrainError, match="--lambda-tip: expected --strategy il"):
         config_from_preset("tiny", strategy="to", lambda_tip=1.0)
+
+
+def test_bench_executes_every_candidate(jacobian_dataset: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    from didp.bench import main as bench_main, print_first_order
+
+    errs = print_first_order(jacobian_dataset, 6, 0, 4, 1)
+    text = capsys.readouterr().out
+    assert text.count("| best of K (executed) |") == 2 * 3  # K = 1, 2, 4 per chart
+    for chart, err in errs.items():
+        assert err.shape == (6, 4)
+        # the best of K never loses to a rule among the same K
+        res = first_order_thetas(WhipDataset(jacobian_dataset, "test").goals()[:6],
+                                 *_neighbours(jacobian_dataset, 6, 4),
+                                 FirstOrderConfig(neighbours=4, chart=chart))
+        tips, _ = sim.rollout_jacobian(res.theta, threads=1)
+        chosen = np.linalg.norm(tips - WhipDataset(jacobian_dataset, "test").goals()[:6], axis=1)
+        np.testing.assert_allclose(chosen, err[np.arange(6), res.choice], atol=1e-9)
+        assert (np.nanmin(err, axis=1) <= chosen + 1e-12).all()
+    assert bench_main(["first-order", "--data", "/nonexistent"]) == 2
+
+
+def _neighbours(data: Path, n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    train = WhipDataset(data, "train")
+    idx = refine.nearest_indices(WhipDataset(data, "test").goals()[:n], train.goals(), k=k)
+    return train.goals()[idx], train.thetas()[idx], train.goal_jacobians()[idx]

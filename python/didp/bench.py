@@ -566,6 +566,52 @@ def print_sensitivity(data: Path, n: int, threads: int | None) -> np.ndarray:
     return median
 
 
+def print_first_order(data: Path, n_goals: int, goal_offset: int, neighbours: int,
+                      threads: int | None) -> dict[str, np.ndarray]:
+    """The first-order lookup's candidates executed, all of them (K rollouts per goal): per chart,
+    rule and K, the executed distance of the chosen candidate, and of the best of the K (what a
+    perfect rule would reach). Needs DATA's Jacobian layer; returns {chart: errors (B, K)}."""
+    from didp.data import WhipDataset
+    from didp.execute import execute_thetas
+    from didp.firstorder import CHARTS, FirstOrderConfig, consensus_scores, first_order_candidates
+    from didp.metrics import SUCCESS_THRESHOLDS_M
+    from didp.refine import nearest_indices
+
+    train = WhipDataset(data, split="train")
+    goals = WhipDataset(data, split="test").goals()[goal_offset:goal_offset + n_goals]
+    g, th, jac = train.goals(), train.thetas(), train.goal_jacobians()
+    idx = nearest_indices(goals, g, k=neighbours)
+    b = len(goals)
+    print(f"{data}: test goals {goal_offset} … {goal_offset + b - 1}, {len(g):,} training "
+          f"trajectories, every candidate of the {neighbours} nearest executed")
+    print("| chart | rule | K | executed mean | median | < 1 cm | < 2 mm |")
+    print("|---|---|---|---|---|---|---|")
+
+    def row(chart: str, rule: str, k: int, e: np.ndarray) -> None:
+        e = np.nan_to_num(e, nan=np.inf)
+        fin = e[np.isfinite(e)]
+        print(f"| {chart} | {rule} | {k} | {1e3 * fin.mean():.2f} mm | {1e3 * np.median(fin):.2f} mm"
+              f" | {np.mean(e < SUCCESS_THRESHOLDS_M['1cm']):.3f} | {np.mean(e < 2e-3):.3f} |")
+
+    out = {}
+    defaults = FirstOrderConfig()
+    for chart in CHARTS:
+        cand, steps = first_order_candidates(goals, g[idx], th[idx], jac[idx], chart=chart)
+        tips, _ = execute_thetas(cand.reshape(-1, 2, 4), threads=threads)
+        err = np.linalg.norm(tips.reshape(b, neighbours, 3) - goals[:, None], axis=2)
+        out[chart] = err
+        rows = np.arange(b)
+        k = 1
+        while k <= neighbours:
+            row(chart, "step", k, err[rows, np.argmin(steps[:, :k], axis=1)])
+            cons = consensus_scores(goals, g[idx[:, :k]], th[idx[:, :k]], jac[idx[:, :k]],
+                                    cand[:, :k], defaults.curvature, defaults.floor)
+            row(chart, "consensus", k, err[rows, np.argmin(cons, axis=1)])
+            row(chart, "best of K (executed)", k, np.nan_to_num(err[:, :k], nan=np.inf).min(1))
+            k *= 2
+    return out
+
+
 def print_throws(dirs: list[Path], figure: Path | None) -> None:
     """Success against the number of throws for throw evaluations (their metrics.json)."""
     from didp.throws import throws_figure, throws_table
@@ -646,6 +692,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sensitivity", type=Path, default=None, metavar="DATA",
                    help="instead: the tip's sensitivity to the rope's features over the first "
                         "--n-theta training trajectories of the rope-family dataset DATA")
+    p = sub.add_parser("first-order", help="the first-order lookup's candidates executed: "
+                                           "each rule and K against the best of K")
+    p.add_argument("--data", type=Path, required=True, help="a dataset with a Jacobian layer")
+    p.add_argument("--n-goals", type=int, default=300)
+    p.add_argument("--goal-offset", type=int, default=2000,
+                   help="first test goal (default: outside the reported first 1,000)")
+    p.add_argument("--neighbours", type=int, default=16)
+    p.add_argument("--threads", type=int, default=None)
     p = sub.add_parser("throws", help="throw evaluations on hidden ropes against the throws")
     p.add_argument("dirs", type=Path, nargs="+")
     p.add_argument("--figure", type=Path, default=None, help="also draw success against throws")
@@ -658,6 +712,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "throws":
         print_throws(args.dirs, args.figure)
+        return 0
+    if args.command == "first-order":
+        try:
+            print_first_order(args.data, args.n_goals, args.goal_offset, args.neighbours,
+                              args.threads)
+        except (ValueError, OSError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         return 0
     if args.command == "paper-tables":
         from didp.paper_tables import paper_tables
