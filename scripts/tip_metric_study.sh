@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The tip-metric imitation loss against today's (docs/training.md): in each learning space SPACE
+# (default "theta full") two runs of the `cpu` preset side by side, one thread each, so they
+# train for equal time: today's ‖Q − Q̂0‖² (--lambda-q 1) and the tip metric ‖J (θ̂ − θ)‖² / σ_goal²
+# with a small ridge (--lambda-tip 1 --lambda-q RIDGE, default 0.01). Each run is then evaluated
+# on the first N_GOALS test goals (default 1000), executed without refinement; ends with the
+# tables of `python -m didp.bench runs` and `evals`.
+#   scripts/tip_metric_study.sh [DATA] [OUT]        (defaults: data/whip-paper, runs/tip-metric)
+# DATA needs its Jacobian layer (`python -m didp.datagen --out DATA --jacobians`). STEPS
+# overrides the preset's steps (shorter comparisons); a finished run or evaluation is not run
+# again.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+DATA="${1:-data/whip-paper}"
+OUT="${2:-runs/tip-metric}"
+N="${N_GOALS:-1000}"
+RIDGE="${RIDGE:-0.01}"
+# shellcheck disable=SC1091
+source "${DIDP_VENV:-$ROOT/.venv}/bin/activate"
+trained() { python -c "import json, sys; sys.exit(json.load(open(sys.argv[1]))['state'] != 'finished')" "$1/status.json" 2>/dev/null; }
+steps=()
+[ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
+for space in ${SPACE:-theta full}; do
+    trained "$OUT/$space-q" || python -m didp.train --data "$DATA" --out "$OUT/$space-q" \
+        --space "$space" "${steps[@]}" --threads 1 --no-progress &
+    trained "$OUT/$space-tip" || python -m didp.train --data "$DATA" --out "$OUT/$space-tip" \
+        --space "$space" --lambda-tip 1 --lambda-q "$RIDGE" "${steps[@]}" --threads 1 \
+        --no-progress &
+    wait
+    for loss in q tip; do
+        [ -f "$OUT/eval-$space-$loss/metrics.json" ] || python -m didp.eval --data "$DATA" \
+            --run "$OUT/$space-$loss" --n-goals "$N" --threads 2 --no-figures \
+            --out "$OUT/eval-$space-$loss" > /dev/null
+    done
+done
+python -m didp.bench runs "$OUT"/*-q "$OUT"/*-tip
+python -m didp.bench evals "$OUT"/eval-*
