@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The first-order track (docs/benchmark.md): policies that use the dataset's exact Jacobians.
-# On the tuning goals (N_TUNE test goals from 2000, default 300) the first-order lookup's choices
+# On the tuning goals (N_TUNE test goals from TUNE_OFFSET; defaults 300 and 2000) the first-order lookup's choices
 # (neighbours K = 4, 8, 16; the consensus rule; the Cartesian chart); on the first N_GOALS test
 # goals (default 1000) nearest, first-order, and nearest + refine started from the stored
 # Jacobians and from simulated ones, one after the other (their seconds per goal compare);
@@ -14,20 +14,20 @@ DATA="${1:-data/whip-paper}"
 OUT="${2:-runs/first-order}"
 N="${N_GOALS:-1000}"
 N_TUNE="${N_TUNE:-300}"
-# shellcheck disable=SC1091
-source "${DIDP_VENV:-$ROOT/.venv}/bin/activate"
-run() {  # NAME N OFFSET ARGS...
+TUNE_OFFSET="${TUNE_OFFSET:-2000}"
+STUDY=first-order
+COMMON=(--data "$DATA" --threads "${THREADS:-2}" --no-figures)
+# shellcheck source=scripts/lib/study.sh
+source "$ROOT/scripts/lib/study.sh"
+run() {  # NAME N OFFSET ARGS...: an evaluation on N test goals from OFFSET
     local name="$1" n="$2" offset="$3"; shift 3
-    [ -f "$OUT/$name/metrics.json" ] && return
-    echo "[first-order] $name: $*"
-    python -m didp.eval --data "$DATA" --n-goals "$n" --goal-offset "$offset" \
-        --threads "${THREADS:-2}" --no-figures --out "$OUT/$name" "$@" > /dev/null
+    study "$name" --n-goals "$n" --goal-offset "$offset" "$@"
 }
 for k in 4 8 16; do
-    run "tune/k$k" "$N_TUNE" 2000 --policy first-order --neighbours "$k"
+    run "tune/k$k" "$N_TUNE" "$TUNE_OFFSET" --policy first-order --neighbours "$k"
 done
-run tune/consensus "$N_TUNE" 2000 --policy first-order --first-order-rule consensus
-run tune/cartesian "$N_TUNE" 2000 --policy first-order --first-order-chart cartesian
+run tune/consensus "$N_TUNE" "$TUNE_OFFSET" --policy first-order --first-order-rule consensus
+run tune/cartesian "$N_TUNE" "$TUNE_OFFSET" --policy first-order --first-order-chart cartesian
 run nearest "$N" 0 --policy nearest
 run first-order "$N" 0 --policy first-order
 run nearest-refine-stored "$N" 0 --policy nearest+refine

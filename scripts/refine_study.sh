@@ -11,16 +11,11 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 RUN="${1:?usage: refine_study.sh RUN [DATA] [OUT]}"
 DATA="${2:-data/whip-paper}"
 OUT="${3:-runs/refine-study}"
-# shellcheck disable=SC1091
-source "${DIDP_VENV:-$ROOT/.venv}/bin/activate"
-common=(--data "$DATA" --n-goals "${N_GOALS:-100}" --goal-offset 2000 --no-figures
+STUDY=refine-study
+COMMON=(--data "$DATA" --n-goals "${N_GOALS:-100}" --goal-offset 2000 --no-figures
         --threads "${THREADS:-1}")
-study() {  # NAME ARGS...
-    local name="$1"; shift
-    [ -f "$OUT/$name/metrics.json" ] && return
-    echo "[refine-study] $name: $*"
-    python -m didp.eval "${common[@]}" "$@" --out "$OUT/$name" > /dev/null
-}
+# shellcheck source=scripts/lib/study.sh
+source "$ROOT/scripts/lib/study.sh"
 # The first studies were measured with an exact Jacobian at every trial point, 8 per start.
 exact=(--refine-jacobian exact --refine-iters 8)
 # DIDP proposals: θ fitted to the joint path, against the path's own spline knots
@@ -34,7 +29,7 @@ study nearest-s8-k4 --policy nearest+refine --samples 8 --starts 4 "${exact[@]}"
 # the iteration budget per start
 study nearest-s4-iter16 --policy nearest+refine --samples 4 --refine-jacobian exact --refine-iters 16
 # The Jacobian at the trial points: exact, or secant updates between exact ones (the default);
-# 300 goals, 2 threads, three rounds of 8 DIDP samples (the later options override `common`).
+# 300 goals, 2 threads, three rounds of 8 DIDP samples (the later options override COMMON's).
 jac=(--policy didp+refine --run "$RUN" --samples 8 --starts 4 --rounds 3 --n-goals 300 --threads 2)
 study jac-exact "${jac[@]}" "${exact[@]}"
 study jac-broyden-half "${jac[@]}" --refine-iters 8 --refine-rollouts 16 --refine-refresh-above 0.5

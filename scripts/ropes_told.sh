@@ -14,20 +14,18 @@ DATA="${1:-data/whip-ropes}"
 OUT="${2:-runs/ropes}"
 N="${N_GOALS:-1000}"
 N_REFINE="${N_REFINE_GOALS:-$N}"
-# shellcheck disable=SC1091
-source "${DIDP_VENV:-$ROOT/.venv}/bin/activate"
-trained() { python -c "import json, sys; sys.exit(json.load(open(sys.argv[1]))['state'] != 'finished')" "$1/status.json" 2>/dev/null; }
+STUDY=ropes-told
+COMMON=(--data "$DATA" --threads "${THREADS:-2}" --no-figures)
+# shellcheck source=scripts/lib/study.sh
+source "$ROOT/scripts/lib/study.sh"
 for c in 1 0; do
     trained "$OUT/theta-rope$c" || python -m didp.train --data "$DATA" --out "$OUT/theta-rope$c" \
         --space theta --rope-condition "$c" --steps 2000 --threads 1 --no-progress &
 done
 wait
-run() {  # NAME N ARGS...
+run() {  # NAME N ARGS...: an evaluation on the first N test goals
     local name="$1" n="$2"; shift 2
-    [ -f "$OUT/$name/metrics.json" ] && return
-    echo "[ropes-told] $name: $*"
-    python -m didp.eval --data "$DATA" --n-goals "$n" --threads "${THREADS:-2}" --no-figures \
-        --out "$OUT/$name" "$@" > /dev/null
+    study "$name" --n-goals "$n" "$@"
 }
 run nearest "$N" --policy nearest
 run nearest-refine "$N" --policy nearest+refine --rounds 3

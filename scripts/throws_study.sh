@@ -21,14 +21,13 @@ N="${N_GOALS:-1000}"
 N_OTHER="${N_OTHER_GOALS:-$N}"
 N_NOISE="${N_NOISE_GOALS:-$N}"
 N_BASELINE="${N_BASELINE_GOALS:-$N}"
-# shellcheck disable=SC1091
-source "${DIDP_VENV:-$ROOT/.venv}/bin/activate"
-run() {  # NAME N ARGS...
+STUDY=throws-study
+COMMON=(--data "$DATA" --threads "${THREADS:-2}" --no-figures)
+# shellcheck source=scripts/lib/study.sh
+source "$ROOT/scripts/lib/study.sh"
+run() {  # NAME N ARGS...: an evaluation on the first N test goals
     local name="$1" n="$2"; shift 2
-    [ -f "$OUT/$name/metrics.json" ] && return
-    echo "[throws-study] $name: $*"
-    python -m didp.eval --data "$DATA" --n-goals "$n" --threads "${THREADS:-2}" --no-figures \
-        --out "$OUT/$name" "$@" > /dev/null
+    study "$name" --n-goals "$n" "$@"
 }
 run nominal "$N" --policy nearest+refine --rope nominal
 run identify-random "$N" --policy identify --true-rope random --nominal-plan "$OUT/nominal"

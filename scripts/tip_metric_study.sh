@@ -15,9 +15,10 @@ DATA="${1:-data/whip-paper}"
 OUT="${2:-runs/tip-metric}"
 N="${N_GOALS:-1000}"
 RIDGE="${RIDGE:-0.01}"
-# shellcheck disable=SC1091
-source "${DIDP_VENV:-$ROOT/.venv}/bin/activate"
-trained() { python -c "import json, sys; sys.exit(json.load(open(sys.argv[1]))['state'] != 'finished')" "$1/status.json" 2>/dev/null; }
+STUDY=tip-metric
+COMMON=(--data "$DATA" --n-goals "$N" --threads 2 --no-figures)
+# shellcheck source=scripts/lib/study.sh
+source "$ROOT/scripts/lib/study.sh"
 steps=()
 [ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
 for space in ${SPACE:-theta full}; do
@@ -28,9 +29,7 @@ for space in ${SPACE:-theta full}; do
         --no-progress &
     wait
     for loss in q tip; do
-        [ -f "$OUT/eval-$space-$loss/metrics.json" ] || python -m didp.eval --data "$DATA" \
-            --run "$OUT/$space-$loss" --n-goals "$N" --threads 2 --no-figures \
-            --out "$OUT/eval-$space-$loss" > /dev/null
+        study "eval-$space-$loss" --run "$OUT/$space-$loss"
     done
 done
 python -m didp.bench runs "$OUT"/*-q "$OUT"/*-tip

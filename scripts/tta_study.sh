@@ -8,15 +8,10 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 RUN="${1:?usage: tta_study.sh RUN [DATA] [OUT]}"
 DATA="${2:-data/whip-paper}"
 OUT="${3:-runs/tta-study}"
-# shellcheck disable=SC1091
-source "${DIDP_VENV:-$ROOT/.venv}/bin/activate"
-common=(--data "$DATA" --run "$RUN" --n-goals "${N_GOALS:-200}" --goal-offset 2000 --no-figures)
-study() {  # NAME ARGS...
-    local name="$1"; shift
-    [ -f "$OUT/$name/metrics.json" ] && return
-    echo "[tta-study] $name: $*"
-    python -m didp.eval "${common[@]}" "$@" --out "$OUT/$name" > /dev/null
-}
+STUDY=tta-study
+COMMON=(--data "$DATA" --run "$RUN" --n-goals "${N_GOALS:-200}" --goal-offset 2000 --no-figures)
+# shellcheck source=scripts/lib/study.sh
+source "$ROOT/scripts/lib/study.sh"
 study none
 study ddp --tta head --priors ddp
 study ddp+kbc --tta head --priors ddp,kbc
