@@ -17,7 +17,8 @@ import torch
 from didp import eval as didp_eval
 from didp import losses, refine, sim
 from didp.data import WhipDataset
-from didp.firstorder import FirstOrderConfig, first_order_candidates, first_order_thetas
+from didp.firstorder import (THETA_METRIC, FirstOrderConfig, first_order_candidates,
+                             first_order_thetas, fit_metric)
 
 from conftest import run_metrics, train_tiny
 
@@ -84,6 +85,32 @@ def test_cylindrical_chart_is_exact_for_a_turn_about_the_vertical_axis() -> None
         assert (miss < tol) if tol else (miss > 1e-2), (chart, miss)
 
 
+def test_weighted_step_is_the_smallest_in_its_metric() -> None:
+    """With weights w the step is the minimum of Σ w_i δ_i² among the steps that land: any other
+    landing step (the weighted one plus a null-space move) is longer in that metric."""
+    rng = np.random.default_rng(4)
+    goals, near_goals, thetas, jac, g = linear_library(rng, 3, 2)
+    w = np.array([2.9, 2.0, 1.6, 0.16, 0.48, 0.64, 0.36, 0.16])
+    cand, steps = first_order_candidates(goals, near_goals, thetas, jac, 0.0, "cartesian", w)
+    np.testing.assert_allclose(g(cand), np.repeat(goals[:, None], 2, axis=1), atol=1e-10)
+    delta = (cand - thetas).reshape(3, 2, 8)
+    np.testing.assert_allclose(steps, np.sqrt((w * delta**2).sum(-1)), rtol=1e-12)
+    a = jac[0, 0].reshape(3, 8)
+    null = np.linalg.svd(a)[2][3:]  # a basis of J's null space
+    for _ in range(5):
+        other = delta + rng.normal(size=(3, 2, 5)) @ null * 0.1
+        assert (np.sqrt((w * other**2).sum(-1)) > steps).all()
+
+
+def test_fit_metric_recovers_the_weights_of_a_quadratic_miss() -> None:
+    rng = np.random.default_rng(5)
+    w = np.array([3.0, 2.0, 1.0, 0.5, 0.5, 0.5, 0.25, 0.25])
+    w = 8 * w / w.sum()
+    steps = rng.normal(scale=0.1, size=(4000, 8))
+    misses = 0.07 * (steps**2 @ w) * np.exp(rng.normal(scale=0.05, size=4000))
+    np.testing.assert_allclose(fit_metric(steps, misses, floor=0.0), w, rtol=0.05)
+
+
 def test_bounded_step_lands_without_leaving_the_box() -> None:
     """A neighbour at θ[1, 0]'s upper bound whose free step would push that entry further out:
     the step keeps it at the bound and reaches the goal with the other entries."""
@@ -123,19 +150,20 @@ def test_consensus_prefers_the_candidate_another_model_confirms() -> None:
     near_goals[0, 3, 1] += 0.05  # the map is not linear near candidate 1
     jac = np.broadcast_to(a, (1, 4, 3, 8)).reshape(1, 4, 3, 2, 4).copy()
     res = first_order_thetas(goal, near_goals, thetas.reshape(1, 4, 2, 4), jac,
-                             FirstOrderConfig(rule="consensus", damping=0.0, chart="cartesian"))
+                             FirstOrderConfig(rule="consensus", damping=0.0, chart="cartesian",
+                                              metric=None))
     np.testing.assert_allclose(res.steps[0, :2], [0.1, 0.1])
     assert res.scores[0, 1] > 10 * res.scores[0, 0]
     assert res.scores[0, 3] > 10 * res.scores[0, 2]
     assert res.choice[0] in (0, 2)
     assert first_order_thetas(goal, near_goals, thetas.reshape(1, 4, 2, 4), jac,
-                              FirstOrderConfig(rule="step", damping=0.0,
-                                               chart="cartesian")).choice[0] == 2
+                              FirstOrderConfig(rule="step", damping=0.0, chart="cartesian",
+                                               metric=None)).choice[0] == 2
 
 
 def test_config_is_checked() -> None:
     for bad in ({"neighbours": 0}, {"damping": -1.0}, {"rule": "best"}, {"curvature": 0.0},
-                {"chart": "polar"}):
+                {"chart": "polar"}, {"metric": (1.0,) * 7}, {"metric": (1.0,) * 7 + (0.0,)}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             FirstOrderConfig(**bad)  # type: ignore[arg-type]
 
@@ -294,13 +322,17 @@ def test_bench_executes_every_candidate(jacobian_dataset: Path,
 
     errs = print_first_order(jacobian_dataset, 6, 0, 4, 1)
     text = capsys.readouterr().out
-    assert text.count("| best of K (executed) |") == 2 * 3  # K = 1, 2, 4 per chart
-    for chart, err in errs.items():
+    assert text.count("| best of K (executed) |") == 3 * 3  # K = 1, 2, 4 per chart and metric
+    assert "fit_metric of these steps" in text
+    for name, err in errs.items():
         assert err.shape == (6, 4)
+        chart, metric = name.split(", ")
         # the best of K never loses to a rule among the same K
         res = first_order_thetas(WhipDataset(jacobian_dataset, "test").goals()[:6],
                                  *_neighbours(jacobian_dataset, 6, 4),
-                                 FirstOrderConfig(neighbours=4, chart=chart))
+                                 FirstOrderConfig(neighbours=4, chart=chart,
+                                                  metric=None if metric == "Euclidean"
+                                                  else THETA_METRIC))
         tips, _ = sim.rollout_jacobian(res.theta, threads=1)
         chosen = np.linalg.norm(tips - WhipDataset(jacobian_dataset, "test").goals()[:6], axis=1)
         np.testing.assert_allclose(chosen, err[np.arange(6), res.choice], atol=1e-9)

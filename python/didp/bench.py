@@ -569,11 +569,13 @@ def print_sensitivity(data: Path, n: int, threads: int | None) -> np.ndarray:
 def print_first_order(data: Path, n_goals: int, goal_offset: int, neighbours: int,
                       threads: int | None) -> dict[str, np.ndarray]:
     """The first-order lookup's candidates executed, all of them (K rollouts per goal): per chart,
-    rule and K, the executed distance of the chosen candidate, and of the best of the K (what a
-    perfect rule would reach). Needs DATA's Jacobian layer; returns {chart: errors (B, K)}."""
+    metric, rule and K, the executed distance of the chosen candidate, and of the best of the K
+    (what a perfect rule would reach); and the metric `fit_metric` fits to the Euclidean steps.
+    Needs DATA's Jacobian layer; returns {"chart, metric": errors (B, K)}."""
     from didp.data import WhipDataset
     from didp.execute import execute_thetas
-    from didp.firstorder import CHARTS, FirstOrderConfig, consensus_scores, first_order_candidates
+    from didp.firstorder import (CHARTS, THETA_METRIC, FirstOrderConfig, consensus_scores,
+                                 first_order_candidates, fit_metric)
     from didp.metrics import SUCCESS_THRESHOLDS_M
     from didp.refine import nearest_indices
 
@@ -584,7 +586,7 @@ def print_first_order(data: Path, n_goals: int, goal_offset: int, neighbours: in
     b = len(goals)
     print(f"{data}: test goals {goal_offset} … {goal_offset + b - 1}, {len(g):,} training "
           f"trajectories, every candidate of the {neighbours} nearest executed")
-    print("| chart | rule | K | executed mean | median | < 1 cm | < 2 mm |")
+    print("| chart, metric | rule | K | executed mean | median | < 1 cm | < 2 mm |")
     print("|---|---|---|---|---|---|---|")
 
     def row(chart: str, rule: str, k: int, e: np.ndarray) -> None:
@@ -595,20 +597,27 @@ def print_first_order(data: Path, n_goals: int, goal_offset: int, neighbours: in
 
     out = {}
     defaults = FirstOrderConfig()
-    for chart in CHARTS:
-        cand, steps = first_order_candidates(goals, g[idx], th[idx], jac[idx], chart=chart)
+    for chart, metric in [(c, None) for c in CHARTS] + [("cylindrical", THETA_METRIC)]:
+        name = f"{chart}, {'Euclidean' if metric is None else 'THETA_METRIC'}"
+        cand, steps = first_order_candidates(goals, g[idx], th[idx], jac[idx], chart=chart,
+                                             metric=metric)
         tips, _ = execute_thetas(cand.reshape(-1, 2, 4), threads=threads)
         err = np.linalg.norm(tips.reshape(b, neighbours, 3) - goals[:, None], axis=2)
-        out[chart] = err
+        out[name] = err
         rows = np.arange(b)
         k = 1
         while k <= neighbours:
-            row(chart, "step", k, err[rows, np.argmin(steps[:, :k], axis=1)])
+            row(name, "step", k, err[rows, np.argmin(steps[:, :k], axis=1)])
             cons = consensus_scores(goals, g[idx[:, :k]], th[idx[:, :k]], jac[idx[:, :k]],
                                     cand[:, :k], defaults.curvature, defaults.floor)
-            row(chart, "consensus", k, err[rows, np.argmin(cons, axis=1)])
-            row(chart, "best of K (executed)", k, np.nan_to_num(err[:, :k], nan=np.inf).min(1))
+            row(name, "consensus", k, err[rows, np.argmin(cons, axis=1)])
+            row(name, "best of K (executed)", k, np.nan_to_num(err[:, :k], nan=np.inf).min(1))
             k *= 2
+        if chart == "cylindrical" and metric is None:
+            delta = (cand - th[idx]).reshape(-1, 8)
+            fitted = fit_metric(delta, err.ravel())
+            print(f"fit_metric of these steps (θ row by row, mean 1): "
+                  f"{', '.join(f'{w:.2f}' for w in fitted)}")
     return out
 
 

@@ -9,7 +9,9 @@ nearest training goals proposes the damped minimum-norm step onto it,
     δ_k = J_kᵀ (J_k J_kᵀ + λ I)⁻¹ (g − g_k)   (λ in m²),
 
 kept inside the sampling box (`bounded_step`: an entry the step would push out is held at its
-bound and the others solve again). The goal's coordinates matter at second order: by default the
+bound and the others solve again). "Minimum-norm" is in a metric on θ, ‖δ‖²_w = Σ_i w_i δ_i²
+(`THETA_METRIC`, fitted to where the second-order misses come from: `fit_metric`), so a step
+prefers the set points that bend the goal map least. The goal's coordinates matter at second order: by default the
 map is linearised in cylindrical coordinates (ρ, ρ₀ φ, z) about joint 1's vertical axis
 (`cylindrical`), in which the tip swinging around that axis, the largest motion of a whip, is a
 straight line instead of a chord.
@@ -17,7 +19,7 @@ straight line instead of a chord.
 The models are only first-order: θ̂_k misses by about ½ δ_kᵀ H δ_k (H the goal map's curvature,
 not stored), so the question is which candidate to trust. The rules (`FirstOrderConfig.rule`):
 
-- ``"step"``: the smallest step ‖δ_k‖ [rad] (the second-order miss grows as its square);
+- ``"step"``: the smallest step ‖δ_k‖_w [rad] (the second-order miss grows as its square);
 - ``"consensus"``: each candidate is scored by what *all* K linear models predict at it, each
   trusted less the farther its θ_j is from the candidate (`consensus_scores`).
 
@@ -28,16 +30,24 @@ docs/refine.md what the alternatives measured (on tuning goals, test goals 2000 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from didp.refine import nearest_indices, theta_bounds
 
-__all__ = ["CHARTS", "FIRST_ORDER_RULES", "bounded_step", "cylindrical", "FirstOrderConfig", "FirstOrderResult", "first_order_candidates",
-           "first_order_thetas"]
+__all__ = ["CHARTS", "FIRST_ORDER_RULES", "THETA_METRIC", "FirstOrderConfig", "FirstOrderResult",
+           "bounded_step", "consensus_scores", "cylindrical", "first_order_candidates",
+           "first_order_thetas", "fit_metric"]
 
 FIRST_ORDER_RULES = ("step", "consensus")
+# The step's metric on θ (θ[0, 0…3], θ[1, 0…3]): how much a radian of each entry bends the goal
+# map, fitted to the executed misses of Euclidean steps (`fit_metric`) on tuning goals, test goals
+# 2000 … 2299 of the benchmark (``python -m didp.bench first-order --data data/whip-paper`` prints
+# the fit), rounded. The early set points of the first joint (θ[0, ·]), which swing the whole
+# whip, bend it most; the last ones, which the filter has barely followed by T, hardly at all.
+THETA_METRIC = (2.9, 2.0, 1.6, 0.16, 0.48, 0.64, 0.36, 0.16)
 CHARTS = ("cartesian", "cylindrical")
 
 
@@ -48,6 +58,8 @@ class FirstOrderConfig:
     neighbours: int = 8  # K nearest training goals, each proposing one step
     damping: float = 1e-4  # λ [m²] of the damped step
     chart: str = "cylindrical"  # the goal's coordinates of the linear models (first_order_candidates)
+    # weights of θ's entries (row by row) in the step's norm; None: all 1 (THETA_METRIC: below)
+    metric: tuple[float, ...] | None = THETA_METRIC
     rule: str = "step"  # how one of the K candidates is chosen (module docstring)
     curvature: float = 0.05  # "consensus": the second-order miss per rad² of step [m/rad²]
     floor: float = 1e-4  # "consensus": a model's uncertainty at its own θ [m]
@@ -57,6 +69,10 @@ class FirstOrderConfig:
             raise ValueError(f"neighbours: expected an integer >= 1, got {self.neighbours!r}")
         if not (math.isfinite(self.damping) and self.damping >= 0):
             raise ValueError(f"damping: expected a finite number >= 0 [m²], got {self.damping!r}")
+        if self.metric is not None and (len(self.metric) != 8 or not all(
+                math.isfinite(w) and w > 0 for w in self.metric)):
+            raise ValueError(f"metric: expected 8 finite weights > 0 (θ row by row), got "
+                             f"{self.metric!r}")
         if self.chart not in CHARTS:
             raise ValueError(f"chart: expected one of {CHARTS}, got {self.chart!r}")
         if self.rule not in FIRST_ORDER_RULES:
@@ -125,7 +141,8 @@ def cylindrical(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def first_order_candidates(goals: np.ndarray, near_goals: np.ndarray, near_thetas: np.ndarray,
                            near_jacobians: np.ndarray, damping: float = 1e-4,
-                           chart: str = "cylindrical") -> tuple[np.ndarray, np.ndarray]:
+                           chart: str = "cylindrical", metric: Sequence[float] | None = None
+                           ) -> tuple[np.ndarray, np.ndarray]:
     """Each neighbour's damped step onto its goal (module docstring), kept in the sampling box.
 
     Args:
@@ -137,9 +154,11 @@ def first_order_candidates(goals: np.ndarray, near_goals: np.ndarray, near_theta
         chart: the coordinates of the goal in which the map is linearised: "cartesian" (x, y,
             z) or "cylindrical" (ρ, ρ₀ φ, z) about the vertical axis of the first joint, in
             which a move of the tip around that axis is a straight line.
+        metric: weights w (8,) of θ's entries, row by row (None: all 1): each step is the
+            smallest in ‖δ‖²_w = Σ_i w_i δ_i², and ``steps`` are measured in it.
 
     Returns:
-        ``(candidates, steps)``: θ̂ (B, K, 2, 4) [rad] and the steps ‖θ̂_k − θ_k‖ (B, K) [rad].
+        ``(candidates, steps)``: θ̂ (B, K, 2, 4) [rad] and the steps ‖θ̂_k − θ_k‖_w (B, K) [rad].
     """
     b, k = near_goals.shape[:2]
     jac = near_jacobians.reshape(b, k, 3, 8)
@@ -155,11 +174,41 @@ def first_order_candidates(goals: np.ndarray, near_goals: np.ndarray, near_theta
         jac = d @ jac
     elif chart != "cartesian":
         raise ValueError(f"chart: expected 'cartesian' or 'cylindrical', got {chart!r}")
+    # In u = √w · θ the weighted step is the plain minimum-norm one.
+    scale = np.sqrt(np.ones(8) if metric is None else np.asarray(metric, dtype=np.float64))
     lo, hi = theta_bounds()
-    delta = bounded_step(jac.reshape(b * k, 3, 8), near_thetas.reshape(b * k, 8),
-                         r.reshape(b * k, 3), damping, lo.ravel(), hi.ravel()).reshape(b, k, 8)
+    u = bounded_step((jac / scale).reshape(b * k, 3, 8), (near_thetas.reshape(b * k, 8) * scale),
+                     r.reshape(b * k, 3), damping, lo.ravel() * scale, hi.ravel() * scale)
+    delta = u.reshape(b, k, 8) / scale
     cand = near_thetas.reshape(b, k, 8) + delta
-    return cand.reshape(b, k, 2, 4), np.linalg.norm(delta, axis=2)
+    return cand.reshape(b, k, 2, 4), np.linalg.norm(u.reshape(b, k, 8), axis=2)
+
+
+def fit_metric(steps: np.ndarray, misses: np.ndarray, floor: float = 0.02,
+               iterations: int = 50) -> np.ndarray:
+    """Weights w (8,) of θ's entries, mean 1, such that the executed misses of steps δ follow
+    c · Σ_i w_i δ_i² (the second-order remainder, with the curvature per entry): Gauss–Newton on
+    the log misses. An entry whose weight the fit leaves below ``floor`` of the total gets that
+    (the steps hold too little of it to tell).
+
+    Args:
+        steps: δ (n, 8) [rad], θ row by row.
+        misses: ‖tip(θ + δ) − goal‖ (n,) [m] of the executed steps (non-finite ones are left out).
+    """
+    d2 = np.asarray(steps, dtype=np.float64).reshape(-1, 8) ** 2
+    y = np.log(np.asarray(misses, dtype=np.float64).ravel())
+    keep = np.isfinite(y)
+    d2, y = d2[keep], y[keep]
+    v = np.zeros(9)  # log w, log c
+    for _ in range(iterations):
+        w = np.exp(v[:8])
+        model = d2 @ w + 1e-15
+        jac = np.concatenate([d2 * w / model[:, None], np.ones((len(y), 1))], axis=1)
+        res = np.log(model) + v[8] - y
+        v -= np.linalg.solve(jac.T @ jac + 1e-9 * np.eye(9), jac.T @ res)
+    w = np.exp(v[:8])
+    w = np.maximum(w / w.sum(), floor)
+    return 8.0 * w / w.sum()
 
 
 def consensus_scores(goals: np.ndarray, near_goals: np.ndarray, near_thetas: np.ndarray,
@@ -199,7 +248,7 @@ def first_order_thetas(goals: np.ndarray, near_goals: np.ndarray, near_thetas: n
     """
     cfg = cfg or FirstOrderConfig()
     cand, steps = first_order_candidates(goals, near_goals, near_thetas, near_jacobians,
-                                         cfg.damping, cfg.chart)
+                                         cfg.damping, cfg.chart, cfg.metric)
     if cfg.rule == "step":
         scores = steps
     else:
