@@ -49,7 +49,7 @@ from didp import sim
 from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
 from didp.data import DatasetError
 from didp.execute import execute_joint_paths, execute_thetas
-from didp.firstorder import CHARTS, FIRST_ORDER_RULES, FirstOrderConfig
+from didp.firstorder import CHARTS, FIRST_ORDER_RULES, FirstOrderConfig, first_order_thetas
 from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary
 from didp.ropes import nominal_rope, rope_rows
 from didp.throws import THROW_METHODS
@@ -136,7 +136,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
              refine_options: dict[str, Any] | None = None, samples: int | None = None,
              starts: int | None = None, rounds: int | None = None, refine_space: str = "theta",
              knot_every: int = 5, batch: int = 1000, ropes: np.ndarray | None = None,
-             first_order: Any = None, stored_jacobians: bool = True) -> EvalResult:
+             first_order: FirstOrderConfig | None = None, stored_jacobians: bool = True
+             ) -> EvalResult:
     """Propose (sample, adapt, look up) and possibly refine trajectories for ``goals``, execute
     them in the simulator and summarise.
 
@@ -163,7 +164,6 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     ``ropes`` (B, 4): each goal's rope, which the policy is told (module docstring) and which
     executes its plan; None: the model's own rope for every goal.
     """
-    from didp.firstorder import first_order_thetas
     from didp import refine as refine_mod
     from didp.tta import TTAConfig
 
@@ -208,7 +208,6 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     more_known: Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray] | None] = \
         lambda rows, r: None
     frame_dt = 0.01
-
     if base == "didp":  # a θ-space run proposes θ, the others trajectories
         if run is None:
             raise ValueError(f"--run: expected a run or checkpoint folder for --policy {policy}, "
@@ -345,6 +344,7 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         settings["rounds"] = rounds
         theta = res_r.theta
     if refined:
+        assert res_r.trial_rollouts is not None  # RefineResult fills it in
         refine_info = {"iterations_mean": float(res_r.evaluations.mean()),
                        "iterations_max": int(res_r.evaluations.max()),
                        "seconds_per_goal": res_r.seconds_per_goal,
@@ -356,9 +356,9 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         theta = theta[:, 0]
     seconds = time.perf_counter() - t0
     if refined and refine_space == "knots":
-        r = sim.simulate_joints(knot_times, joint_path, record_every=500, threads=threads)
-        ok = np.asarray(r.ok, dtype=bool)
-        tips = np.where(ok[:, None], r.tip[:, -1], np.nan)
+        rollout = sim.simulate_joints(knot_times, joint_path, record_every=500, threads=threads)
+        ok = np.array(rollout.ok, dtype=np.bool_)
+        tips = np.where(ok[:, None], rollout.tip[:, -1], np.nan)
     elif theta is not None:
         tips, ok = execute_thetas(theta, threads=threads, ropes=ropes)
         joint_path = sim.theta_joint_path(theta, knot_times)[..., 0]
