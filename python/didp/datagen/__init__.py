@@ -7,6 +7,7 @@ Commands::
     python -m didp.datagen --out data/whip-paper --resume             # continue an interrupted run
     python -m didp.datagen --verify data/whip-paper                   # schema, counts, checksums
     python -m didp.datagen --describe data/whip-paper [--out FIGDIR]  # Figure 3 (PNGs) + text summary
+    python -m didp.datagen --out data/whip-paper --jacobians          # add each d goal/dθ (a layer)
 
 Split across processes or machines that share the output directory (docs/scaling.md)::
 
@@ -37,6 +38,7 @@ The files of a dataset directory are described in `didp.datagen.layout`. The mod
 - `locks`: the directory and shard locks that let processes share a directory;
 - `generation`: `generate` (all shards, or a range); `finalization`: `finalize` (check all
   shards, write index, card, meta.json); `sessions`: generation.json;
+- `jacobians`: the Jacobian layer (each trajectory's exact d goal/dθ beside its shard);
 - `verification`: `verify`; `summary`: `describe`; `cli`: `main`.
 """
 
