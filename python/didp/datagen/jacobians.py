@@ -163,7 +163,7 @@ def check_jacobian_file(out: Path, k: int, cfg: DatagenConfig, shard_sha256: str
     return None
 
 
-def _shard_checksums(out: Path, cfg: DatagenConfig, meta: dict[str, Any], shards: range) -> dict[int, str]:
+def _shard_checksums(out: Path, meta: dict[str, Any], shards: range) -> dict[int, str]:
     """sha256 of each shard file (from meta.json for a complete dataset, else from the file)."""
     listed = {s["shard"]: s["sha256"] for s in meta.get("shards", [])}
     return {k: listed[k] if k in listed else sha256_file(shard_path(out, k)) for k in shards}
@@ -212,7 +212,7 @@ def fill_jacobians(out: str | os.PathLike[str], cfg: DatagenConfig, model: Any, 
             f"{JACOBIAN_DIR}/ and compute it again (nothing was changed)")
     (out / JACOBIAN_DIR).mkdir(exist_ok=True)
     with shard_locks(out, todo):
-        checksums = _shard_checksums(out, cfg, meta, todo)
+        checksums = _shard_checksums(out, meta, todo)
         missing = [k for k in todo
                    if check_jacobian_file(out, k, cfg, checksums[k], fingerprint) is not None]
         bar = tqdm(total=sum(shard_rows(cfg, k) for k in todo),
@@ -236,7 +236,7 @@ def fill_jacobians(out: str | os.PathLike[str], cfg: DatagenConfig, model: Any, 
     return len(missing)
 
 
-def layer_doc(cfg: DatagenConfig) -> dict[str, Any]:
+def layer_doc() -> dict[str, Any]:
     """What meta["jacobians"] says about the array (beside the file list)."""
     name, tail, unit, text = JACOBIAN_ARRAY
     return {"dir": JACOBIAN_DIR, "array": name, "shape": ["n", *tail], "dtype": "float64",
@@ -273,7 +273,7 @@ def finish_jacobians(out: str | os.PathLike[str]) -> dict[str, Any]:
         path = jacobian_path(out, k)
         files.append({"shard": k, "file": jacobian_file(k), "rows": shard_rows(cfg, k),
                       "bytes": path.stat().st_size, "sha256": sha256_file(path)})
-    layer = {**layer_doc(cfg), "tangent_fingerprint": fingerprint, "files": files}
+    layer = {**layer_doc(), "tangent_fingerprint": fingerprint, "files": files}
     if meta.get("jacobians") == layer:
         shutil.rmtree(out / PROGRESS_DIR, ignore_errors=True)
         return meta
