@@ -24,7 +24,7 @@ not stored), so the question is which candidate to trust. The rules (`FirstOrder
   trusted less the farther its θ_j is from the candidate (`consensus_scores`).
 
 docs/benchmark.md defines the policy; the README reports it on the benchmark's test goals, and
-docs/refine.md what the alternatives measured (on tuning goals, test goals 2000 …).
+docs/first-order.md what the alternatives measured (on tuning goals, test goals 2000 …).
 """
 
 from __future__ import annotations
