@@ -50,6 +50,15 @@ fn bench(c: &mut Criterion) {
     let mut ws = Workspace::<f64>::new(&model);
     c.bench_function("generalized_forces/n=20", |b| b.iter(|| assemble(&model, &mut ws, black_box(&q), black_box(&qd))));
 
+    // The same evaluation on the batch path, for one group of lanes of mid-rollout states:
+    // the time per sample is this over gvs_core::lanes::lane_count().
+    let lanes = gvs_core::lanes::lane_count();
+    let (qs, qds) = (batch.q[25 * n..(25 + lanes) * n].to_vec(), batch.qd[25 * n..(25 + lanes) * n].to_vec());
+    let (mut mass_l, mut force_l) = (vec![0.0; lanes * n * n], vec![0.0; lanes * n]);
+    c.bench_function(&format!("generalized_forces_lanes/n=20/lanes={lanes}"), |b| {
+        b.iter(|| gvs_core::lanes::mass_and_force(&model, black_box(&qs), black_box(&qds), &mut mass_l, &mut force_l))
+    });
+
     let ld = gvs_core::gram::padded_width(n);
     let rows: Vec<f64> = (0..156 * ld).map(|i| if i % ld < n { (i % 7) as f64 * 0.1 } else { 0.0 }).collect();
     let mut gram = vec![0.0; n * n];

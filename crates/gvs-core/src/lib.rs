@@ -24,6 +24,7 @@
 //! - [`rollout`]: what a rollout is asked to do ([`RolloutOptions`]) and how it ended ([`Status`]).
 //! - [`integrate`]: RK4 rollouts with divergence detection.
 //! - [`tangent`]: derivatives of poses and rollouts.
+//! - [`lanes`]: the batch path, L samples per instruction with the generic f64 bits.
 //! - [`batch`]: batched parallel entry points on flat buffers.
 #![deny(missing_docs)]
 
@@ -35,6 +36,7 @@ pub mod error;
 pub mod gram;
 pub mod integrate;
 pub mod kinematics;
+pub mod lanes;
 pub mod lie;
 pub mod model;
 pub mod rnea;

@@ -1,0 +1,200 @@
+//! The batch path: f64 kernels that advance L samples per instruction, structure of arrays
+//! across samples ([`pack::Pack`]: lane l of every number is sample l).
+//!
+//! Every lane performs the operations that the generic kernels perform for its sample, in the
+//! same order, so its results are the generic f64 results bit for bit; the generic kernels stay
+//! the reference (and the tangent path). The lane count follows the instruction set of
+//! [`crate::simd`]: 8 on AVX-512, 4 on AVX2, 1 on the baseline (the scalar fallback).
+//!
+//! - [`pack`]: the lane type and the Lie-group helpers on it;
+//! - [`dynamics`]: `M(q)` and `F(q, q̇)` of L samples ([`dynamics::assemble_lanes`]).
+
+pub mod dynamics;
+pub mod pack;
+
+use crate::model::WhipModel;
+use crate::simd::{simd_level, SimdLevel};
+use dynamics::{assemble_lanes, LaneWorkspace};
+use pack::{Pack, MAX_LANES};
+use pulp::Simd;
+
+/// The lane count of the dispatched instruction set (`8`, `4` or `1`).
+pub fn lane_count() -> usize {
+    match simd_level() {
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512(_) => 8,
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2(_) => 4,
+        SimdLevel::Baseline => 1,
+    }
+}
+
+/// A job of the lane kernels: runs with the packs of `S` and the Gram's FMA (the AVX paths) or
+/// without (the baseline), as the generic f64 path does on the same CPU.
+pub(crate) trait LaneJob {
+    /// What the job returns.
+    type Output;
+    /// Runs it; inlined into the target-feature region of `S`.
+    fn run<S: Simd, const FMA: bool>(self, simd: S) -> Self::Output;
+}
+
+/// `job` on the dispatched instruction set ([`crate::simd`]).
+pub(crate) fn dispatch<J: LaneJob>(job: J) -> J::Output {
+    match simd_level() {
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512(simd) => Simd::vectorize(simd, WithFma(job)),
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2(simd) => Simd::vectorize(simd, WithFma(job)),
+        SimdLevel::Baseline => job.run::<_, false>(pulp::Scalar::new()),
+    }
+}
+
+/// A job as `pulp` runs it: a trait method, not a closure, because `pulp` must inline the work
+/// into its target-feature region, and a closure as large as a lane kernel was called outlined,
+/// compiled without the features.
+struct WithFma<J>(J);
+
+impl<J: LaneJob> pulp::WithSimd for WithFma<J> {
+    type Output = J::Output;
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) -> J::Output {
+        self.0.run::<S, true>(simd)
+    }
+}
+
+/// `M(q)` (B × n × n) and `F(q, q̇) − K q − D q̇` (B × n) of B samples (`q`, `qd`: B × n,
+/// row-major) on the batch path, [`lane_count`] at a time; a last, partial group of lanes is
+/// filled with copies of its last sample, whose results are dropped.
+pub fn mass_and_force(model: &WhipModel, q: &[f64], qd: &[f64], mass: &mut [f64], force: &mut [f64]) {
+    dispatch(MassAndForce { model, q, qd, mass, force })
+}
+
+/// [`mass_and_force`]'s arguments.
+pub(crate) struct MassAndForce<'a> {
+    pub(crate) model: &'a WhipModel,
+    pub(crate) q: &'a [f64],
+    pub(crate) qd: &'a [f64],
+    pub(crate) mass: &'a mut [f64],
+    pub(crate) force: &'a mut [f64],
+}
+
+impl LaneJob for MassAndForce<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run<S: Simd, const FMA: bool>(self, simd: S) {
+        let MassAndForce { model, q, qd, mass, force } = self;
+        let n = model.ndof();
+        let batch = q.len() / n;
+        assert!(q.len() == batch * n && qd.len() == q.len() && mass.len() == batch * n * n && force.len() == batch * n, "mass_and_force: buffer sizes do not match B × n");
+        let lanes = Pack::<S>::LANES;
+        let mut ws = LaneWorkspace::new(simd, model);
+        let (mut qp, mut qdp) = (vec![Pack::zero(simd); n], vec![Pack::zero(simd); n]);
+        for b0 in (0..batch).step_by(lanes) {
+            gather(q, n, b0, &mut qp);
+            gather(qd, n, b0, &mut qdp);
+            assemble_lanes::<S, FMA>(model, &mut ws, &qp, &qdp);
+            for l in 0..lanes.min(batch - b0) {
+                let b = b0 + l;
+                for (dst, src) in mass[b * n * n..(b + 1) * n * n].iter_mut().zip(&ws.mass) {
+                    *dst = src.lanes()[l];
+                }
+                for (dst, src) in force[b * n..(b + 1) * n].iter_mut().zip(&ws.force) {
+                    *dst = src.lanes()[l];
+                }
+            }
+        }
+    }
+}
+
+/// Gathers samples `[b0, b0 + lanes)` of B × n row-major `x` into n packs (samples past the end
+/// repeat the last one).
+#[inline(always)]
+pub(crate) fn gather<S: Simd>(x: &[f64], n: usize, b0: usize, out: &mut [Pack<S>]) {
+    let batch = x.len() / n;
+    let mut lane = [0.0; MAX_LANES];
+    for (i, p) in out.iter_mut().enumerate().take(n) {
+        for (l, v) in lane[..Pack::<S>::LANES].iter_mut().enumerate() {
+            *v = x[(b0 + l).min(batch - 1) * n + i];
+        }
+        *p = Pack::from_lanes(p.simd(), &lane[..Pack::<S>::LANES]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::{assemble, Workspace};
+    use crate::testing::uniform;
+
+    /// The generic f64 `M` and `F` of each sample.
+    fn generic(model: &WhipModel, q: &[f64], qd: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let n = model.ndof();
+        let mut ws = Workspace::new(model);
+        let (mut mass, mut force) = (Vec::new(), Vec::new());
+        for (qs, qds) in q.chunks_exact(n).zip(qd.chunks_exact(n)) {
+            assemble(model, &mut ws, qs, qds);
+            mass.extend_from_slice(&ws.mass);
+            force.extend_from_slice(&ws.force);
+        }
+        (mass, force)
+    }
+
+    /// Samples spanning both branches of the exp coefficients (small and large strains), a
+    /// ragged batch (not a multiple of any lane count).
+    fn samples(model: &WhipModel, batch: usize) -> (Vec<f64>, Vec<f64>) {
+        let n = model.ndof();
+        let mut q = Vec::new();
+        for b in 0..batch {
+            q.extend(uniform(n, 100 + b as u64, [0.01, 0.5, 2.0, 6.0][b % 4]));
+        }
+        (q, uniform(batch * n, 7, 3.0))
+    }
+
+    /// A batch evaluation: `(q, qd, mass, force)`.
+    type Evaluation<'a> = &'a dyn Fn(&[f64], &[f64], &mut [f64], &mut [f64]);
+
+    fn assert_same_bits(model: &WhipModel, run: Evaluation<'_>) {
+        let n = model.ndof();
+        let batch = 13;
+        let (q, qd) = samples(model, batch);
+        let (mass_ref, force_ref) = generic(model, &q, &qd);
+        let (mut mass, mut force) = (vec![0.0; batch * n * n], vec![0.0; batch * n]);
+        run(&q, &qd, &mut mass, &mut force);
+        for b in 0..batch {
+            let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&force[b * n..(b + 1) * n]), bits(&force_ref[b * n..(b + 1) * n]), "F of sample {b}");
+            assert_eq!(bits(&mass[b * n * n..(b + 1) * n * n]), bits(&mass_ref[b * n * n..(b + 1) * n * n]), "M of sample {b}");
+        }
+    }
+
+    #[test]
+    fn the_dispatched_batch_path_gives_the_generic_bits() {
+        for model in [WhipModel::whip20(), crate::testing::many_strains_model()] {
+            assert_same_bits(&model, &|q, qd, m, f| mass_and_force(&model, q, qd, m, f));
+        }
+    }
+
+    #[test]
+    fn every_instruction_set_gives_the_generic_bits() {
+        // The generic Gram uses FMA on the AVX paths, plain products on the baseline: each lane
+        // width runs with the FMA choice of the path it would be dispatched on.
+        let model = WhipModel::whip20();
+        let run = |evaluation: Evaluation<'_>| assert_same_bits(&model, evaluation);
+        #[cfg(target_arch = "x86_64")]
+        {
+            let fma = !matches!(simd_level(), SimdLevel::Baseline);
+            if let (Some(simd), true) = (pulp::x86::V4::try_new(), fma) {
+                run(&|q, qd, m, f| Simd::vectorize(simd, WithFma(MassAndForce { model: &model, q, qd, mass: m, force: f })));
+            }
+            if let (Some(simd), true) = (pulp::x86::V3::try_new(), fma) {
+                run(&|q, qd, m, f| Simd::vectorize(simd, WithFma(MassAndForce { model: &model, q, qd, mass: m, force: f })));
+            }
+            if fma {
+                run(&|q, qd, m, f| MassAndForce { model: &model, q, qd, mass: m, force: f }.run::<_, true>(pulp::Scalar::new()));
+            }
+        }
+        if matches!(simd_level(), SimdLevel::Baseline) {
+            run(&|q, qd, m, f| MassAndForce { model: &model, q, qd, mass: m, force: f }.run::<_, false>(pulp::Scalar::new()));
+        }
+    }
+}

@@ -1,0 +1,448 @@
+//! [`Pack<S>`]: one f64 per sample in the lanes of a SIMD register of instruction set `S` (a
+//! `pulp` token: 8 lanes on AVX-512, 4 on AVX2, 1 on the scalar fallback), and the Lie-group
+//! helpers of [`crate::lie`] written on packs.
+//!
+//! Each helper here is its [`crate::lie`] namesake with the same expression tree (the same
+//! operations on the same operands in the same order, no contraction into FMA), so a lane
+//! computes the bits the generic f64 code computes for its sample. The operations are `pulp`'s
+//! explicit vector instructions, not loops left to the auto-vectoriser, which vectorised loops
+//! over columns of packs with gathers and spills instead of the packs themselves.
+//!
+//! Layout: a twist is `[P; 6]` in the crate's order `[ω; v]`, a 3-vector `[P; 3]`, a 3 × 3
+//! matrix `[[P; 3]; 3]` row by row (`m[i][j]` is row i, column j).
+
+use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
+
+use pulp::Simd;
+
+use crate::lie::ExpCoeffs;
+
+/// The 3 × 3 matrix with entries `$e` for `($i, $j)` = (0, 0) … (2, 2), written out: closures
+/// in the kernels may be called outlined, outside the target-feature region.
+macro_rules! matrix {
+    (|$i:ident, $j:ident| $e:expr) => {{
+        [
+            [{ let ($i, $j): (usize, usize) = (0, 0); $e }, { let ($i, $j): (usize, usize) = (0, 1); $e }, { let ($i, $j): (usize, usize) = (0, 2); $e }],
+            [{ let ($i, $j): (usize, usize) = (1, 0); $e }, { let ($i, $j): (usize, usize) = (1, 1); $e }, { let ($i, $j): (usize, usize) = (1, 2); $e }],
+            [{ let ($i, $j): (usize, usize) = (2, 0); $e }, { let ($i, $j): (usize, usize) = (2, 1); $e }, { let ($i, $j): (usize, usize) = (2, 2); $e }],
+        ]
+    }};
+}
+
+/// The most lanes of f64 any instruction set has (AVX-512).
+pub const MAX_LANES: usize = 8;
+
+/// One f64 per sample, in the lanes of `S`'s register.
+#[derive(Debug, Clone, Copy)]
+pub struct Pack<S: Simd> {
+    v: S::f64s,
+    simd: S,
+}
+
+impl<S: Simd> Pack<S> {
+    /// The number of lanes.
+    pub const LANES: usize = S::F64_LANES;
+
+    /// Every lane `v`.
+    #[inline(always)]
+    pub fn splat(simd: S, v: f64) -> Self {
+        Pack { v: simd.splat_f64s(v), simd }
+    }
+
+    /// `+0.0` in every lane.
+    #[inline(always)]
+    pub fn zero(simd: S) -> Self {
+        Self::splat(simd, 0.0)
+    }
+
+    /// The constant `v` on the same instruction set as `self`.
+    #[inline(always)]
+    pub fn like(self, v: f64) -> Self {
+        Self::splat(self.simd, v)
+    }
+
+    /// The instruction set.
+    #[inline(always)]
+    pub fn simd(self) -> S {
+        self.simd
+    }
+
+    /// The lanes from `x` (length [`Self::LANES`]).
+    #[inline(always)]
+    pub fn from_lanes(simd: S, x: &[f64]) -> Self {
+        Pack { v: simd.partial_load_f64s(x), simd }
+    }
+
+    /// The lanes, as many as [`Self::LANES`].
+    #[inline(always)]
+    pub fn lanes(&self) -> &[f64] {
+        pulp::bytemuck::cast_slice(std::slice::from_ref(&self.v))
+    }
+
+    /// Lane by lane `self · b + c` with one rounding (the FMA instruction).
+    #[inline(always)]
+    pub fn mul_add(self, b: Self, c: Self) -> Self {
+        Pack { v: self.simd.mul_add_f64s(self.v, b.v, c.v), simd: self.simd }
+    }
+}
+
+macro_rules! lanewise {
+    ($trait:ident, $method:ident, $simd_method:ident, $assign:ident, $assign_method:ident) => {
+        impl<S: Simd> $trait for Pack<S> {
+            type Output = Self;
+            #[inline(always)]
+            fn $method(self, o: Self) -> Self {
+                Pack { v: self.simd.$simd_method(self.v, o.v), simd: self.simd }
+            }
+        }
+        impl<S: Simd> $trait<f64> for Pack<S> {
+            type Output = Self;
+            #[inline(always)]
+            fn $method(self, o: f64) -> Self {
+                Pack { v: self.simd.$simd_method(self.v, self.simd.splat_f64s(o)), simd: self.simd }
+            }
+        }
+        impl<S: Simd> $assign for Pack<S> {
+            #[inline(always)]
+            fn $assign_method(&mut self, o: Self) {
+                *self = $trait::$method(*self, o);
+            }
+        }
+        impl<S: Simd> $assign<f64> for Pack<S> {
+            #[inline(always)]
+            fn $assign_method(&mut self, o: f64) {
+                *self = $trait::$method(*self, o);
+            }
+        }
+    };
+}
+lanewise!(Add, add, add_f64s, AddAssign, add_assign);
+lanewise!(Sub, sub, sub_f64s, SubAssign, sub_assign);
+lanewise!(Mul, mul, mul_f64s, MulAssign, mul_assign);
+
+impl<S: Simd> Div for Pack<S> {
+    type Output = Self;
+    #[inline(always)]
+    fn div(self, o: Self) -> Self {
+        Pack { v: self.simd.div_f64s(self.v, o.v), simd: self.simd }
+    }
+}
+
+impl<S: Simd> Neg for Pack<S> {
+    type Output = Self;
+    #[inline(always)]
+    fn neg(self) -> Self {
+        Pack { v: self.simd.neg_f64s(self.v), simd: self.simd }
+    }
+}
+
+/// A 3-vector of packs.
+pub type V3<S> = [Pack<S>; 3];
+/// A twist or wrench of packs, `[ω; v]`.
+pub type Tw<S> = [Pack<S>; 6];
+/// A 3 × 3 matrix of packs, row by row.
+pub type M3<S> = [[Pack<S>; 3]; 3];
+
+/// A pose of packs: rotation and translation.
+#[derive(Debug, Clone, Copy)]
+pub struct Pose<S: Simd> {
+    /// Rotation (row by row).
+    pub r: M3<S>,
+    /// Translation \[m\].
+    pub p: V3<S>,
+}
+
+/// The constant `v` in every lane of a 3-vector.
+#[inline(always)]
+pub fn splat3<S: Simd>(simd: S, v: [f64; 3]) -> V3<S> {
+    [Pack::splat(simd, v[0]), Pack::splat(simd, v[1]), Pack::splat(simd, v[2])]
+}
+
+/// The constant pose `(r, p)` in every lane.
+#[inline(always)]
+pub fn splat_pose<S: Simd>(simd: S, g: &crate::lie::Se3<f64>) -> Pose<S> {
+    let r = matrix!(|i, j| Pack::splat(simd, g.r[(i, j)]));
+    Pose { r, p: splat3(simd, [g.p[0], g.p[1], g.p[2]]) }
+}
+
+/// The identity pose.
+#[inline(always)]
+pub fn identity<S: Simd>(simd: S) -> Pose<S> {
+    let (z, o) = (Pack::zero(simd), Pack::splat(simd, 1.0));
+    Pose { r: [[o, z, z], [z, o, z], [z, z, o]], p: [z; 3] }
+}
+
+#[inline(always)]
+fn add3<S: Simd>(a: &V3<S>, b: &V3<S>) -> V3<S> {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+#[inline(always)]
+fn sub3<S: Simd>(a: &V3<S>, b: &V3<S>) -> V3<S> {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+#[inline(always)]
+fn scale3<S: Simd>(a: &V3<S>, s: Pack<S>) -> V3<S> {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+
+#[inline(always)]
+fn ang<S: Simd>(x: &Tw<S>) -> V3<S> {
+    [x[0], x[1], x[2]]
+}
+
+#[inline(always)]
+fn lin<S: Simd>(x: &Tw<S>) -> V3<S> {
+    [x[3], x[4], x[5]]
+}
+
+#[inline(always)]
+fn tw<S: Simd>(w: &V3<S>, v: &V3<S>) -> Tw<S> {
+    [w[0], w[1], w[2], v[0], v[1], v[2]]
+}
+
+/// `a + b`, component by component.
+#[inline(always)]
+pub fn add6<S: Simd>(a: &Tw<S>, b: &Tw<S>) -> Tw<S> {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4] + b[4], a[5] + b[5]]
+}
+
+/// `a − b`, component by component.
+#[inline(always)]
+pub fn sub6<S: Simd>(a: &Tw<S>, b: &Tw<S>) -> Tw<S> {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3], a[4] - b[4], a[5] - b[5]]
+}
+
+/// `a s` for a constant `s`.
+#[inline(always)]
+pub fn scale6<S: Simd>(a: &Tw<S>, s: f64) -> Tw<S> {
+    [a[0] * s, a[1] * s, a[2] * s, a[3] * s, a[4] * s, a[5] * s]
+}
+
+/// [`crate::lie::cross`].
+#[inline(always)]
+pub fn cross<S: Simd>(a: &V3<S>, b: &V3<S>) -> V3<S> {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+
+/// [`crate::lie::dot3`].
+#[inline(always)]
+pub fn dot3<S: Simd>(a: &V3<S>, b: &V3<S>) -> Pack<S> {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// [`crate::lie::mul_mv`]: `m v`.
+#[inline(always)]
+pub fn mul_mv<S: Simd>(m: &M3<S>, v: &V3<S>) -> V3<S> {
+    [m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2], m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2], m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2]]
+}
+
+/// [`crate::lie::mul_mtv`]: `mᵀ v`.
+#[inline(always)]
+pub fn mul_mtv<S: Simd>(m: &M3<S>, v: &V3<S>) -> V3<S> {
+    [m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2], m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2], m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2]]
+}
+
+/// [`crate::lie::mul_mm`]: `a b`.
+#[inline(always)]
+fn mul_mm<S: Simd>(a: &M3<S>, b: &M3<S>) -> M3<S> {
+    matrix!(|i, j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j])
+}
+
+/// [`crate::lie::hat3`].
+#[inline(always)]
+fn hat3<S: Simd>(w: &V3<S>) -> M3<S> {
+    let z = w[0].like(0.0);
+    [[z, -w[2], w[1]], [w[2], z, -w[0]], [-w[1], w[0], z]]
+}
+
+/// [`crate::lie::ad`]: `ad(x) y`.
+#[inline(always)]
+pub fn ad<S: Simd>(x: &Tw<S>, y: &Tw<S>) -> Tw<S> {
+    let (wx, vx, wy, vy) = (ang(x), lin(x), ang(y), lin(y));
+    tw(&cross(&wx, &wy), &add3(&cross(&wx, &vy), &cross(&vx, &wy)))
+}
+
+/// [`crate::lie::coadj`]: `ad(x)ᵀ h`.
+#[inline(always)]
+pub fn coadj<S: Simd>(x: &Tw<S>, h: &Tw<S>) -> Tw<S> {
+    let (w, v, hw, hv) = (ang(x), lin(x), ang(h), lin(h));
+    tw(&add3(&cross(&w, &hw), &cross(&v, &hv)), &cross(&w, &hv))
+}
+
+/// [`crate::lie::ad_col`]: `ad(x) e_r`, built from the constant unit vector as there.
+#[inline(always)]
+pub fn ad_col<S: Simd>(x: &Tw<S>, r: usize) -> Tw<S> {
+    let (w, v) = (ang(x), lin(x));
+    let unit = |i: usize| {
+        let mut u = [0.0; 3];
+        u[i] = 1.0;
+        u
+    };
+    let simd = w[0].simd();
+    if r < 3 {
+        let er = splat3(simd, unit(r));
+        tw(&cross(&w, &er), &cross(&v, &er))
+    } else {
+        tw(&[Pack::zero(simd); 3], &cross(&w, &splat3(simd, unit(r - 3))))
+    }
+}
+
+/// [`crate::lie::unit_v6`]: `a e_r`, as `0 + a` in component r.
+#[inline(always)]
+pub fn unit6<S: Simd>(r: usize, a: Pack<S>) -> Tw<S> {
+    let mut x = [a.like(0.0); 6];
+    x[r] += a;
+    x
+}
+
+impl<S: Simd> Pose<S> {
+    /// [`crate::lie::Se3::compose`]: `self · other`.
+    #[inline(always)]
+    pub fn compose(&self, other: &Self) -> Self {
+        Pose { r: mul_mm(&self.r, &other.r), p: add3(&mul_mv(&self.r, &other.p), &self.p) }
+    }
+
+    /// [`crate::lie::Se3::adj_inv`]: `Ad_{g⁻¹} x`.
+    #[inline(always)]
+    pub fn adj_inv(&self, x: &Tw<S>) -> Tw<S> {
+        let w = ang(x);
+        tw(&mul_mtv(&self.r, &w), &mul_mtv(&self.r, &sub3(&lin(x), &cross(&self.p, &w))))
+    }
+}
+
+/// [`ExpCoeffs`] of every lane, as packs: each lane's are computed by the f64 code itself,
+/// whose series/closed-form branch depends on the lane's own s.
+#[derive(Debug, Clone, Copy)]
+pub struct Coeffs<S: Simd> {
+    /// `s = ω·ω`.
+    pub s: Pack<S>,
+    /// `[c₁, g₂, g₃]` of exp.
+    pub exp: [Pack<S>; 3],
+    /// `f₁ … f₄` of `T(Ω)`.
+    pub f: [Pack<S>; 4],
+    /// Their derivatives by s.
+    pub df: [Pack<S>; 4],
+}
+
+impl<S: Simd> Coeffs<S> {
+    /// The coefficients at `s`, lane by lane.
+    #[inline(always)]
+    pub fn new(s: Pack<S>) -> Self {
+        // Lane by lane into [coefficient][lane] buffers, loaded as packs at the end.
+        let mut table = [[0.0; MAX_LANES]; 11];
+        for (l, &sl) in s.lanes().iter().enumerate() {
+            let c = ExpCoeffs::new(sl);
+            for (k, v) in c.exp.iter().chain(&c.f).chain(&c.df).enumerate() {
+                table[k][l] = *v;
+            }
+        }
+        let simd = s.simd();
+        let lanes = Pack::<S>::LANES;
+        let [exp, f, df] = [0..3, 3..7, 7..11].map(|ks| {
+            let mut out = [s; 4];
+            for (o, k) in out.iter_mut().zip(ks) {
+                *o = Pack::from_lanes(simd, &table[k][..lanes]);
+            }
+            out
+        });
+        Coeffs { s, exp: [exp[0], exp[1], exp[2]], f, df }
+    }
+}
+
+/// [`crate::lie::Dexp`] on packs: `T(Ω) = [[A, 0], [B, A]]`.
+#[derive(Debug, Clone, Copy)]
+pub struct Dexp<S: Simd> {
+    /// Diagonal block.
+    pub a: M3<S>,
+    /// Lower-left block.
+    pub b: M3<S>,
+}
+
+impl<S: Simd> Dexp<S> {
+    /// [`crate::lie::Dexp::apply`]: `T(Ω) z`.
+    #[inline(always)]
+    pub fn apply(&self, z: &Tw<S>) -> Tw<S> {
+        let zw = ang(z);
+        tw(&mul_mv(&self.a, &zw), &add3(&mul_mv(&self.b, &zw), &mul_mv(&self.a, &lin(z))))
+    }
+}
+
+/// [`crate::lie::exp_and_dexp`]: `exp(Ω)`, `T(Ω)` and the coefficients they share.
+#[inline(always)]
+pub fn exp_and_dexp<S: Simd>(x: &Tw<S>) -> (Pose<S>, Dexp<S>, Coeffs<S>) {
+    let (w, v) = (ang(x), lin(x));
+    let coeffs = Coeffs::new(dot3(&w, &w));
+    let s = coeffs.s;
+    let [c1, g2, g3] = coeffs.exp;
+    // exp_se3_with: p = v + (ω × v) g₂ + ω^² v g₃, R by Rodrigues.
+    let hat2 = sub3(&scale3(&w, dot3(&w, &v)), &scale3(&v, s));
+    let p = add3(&add3(&v, &scale3(&cross(&w, &v), g2)), &scale3(&hat2, g3));
+    let wh = hat3(&w);
+    let simd = s.simd();
+    let z = Pack::zero(simd);
+    let diag = Pack::splat(simd, 1.0) - g2 * s;
+    let r = matrix!(|i, j| wh[i][j] * c1 + w[i] * w[j] * g2 + if i == j { diag } else { z });
+    // Dexp::with_coeffs
+    let c = dot3(&w, &v);
+    let vh = hat3(&v);
+    let [f1, f2, f3, f4] = coeffs.f;
+    let (alpha, beta) = (f1 - s * f3, f2 - s * f4);
+    let (k3, k4) = (c * f3 * 2.0, c * f4 * 2.0);
+    let (a_diag, b_diag) = (Pack::splat(simd, 1.0) - beta * s, k4 * s - beta * c * 2.0);
+    let a = matrix!(|i, j| wh[i][j] * alpha + w[i] * w[j] * beta + if i == j { a_diag } else { z });
+    let b = matrix!(|i, j| vh[i][j] * alpha + (w[i] * v[j] + v[i] * w[j]) * beta - wh[i][j] * k3 - w[i] * w[j] * k4 + if i == j { b_diag } else { z });
+    (Pose { r, p }, Dexp { a, b }, coeffs)
+}
+
+/// `Ȧ z` of [`dexp_dot_apply`] (its closure `a_dot`), a function so that it is inlined.
+#[inline(always)]
+fn a_dot<S: Simd>(w: &V3<S>, wd: &V3<S>, s: Pack<S>, sd: Pack<S>, [alpha, alpha_d, beta, beta_d]: [Pack<S>; 4], z: &V3<S>) -> V3<S> {
+    let hat2_apply = sub3(&scale3(w, dot3(w, z)), &scale3(z, s));
+    let w2z_dot = sub3(&add3(&scale3(wd, dot3(w, z)), &scale3(w, dot3(wd, z))), &scale3(z, sd));
+    add3(&add3(&add3(&scale3(&cross(w, z), alpha_d), &scale3(&cross(wd, z), alpha)), &scale3(&hat2_apply, beta_d)), &scale3(&w2z_dot, beta))
+}
+
+/// [`crate::lie::dexp_dot_apply`]: `Ṫ(Ω, Ω̇) y`.
+#[inline(always)]
+pub fn dexp_dot_apply<S: Simd>(x: &Tw<S>, xd: &Tw<S>, coeffs: &Coeffs<S>, y: &Tw<S>) -> Tw<S> {
+    let (w, v, wd, vd) = (ang(x), lin(x), ang(xd), lin(xd));
+    let s = coeffs.s;
+    let [_, _, f3, f4] = coeffs.f;
+    let sd = dot3(&w, &wd) * 2.0;
+    let c = dot3(&w, &v);
+    let cd = dot3(&wd, &v) + dot3(&w, &vd);
+    let fd = [coeffs.df[0] * sd, coeffs.df[1] * sd, coeffs.df[2] * sd, coeffs.df[3] * sd];
+    let (alpha, beta) = (coeffs.f[0] - s * f3, coeffs.f[1] - s * f4);
+    let alpha_d = fd[0] - sd * f3 - s * fd[2];
+    let beta_d = fd[1] - sd * f4 - s * fd[3];
+    let (k3, k4) = (c * f3 * 2.0, c * f4 * 2.0);
+    let k3_d = (cd * f3 + c * fd[2]) * 2.0;
+    let k4_d = (cd * f4 + c * fd[3]) * 2.0;
+    let a_dot = |z: &V3<S>| a_dot(&w, &wd, s, sd, [alpha, alpha_d, beta, beta_d], z);
+    let (yw, yv) = (ang(y), lin(y));
+    let wy = dot3(&w, &yw);
+    let wdy = dot3(&wd, &yw);
+    let w2y = sub3(&scale3(&w, wy), &scale3(&yw, s));
+    let w2y_dot = sub3(&add3(&scale3(&wd, wy), &scale3(&w, wdy)), &scale3(&yw, sd));
+    let v2y = sub3(&add3(&scale3(&w, dot3(&v, &yw)), &scale3(&v, wy)), &scale3(&yw, c * 2.0));
+    let v2y_dot = sub3(
+        &add3(&add3(&add3(&scale3(&wd, dot3(&v, &yw)), &scale3(&w, dot3(&vd, &yw))), &scale3(&vd, wy)), &scale3(&v, wdy)),
+        &scale3(&yw, cd * 2.0),
+    );
+    let b_dot_y = sub3(
+        &sub3(
+            &sub3(
+                &sub3(
+                    &add3(&add3(&add3(&scale3(&cross(&v, &yw), alpha_d), &scale3(&cross(&vd, &yw), alpha)), &scale3(&v2y, beta_d)), &scale3(&v2y_dot, beta)),
+                    &scale3(&cross(&w, &yw), k3_d),
+                ),
+                &scale3(&cross(&wd, &yw), k3),
+            ),
+            &scale3(&w2y, k4_d),
+        ),
+        &scale3(&w2y_dot, k4),
+    );
+    tw(&a_dot(&yw), &add3(&b_dot_y, &a_dot(&yv)))
+}
