@@ -8,7 +8,7 @@
 #   scripts/tip_metric_study.sh [DATA] [OUT]        (defaults: data/whip-paper, runs/tip-metric)
 # DATA needs its Jacobian layer (`python -m didp.datagen --out DATA --jacobians`). STEPS
 # overrides the preset's steps (shorter comparisons); a finished run or evaluation is not run
-# again.
+# again, an interrupted run resumes.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DATA="${1:-data/whip-paper}"
@@ -21,12 +21,11 @@ COMMON=(--data "$DATA" --n-goals "$N" --threads 2 --no-figures)
 source "$ROOT/scripts/lib/study.sh"
 steps=()
 [ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
+TRAIN_RUNTIME=(--threads 1 --no-progress)
 for space in ${SPACE:-theta full}; do
-    trained "$OUT/$space-q" || python -m didp.train --data "$DATA" --out "$OUT/$space-q" \
-        --space "$space" "${steps[@]}" --threads 1 --no-progress &
-    trained "$OUT/$space-tip" || python -m didp.train --data "$DATA" --out "$OUT/$space-tip" \
-        --space "$space" --lambda-tip 1 --lambda-q "$RIDGE" "${steps[@]}" --threads 1 \
-        --no-progress &
+    train "$OUT/$space-q" --data "$DATA" --space "$space" "${steps[@]}" &
+    train "$OUT/$space-tip" --data "$DATA" --space "$space" --lambda-tip 1 --lambda-q "$RIDGE" \
+        "${steps[@]}" &
     wait
     for loss in q tip; do
         study "eval-$space-$loss" --run "$OUT/$space-$loss"

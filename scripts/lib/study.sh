@@ -19,3 +19,17 @@ trained() {
     python -c "import json, sys; sys.exit(json.load(open(sys.argv[1]))['state'] != 'finished')" \
         "$1/status.json" 2>/dev/null
 }
+
+# train RUN ARGS...: `python -m didp.train --out RUN ARGS`, or, when RUN holds an interrupted run,
+# `python -m didp.train --out RUN --resume` with the run's own settings; nothing when RUN has
+# finished. Extra `python -m didp.train` options for both cases (threads, progress) go in
+# TRAIN_RUNTIME, an array.
+train() {
+    local run="$1"; shift
+    trained "$run" && return
+    if [ -f "$run/status.json" ]; then
+        python -m didp.train --out "$run" --resume "${TRAIN_RUNTIME[@]}"
+    else
+        python -m didp.train --out "$run" "$@" "${TRAIN_RUNTIME[@]}"
+    fi
+}
