@@ -50,12 +50,14 @@ fn bench(c: &mut Criterion) {
     let mut ws = Workspace::<f64>::new(&model);
     c.bench_function("generalized_forces/n=20", |b| b.iter(|| assemble(&model, &mut ws, black_box(&q), black_box(&qd))));
 
-    // The same evaluation on the batch path, for one group of lanes of mid-rollout states:
-    // the time per sample is this over gvs_core::lanes::lane_count().
+    // The same evaluation on the batch path for 64 states of the recorded rollout (8 groups of
+    // 8 lanes on AVX-512): the time per sample is this over 64.
     let lanes = gvs_core::lanes::lane_count();
-    let (qs, qds) = (batch.q[25 * n..(25 + lanes) * n].to_vec(), batch.qd[25 * n..(25 + lanes) * n].to_vec());
-    let (mut mass_l, mut force_l) = (vec![0.0; lanes * n * n], vec![0.0; lanes * n]);
-    c.bench_function(&format!("generalized_forces_lanes/n=20/lanes={lanes}"), |b| {
+    let frames = batch.q.len() / n;
+    let states = |x: &[f64]| (0..64).flat_map(|i| x[(i % frames) * n..(i % frames + 1) * n].to_vec()).collect::<Vec<f64>>();
+    let (qs, qds) = (states(&batch.q), states(&batch.qd));
+    let (mut mass_l, mut force_l) = (vec![0.0; 64 * n * n], vec![0.0; 64 * n]);
+    c.bench_function(&format!("generalized_forces_lanes/n=20/B=64/lanes={lanes}"), |b| {
         b.iter(|| gvs_core::lanes::mass_and_force(&model, black_box(&qs), black_box(&qds), &mut mass_l, &mut force_l))
     });
 

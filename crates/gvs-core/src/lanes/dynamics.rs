@@ -180,13 +180,22 @@ fn gram_upper<S: Simd, const FMA: bool>(rows: &[Pack<S>], m: usize, n: usize, gr
     for i0 in (0..n).step_by(B) {
         for j0 in (i0..n).step_by(B) {
             let mut acc = [[z; B]; B];
-            for row in rows.chunks_exact(n).take(m) {
-                let a = [at(row, i0), at(row, i0 + 1), at(row, i0 + 2), at(row, i0 + 3)];
-                let b = [at(row, j0), at(row, j0 + 1), at(row, j0 + 2), at(row, j0 + 3)];
+            let mut add = |a: [Pack<S>; B], b: [Pack<S>; B]| {
                 for (acc_i, &ai) in acc.iter_mut().zip(&a) {
                     for (x, &bj) in acc_i.iter_mut().zip(&b) {
                         *x = gram_add::<S, FMA>(ai, bj, *x);
                     }
+                }
+            };
+            if j0 + B <= n {
+                // A whole block (i0 ≤ j0): fixed-size slices, no checks per load.
+                for row in rows.chunks_exact(n).take(m) {
+                    let (a, b) = (&row[i0..i0 + B], &row[j0..j0 + B]);
+                    add([a[0], a[1], a[2], a[3]], [b[0], b[1], b[2], b[3]]);
+                }
+            } else {
+                for row in rows.chunks_exact(n).take(m) {
+                    add([at(row, i0), at(row, i0 + 1), at(row, i0 + 2), at(row, i0 + 3)], [at(row, j0), at(row, j0 + 1), at(row, j0 + 2), at(row, j0 + 3)]);
                 }
             }
             for (ii, acc_i) in acc.iter().enumerate() {

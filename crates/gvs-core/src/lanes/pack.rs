@@ -15,7 +15,7 @@ use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 
 use pulp::Simd;
 
-use crate::lie::ExpCoeffs;
+use crate::lie::{ExpCoeffs, H4, H5, SERIES_BELOW};
 
 /// The 3 × 3 matrix with entries `$e` for `($i, $j)` = (0, 0) … (2, 2), written out: closures
 /// in the kernels may be called outlined, outside the target-feature region.
@@ -327,9 +327,14 @@ pub struct Coeffs<S: Simd> {
 }
 
 impl<S: Simd> Coeffs<S> {
-    /// The coefficients at `s`, lane by lane.
+    /// The coefficients at `s`, lane by lane, as `ExpCoeffs::new` computes them: on packs when
+    /// every lane takes the series branch (s below [`SERIES_BELOW`], the common case along a
+    /// rope), else lane by lane by the f64 code itself.
     #[inline(always)]
     pub fn new(s: Pack<S>) -> Self {
+        if s.lanes().iter().all(|&x| x < SERIES_BELOW) {
+            return Self::series(s);
+        }
         // Lane by lane into [coefficient][lane] buffers, loaded as packs at the end.
         let mut table = [[0.0; MAX_LANES]; 11];
         for (l, &sl) in s.lanes().iter().enumerate() {
@@ -349,6 +354,45 @@ impl<S: Simd> Coeffs<S> {
         });
         Coeffs { s, exp: [exp[0], exp[1], exp[2]], f, df }
     }
+
+    /// The series branch of `lie::coefficients`, operation for operation.
+    #[inline(always)]
+    fn series(s: Pack<S>) -> Self {
+        let (h4, h5) = (poly(&H4, s), poly(&H5, s));
+        let (dh4, dh5) = (dpoly(&H4, s), dpoly(&H5, s));
+        let g3 = s.like(1.0 / 6.0) - s * h5;
+        let g2 = s.like(0.5) - s * h4;
+        let c1 = s.like(1.0) - s * g3;
+        let dg3 = -(h5 + s * dh5);
+        let dg2 = -(h4 + s * dh4);
+        let dc1 = -(g3 + s * dg3);
+        Coeffs {
+            s,
+            exp: [c1, g2, g3],
+            f: [(g2 * 4.0 - c1) * 0.5, (g3 * 5.0 - g2) * 0.5, (g3 - h4 * 2.0) * 0.5, (h4 - h5 * 3.0) * 0.5],
+            df: [(dg2 * 4.0 - dc1) * 0.5, (dg3 * 5.0 - dg2) * 0.5, (dg3 - dh4 * 2.0) * 0.5, (dh4 - dh5 * 3.0) * 0.5],
+        }
+    }
+}
+
+/// `lie::poly`: Σ c_j s^j by Horner.
+#[inline(always)]
+fn poly<S: Simd>(c: &[f64], s: Pack<S>) -> Pack<S> {
+    let mut acc = s.like(c[c.len() - 1]);
+    for &cj in c[..c.len() - 1].iter().rev() {
+        acc = acc * s + cj;
+    }
+    acc
+}
+
+/// `lie::dpoly`: its derivative by s.
+#[inline(always)]
+fn dpoly<S: Simd>(c: &[f64], s: Pack<S>) -> Pack<S> {
+    let mut acc = s.like(c[c.len() - 1] * (c.len() - 1) as f64);
+    for j in (1..c.len() - 1).rev() {
+        acc = acc * s + c[j] * j as f64;
+    }
+    acc
 }
 
 /// [`crate::lie::Dexp`] on packs: `T(Ω) = [[A, 0], [B, A]]`.
