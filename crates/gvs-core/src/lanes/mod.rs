@@ -139,13 +139,14 @@ mod tests {
         (mass, force)
     }
 
-    /// Samples spanning both branches of the exp coefficients (small and large strains), a
-    /// ragged batch (not a multiple of any lane count).
-    fn samples(model: &WhipModel, batch: usize) -> (Vec<f64>, Vec<f64>) {
+    /// A ragged batch (not a multiple of any lane count) of configurations of the given sizes
+    /// in turn: large ones take the closed-form branch of the exp coefficients in some steps,
+    /// so groups of lanes mix the branches; small ones keep every lane on the series.
+    fn samples(model: &WhipModel, batch: usize, scales: &[f64]) -> (Vec<f64>, Vec<f64>) {
         let n = model.ndof();
         let mut q = Vec::new();
         for b in 0..batch {
-            q.extend(uniform(n, 100 + b as u64, [0.01, 0.5, 2.0, 6.0][b % 4]));
+            q.extend(uniform(n, 100 + b as u64, scales[b % scales.len()]));
         }
         (q, uniform(batch * n, 7, 3.0))
     }
@@ -154,9 +155,15 @@ mod tests {
     type Evaluation<'a> = &'a dyn Fn(&[f64], &[f64], &mut [f64], &mut [f64]);
 
     fn assert_same_bits(model: &WhipModel, run: Evaluation<'_>) {
+        for scales in [&[0.01, 0.5, 2.0, 6.0, 30.0][..], &[0.01, 0.1][..]] {
+            assert_same_bits_on(model, run, scales);
+        }
+    }
+
+    fn assert_same_bits_on(model: &WhipModel, run: Evaluation<'_>, scales: &[f64]) {
         let n = model.ndof();
         let batch = 13;
-        let (q, qd) = samples(model, batch);
+        let (q, qd) = samples(model, batch, scales);
         let (mass_ref, force_ref) = generic(model, &q, &qd);
         let (mut mass, mut force) = (vec![0.0; batch * n * n], vec![0.0; batch * n]);
         run(&q, &qd, &mut mass, &mut force);

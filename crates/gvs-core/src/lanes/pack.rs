@@ -490,3 +490,32 @@ pub fn dexp_dot_apply<S: Simd>(x: &Tw<S>, xd: &Tw<S>, coeffs: &Coeffs<S>, y: &Tw
     );
     tw(&a_dot(&yw), &add3(&b_dot_y, &a_dot(&yv)))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn coefficients_of_mixed_and_series_lanes_are_the_f64_ones() {
+        // Lanes below and above the series threshold (and exactly at it), on the scalar set.
+        let simd = pulp::Scalar::new();
+        for s in [0.0, 1e-9, 0.3, 0.999, SERIES_BELOW, 1.5, 40.0] {
+            let c = Coeffs::new(Pack::splat(simd, s));
+            let f = ExpCoeffs::new(s);
+            let got: Vec<f64> = c.exp.iter().chain(&c.f).chain(&c.df).map(|p| p.lanes()[0]).collect();
+            let want: Vec<f64> = f.exp.iter().chain(&f.f).chain(&f.df).copied().collect();
+            assert_eq!(got.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), want.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), "s = {s}");
+        }
+        #[cfg(target_arch = "x86_64")]
+        if let Some(simd) = pulp::x86::V3::try_new() {
+            // A pack mixing the branches takes the lane-by-lane path.
+            let s = [0.2, 3.0, 0.7, 1.0];
+            let c = Coeffs::new(Pack::from_lanes(simd, &s));
+            for (l, &sl) in s.iter().enumerate() {
+                let f = ExpCoeffs::new(sl);
+                assert_eq!(c.f[2].lanes()[l].to_bits(), f.f[2].to_bits(), "lane {l}");
+                assert_eq!(c.df[3].lanes()[l].to_bits(), f.df[3].to_bits(), "lane {l}");
+            }
+        }
+    }
+}
