@@ -120,6 +120,12 @@ fn bench(c: &mut Criterion) {
         group.bench_with_input(BenchmarkId::new("B=64/T=0.5s/threads", threads), &threads, |b, &t| {
             b.iter(|| simulate_theta(&model, black_box(&theta), 4, opts, Some(t)).unwrap())
         });
+        // The generic path, one sample at a time per thread (what simulate_theta runs on a
+        // batch of different ropes, and on the baseline instruction set).
+        let shared = SampleModels::shared(&model);
+        group.bench_with_input(BenchmarkId::new("B=64/T=0.5s/generic/threads", threads), &threads, |b, &t| {
+            b.iter(|| gvs_core::batch::simulate_theta_generic(&shared, black_box(&theta), 4, opts, Some(t)).unwrap())
+        });
     }
     group.finish();
 }

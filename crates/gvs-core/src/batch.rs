@@ -143,30 +143,43 @@ struct SampleFrames {
 
 /// Integrates one sample of `sys` and records every frame (NaN after a divergence).
 fn record<S: System<f64>>(model: &WhipModel, sys: &mut S, x0: &[f64], opts: &RolloutOptions) -> SampleFrames {
-    let (n, m, p, f) = (model.ndof(), model.n_joints(), model.n_points(), opts.n_frames());
-    let mut out = SampleFrames {
-        q: vec![f64::NAN; f * n],
-        qd: vec![f64::NAN; f * n],
-        torque: vec![f64::NAN; f * m],
-        points: vec![f64::NAN; f * p * 3],
-        points_vel: vec![f64::NAN; f * p * 3],
-        status: Status::Ok,
-    };
-    let mut pts = vec![Vector3::zeros(); p];
-    let mut vel = vec![Vector3::zeros(); p];
-    out.status = rollout(sys, model, x0, opts, |k, _, q, qd, tau| {
-        out.q[k * n..(k + 1) * n].copy_from_slice(q);
-        out.qd[k * n..(k + 1) * n].copy_from_slice(qd);
-        out.torque[k * m..(k + 1) * m].copy_from_slice(tau);
-        output_points(model, q, qd, &mut pts, &mut vel);
+    let mut out = SampleFrames::empty(model, opts);
+    let p = model.n_points();
+    let (mut pts, mut vel) = (vec![Vector3::zeros(); p], vec![Vector3::zeros(); p]);
+    out.status = rollout(sys, model, x0, opts, |k, _, q, qd, tau| out.write(model, k, q, qd, tau, &mut pts, &mut vel));
+    out
+}
+
+impl SampleFrames {
+    /// Every frame NaN (a frame after a divergence stays so), status Ok.
+    fn empty(model: &WhipModel, opts: &RolloutOptions) -> Self {
+        let (n, m, p, f) = (model.ndof(), model.n_joints(), model.n_points(), opts.n_frames());
+        SampleFrames {
+            q: vec![f64::NAN; f * n],
+            qd: vec![f64::NAN; f * n],
+            torque: vec![f64::NAN; f * m],
+            points: vec![f64::NAN; f * p * 3],
+            points_vel: vec![f64::NAN; f * p * 3],
+            status: Status::Ok,
+        }
+    }
+
+    /// Frame `k`: the state, the torques and the output points (`pts`, `vel`: scratch, one per
+    /// point).
+    #[allow(clippy::too_many_arguments)]
+    fn write(&mut self, model: &WhipModel, k: usize, q: &[f64], qd: &[f64], tau: &[f64], pts: &mut [Vector3<f64>], vel: &mut [Vector3<f64>]) {
+        let (n, m, p) = (model.ndof(), model.n_joints(), model.n_points());
+        self.q[k * n..(k + 1) * n].copy_from_slice(q);
+        self.qd[k * n..(k + 1) * n].copy_from_slice(qd);
+        self.torque[k * m..(k + 1) * m].copy_from_slice(tau);
+        output_points(model, q, qd, pts, vel);
         for i in 0..p {
             for c in 0..3 {
-                out.points[(k * p + i) * 3 + c] = pts[i][c];
-                out.points_vel[(k * p + i) * 3 + c] = vel[i][c];
+                self.points[(k * p + i) * 3 + c] = pts[i][c];
+                self.points_vel[(k * p + i) * 3 + c] = vel[i][c];
             }
         }
-    });
-    out
+    }
 }
 
 /// The recorded frame times (F,) \[s\].
@@ -201,6 +214,19 @@ pub fn simulate_theta_models(models: &SampleModels<'_>, theta: &[f64], n_segment
     let m = structure.n_joints();
     let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
     models.check_batch(b)?;
+    if let (Some(model), true) = (models.shared_model(), crate::lanes::lane_count() > 1) {
+        return simulate_theta_lanes(model, theta, n_segments, opts, threads);
+    }
+    simulate_theta_generic(models, theta, n_segments, opts, threads)
+}
+
+/// [`simulate_theta_models`] on the generic path: one sample at a time per thread (the
+/// reference of the batch path, and the path of batches of different ropes).
+pub fn simulate_theta_generic(models: &SampleModels<'_>, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
+    let structure = models.structure();
+    let m = structure.n_joints();
+    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    models.check_batch(b)?;
     let horizon = opts.steps as f64 * opts.dt;
     let x0 = vec![0.0; 2 * structure.n_rope()];
     let samples = with_threads(threads, || {
@@ -222,6 +248,49 @@ pub fn simulate_theta_models(models: &SampleModels<'_>, theta: &[f64], n_segment
 
 /// Runs `run(model, workspace, spline, x0)` for every sample of spline-driven rollouts: `values`
 /// (B, K, m) at `knot_times`, the initial state `[q0; qd0]` (each (B, dim), zeros if absent).
+/// [`simulate_theta_models`] of samples that share `model`, on the batch path
+/// ([`crate::lanes`]): groups of [`crate::lanes::lane_count`] samples in parallel, each lane's
+/// frames and status bit for bit those of the generic path.
+pub fn simulate_theta_lanes(model: &WhipModel, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
+    let m = model.n_joints();
+    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    let per_group = crate::lanes::lane_count() * m * n_segments;
+    let groups: Vec<Vec<SampleFrames>> = with_threads(threads, || {
+        theta.par_chunks(per_group).map(|group| crate::lanes::dispatch(ThetaGroup { model, theta: group, n_segments, opts: &opts })).collect()
+    })?;
+    Ok(gather(b, &opts, groups.into_iter().flatten().collect()))
+}
+
+/// A group of θ rollouts for the batch path: one lane per row of `theta`.
+struct ThetaGroup<'a> {
+    model: &'a WhipModel,
+    theta: &'a [f64],
+    n_segments: usize,
+    opts: &'a RolloutOptions,
+}
+
+impl crate::lanes::LaneJob for ThetaGroup<'_> {
+    type Output = Vec<SampleFrames>;
+    #[inline(always)]
+    fn run<S: pulp::Simd, const FMA: bool>(self, simd: S) -> Vec<SampleFrames> {
+        let ThetaGroup { model, theta, n_segments, opts } = self;
+        let m = model.n_joints();
+        let horizon = opts.steps as f64 * opts.dt;
+        let bandwidth = model.description.actuation.filter_bandwidth;
+        let paths: Vec<FilteredSteps<f64>> = theta.chunks(m * n_segments).map(|th| FilteredSteps::new(th, m, n_segments, horizon, bandwidth)).collect();
+        let mut frames: Vec<SampleFrames> = paths.iter().map(|_| SampleFrames::empty(model, opts)).collect();
+        let (mut pts, mut vel) = (vec![Vector3::zeros(); model.n_points()], vec![Vector3::zeros(); model.n_points()]);
+        let x0 = vec![0.0; 2 * model.n_rope()];
+        let status = crate::lanes::rollout::rollout_lanes::<S, FMA, _>(simd, model, &paths, &x0, opts, |(lane, k, _, q, qd, tau)| {
+            frames[lane].write(model, k, q, qd, tau, &mut pts, &mut vel);
+        });
+        for (f, s) in frames.iter_mut().zip(status) {
+            f.status = s;
+        }
+        frames
+    }
+}
+
 fn spline_batch(
     models: &SampleModels<'_>,
     knot_times: &[f64],

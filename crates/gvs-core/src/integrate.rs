@@ -132,11 +132,17 @@ impl<T: Real, P: JointPath<T>> System<T> for TorqueDriven<'_, T, P> {
 
 /// Why a state counts as diverged, if it does.
 fn divergence<T: Real, S: System<T>>(sys: &S, model: &WhipModel, x: &[T]) -> Option<String> {
+    let (rq, rqd) = sys.rope_ranges();
+    divergence_of(model, x, rq, rqd)
+}
+
+/// Why the state `x` counts as diverged, if it does, with its rope coordinates and rates at
+/// `rq` and `rqd` (shared with the batch path, [`crate::lanes`]).
+pub(crate) fn divergence_of<T: Real>(model: &WhipModel, x: &[T], rq: std::ops::Range<usize>, rqd: std::ops::Range<usize>) -> Option<String> {
     if let Some(i) = x.iter().position(|v| !v.is_finite()) {
         return Some(format!("non-finite state (component {i})"));
     }
     let limits = &model.description.limits;
-    let (rq, rqd) = sys.rope_ranges();
     let max_q = x[rq].iter().fold(0.0f64, |a, v| a.max(v.re().abs()));
     if max_q > limits.max_abs_q {
         return Some(format!("|rope coordinate| = {max_q:.4e} exceeds limits.max_abs_q = {:e}", limits.max_abs_q));

@@ -7,10 +7,13 @@
 //! [`crate::simd`]: 8 on AVX-512, 4 on AVX2, 1 on the baseline (the scalar fallback).
 //!
 //! - [`pack`]: the lane type and the Lie-group helpers on it;
-//! - [`dynamics`]: `M(q)` and `F(q, q̇)` of L samples ([`dynamics::assemble_lanes`]).
+//! - [`dynamics`]: `M(q)` and `F(q, q̇)` of L samples ([`dynamics::assemble_lanes`]);
+//! - `rollout`: RK4 rollouts of L samples with prescribed joints, which
+//!   [`crate::batch::simulate_theta`] runs on a batch that shares one model.
 
 pub mod dynamics;
 pub mod pack;
+pub(crate) mod rollout;
 
 use crate::model::WhipModel;
 use crate::simd::{simd_level, SimdLevel};
@@ -202,6 +205,33 @@ mod tests {
         }
         if matches!(simd_level(), SimdLevel::Baseline) {
             run(&|q, qd, m, f| MassAndForce { model: &model, q, qd, mass: m, force: f }.run::<_, false>(pulp::Scalar::new()));
+        }
+    }
+
+    /// Rollouts of a ragged batch of θ, one of them far outside the sampling box so that it
+    /// stops early, on both paths: the same frames and statuses, bit for bit, for any thread
+    /// count.
+    #[test]
+    fn theta_rollouts_on_the_batch_path_are_the_generic_ones() {
+        use crate::batch::{simulate_theta_generic, simulate_theta_lanes};
+        use crate::ropes::SampleModels;
+        use crate::RolloutOptions;
+        // Tight limits on the rope rates make the faster samples stop early, at different steps.
+        let description = crate::ModelDescription::from_json(r#"{"limits": {"max_abs_qd": 80.0}}"#).unwrap();
+        let model = WhipModel::new(description).unwrap();
+        let batch = 11;
+        let theta = uniform(batch * 8, 5, 1.5);
+        let opts = RolloutOptions::new(1e-3, 0.12, 10).unwrap();
+        let reference = simulate_theta_generic(&SampleModels::shared(&model), &theta, 4, opts, Some(1)).unwrap();
+        let stopped = reference.status.iter().filter(|s| matches!(s, crate::Status::Diverged { .. })).count();
+        assert!(0 < stopped && stopped < batch, "{:?}", reference.status);
+        for threads in [1, 2] {
+            let lanes = simulate_theta_lanes(&model, &theta, 4, opts, Some(threads)).unwrap();
+            assert_eq!(lanes.status, reference.status);
+            let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            for (name, a, b) in [("q", &lanes.q, &reference.q), ("qd", &lanes.qd, &reference.qd), ("torque", &lanes.torque, &reference.torque), ("points", &lanes.points, &reference.points), ("points_vel", &lanes.points_vel, &reference.points_vel)] {
+                assert_eq!(bits(a), bits(b), "{name}, {threads} threads");
+            }
         }
     }
 }

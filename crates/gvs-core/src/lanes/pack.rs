@@ -79,6 +79,12 @@ impl<S: Simd> Pack<S> {
         pulp::bytemuck::cast_slice(std::slice::from_ref(&self.v))
     }
 
+    /// The square root of every lane (correctly rounded, as `f64::sqrt`).
+    #[inline(always)]
+    pub fn sqrt(self) -> Self {
+        Pack { v: self.simd.sqrt_f64s(self.v), simd: self.simd }
+    }
+
     /// Lane by lane `self · b + c` with one rounding (the FMA instruction).
     #[inline(always)]
     pub fn mul_add(self, b: Self, c: Self) -> Self {
