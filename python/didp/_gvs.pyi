@@ -23,6 +23,7 @@ import numpy.typing as npt
 __all__ = [
     "SIMD_ENV",
     "SIMD_SETTINGS",
+    "lane_count",
     "simd_level",
     "GvsError",
     "ShapeError",
@@ -194,6 +195,8 @@ def rollout_jacobian_joints(
 SIMD_ENV: str  # "GVS_SIMD": the environment variable that caps the instruction set
 SIMD_SETTINGS: tuple[str, ...]  # its values, wide to narrow: ("avx512", "avx2", "baseline")
 
+def lane_count() -> int:  # samples per instruction of the θ batch path: 8, 4 or 1 (generic path)
+    ...
 def simd_level() -> str:  # "avx512", "avx2" or "baseline": what the kernels dispatch to
     ...
 def rope_jacobian_theta(

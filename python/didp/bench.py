@@ -71,7 +71,7 @@ def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
     theta = sim.sample_theta(batch, seed)
     sim.simulate(theta[:2], record_every=10)  # warm-up (page faults, thread pools)
     results: dict[str, Any] = {"batch": batch, "repeat": repeat, "machine": _machine(),
-                               "simd": sim.simd_level()}
+                               "simd": sim.simd_level(), "lanes": sim.lane_count()}
     for threads in (1, 2):
         best = float("inf")
         for _ in range(repeat):
@@ -96,7 +96,9 @@ def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
 def print_sim(r: dict[str, Any]) -> None:
     print(f"machine: {r['machine']}")
     print(f"simulator kernels: {r['simd']} (the widest instruction set of this CPU unless "
-          f"GVS_SIMD caps it; figures vary by CPU)")
+          f"GVS_SIMD caps it; figures vary by CPU); θ batches on the "
+          + (f"batch path, {r['lanes']} samples per instruction" if r.get("lanes", 1) > 1
+             else "generic path, one sample at a time"))
     print(f"batch {r['batch']} θ-rollouts (T = 0.5 s, dt = 1 ms, 51 frames), best of {r['repeat']}:")
     for threads in (1, 2):
         x = r[f"threads_{threads}"]

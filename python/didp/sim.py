@@ -66,6 +66,7 @@ __all__ = [
     "sample_theta",
     "simulate",
     "simulate_joints",
+    "lane_count",
     "simd_level",
     "simulate_torques",
     "theta_joint_path",
@@ -103,6 +104,13 @@ def simd_level() -> str:
     """The instruction set the simulator's kernels dispatch to in this process: ``"avx512"``,
     ``"avx2"`` or ``"baseline"`` (the widest the CPU has, unless ``GVS_SIMD`` caps it)."""
     return _gvs.simd_level()
+
+
+def lane_count() -> int:
+    """How many samples :func:`simulate` of θ advances per instruction on a batch that shares one
+    model (the batch path, bit for bit the generic results): 8 on AVX-512, 4 on AVX2; 1 means
+    the generic path (the baseline, and batches of different ropes always)."""
+    return _gvs.lane_count()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -23,6 +23,13 @@ fn simd_level() -> &'static str {
     gvs_core::simd::simd_level_name()
 }
 
+/// Samples per instruction of the batch path that `simulate_theta` takes on a batch sharing one
+/// model: 8 (AVX-512), 4 (AVX2) or 1 (the baseline, which runs the generic path instead).
+#[pyfunction]
+fn lane_count() -> usize {
+    gvs_core::lanes::lane_count()
+}
+
 /// Native core of didp: the GVS whip simulator (use `didp.sim`).
 #[pymodule]
 fn _gvs(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -44,6 +51,7 @@ fn _gvs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(jacobian::rollout_jacobian_theta, m)?)?;
     m.add_function(wrap_pyfunction!(jacobian::rollout_jacobian_joints, m)?)?;
     m.add_function(wrap_pyfunction!(simd_level, m)?)?;
+    m.add_function(wrap_pyfunction!(lane_count, m)?)?;
     m.add("SIMD_ENV", gvs_core::simd::SIMD_ENV)?;
     m.add("SIMD_SETTINGS", pyo3::types::PyTuple::new(m.py(), gvs_core::simd::SIMD_SETTINGS)?)?;
     m.add_function(wrap_pyfunction!(jacobian::rope_jacobian_theta, m)?)?;
