@@ -214,7 +214,8 @@ pub fn simulate_theta_models(models: &SampleModels<'_>, theta: &[f64], n_segment
     let m = structure.n_joints();
     let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
     models.check_batch(b)?;
-    if let (Some(model), true) = (models.shared_model(), crate::lanes::lane_count() > 1) {
+    let lanes = crate::lanes::lane_count() > 1 && structure.n_joints() <= crate::lanes::rollout::MAX_JOINTS;
+    if let (Some(model), true) = (models.shared_model(), lanes) {
         return simulate_theta_lanes(model, theta, n_segments, opts, threads);
     }
     simulate_theta_generic(models, theta, n_segments, opts, threads)
@@ -246,14 +247,15 @@ pub fn simulate_theta_generic(models: &SampleModels<'_>, theta: &[f64], n_segmen
     Ok(gather(b, &opts, samples))
 }
 
-/// Runs `run(model, workspace, spline, x0)` for every sample of spline-driven rollouts: `values`
-/// (B, K, m) at `knot_times`, the initial state `[q0; qd0]` (each (B, dim), zeros if absent).
 /// [`simulate_theta_models`] of samples that share `model`, on the batch path
 /// ([`crate::lanes`]): groups of [`crate::lanes::lane_count`] samples in parallel, each lane's
 /// frames and status bit for bit those of the generic path.
 pub fn simulate_theta_lanes(model: &WhipModel, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
     let m = model.n_joints();
     let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
+    if m > crate::lanes::rollout::MAX_JOINTS {
+        return Err(Error::value("model", format!("at most {} joints on the batch path", crate::lanes::rollout::MAX_JOINTS), m));
+    }
     let per_group = crate::lanes::lane_count() * m * n_segments;
     let groups: Vec<Vec<SampleFrames>> = with_threads(threads, || {
         theta.par_chunks(per_group).map(|group| crate::lanes::dispatch(ThetaGroup { model, theta: group, n_segments, opts: &opts })).collect()
@@ -291,6 +293,8 @@ impl crate::lanes::LaneJob for ThetaGroup<'_> {
     }
 }
 
+/// Runs `run(model, workspace, spline, x0)` for every sample of spline-driven rollouts: `values`
+/// (B, K, m) at `knot_times`, the initial state `[q0; qd0]` (each (B, dim), zeros if absent).
 fn spline_batch(
     models: &SampleModels<'_>,
     knot_times: &[f64],

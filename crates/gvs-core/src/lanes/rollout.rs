@@ -17,6 +17,10 @@ use crate::lanes::pack::{Pack, MAX_LANES};
 use crate::model::WhipModel;
 use crate::rollout::{RolloutOptions, Status};
 
+/// The most joints a batch-path rollout takes (its joint-path buffers are fixed arrays); a model
+/// with more runs the generic path.
+pub(crate) const MAX_JOINTS: usize = 8;
+
 /// Per-lane flags, bit l for lane l.
 type LaneMask = u32;
 
@@ -102,9 +106,9 @@ impl<S: Simd> LaneSystem<S> {
     fn joints_at<P: JointPath<f64>>(&mut self, paths: &[&P], t: f64) {
         let m = self.qdd_joints.len();
         let simd = self.q[0].simd();
-        let mut values = [[[0.0; MAX_LANES]; 8]; 3];
+        let mut values = [[[0.0; MAX_LANES]; MAX_JOINTS]; 3];
         for (l, path) in paths.iter().enumerate() {
-            let (mut q, mut qd, mut qdd) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+            let (mut q, mut qd, mut qdd) = ([0.0; MAX_JOINTS], [0.0; MAX_JOINTS], [0.0; MAX_JOINTS]);
             path.eval(t, &mut q[..m], &mut qd[..m], &mut qdd[..m]);
             for j in 0..m {
                 values[0][j][l] = q[j];
@@ -173,7 +177,7 @@ pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(simd: S
     let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
     let lanes = Pack::<S>::LANES;
     let reported = paths.len().min(lanes);
-    assert!(reported >= 1 && m <= 8 && x0.len() == 2 * r, "rollout_lanes: expected 1 to {lanes} paths, at most 8 joints and x0 of 2 × {r}");
+    assert!(reported >= 1 && m <= MAX_JOINTS && x0.len() == 2 * r, "rollout_lanes: expected 1 to {lanes} paths, at most {MAX_JOINTS} joints and x0 of 2 × {r}");
     let lane_paths: Vec<&P> = (0..lanes).map(|l| &paths[l.min(reported - 1)]).collect();
     let d = 2 * r;
     let dt = opts.dt;
@@ -205,7 +209,7 @@ pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(simd: S
                 continue;
             }
             // Prescribed::full_state
-            let mut qdd = [0.0; 8];
+            let mut qdd = [0.0; MAX_JOINTS];
             path.eval(t, &mut q_l[..m], &mut qd_l[..m], &mut qdd[..m]);
             for i in 0..r {
                 q_l[m + i] = x[i].lanes()[l];
