@@ -46,7 +46,8 @@ FIRST_ORDER_RULES = ("step", "consensus")
 # map, fitted to the executed misses of Euclidean steps (`fit_metric`) on tuning goals (test goals
 # 2000 … 2299 of the benchmark) with the first 10,000 training trajectories as the library, and
 # rounded; ``python -m didp.bench first-order --data data/whip-paper`` fits it again with all of
-# them (2.63, 1.85, 1.66, 0.16, 0.44, 0.58, 0.54, 0.16: docs/first-order.md). The early set points of the first joint (θ[0, ·]), which swing the whole
+# them (2.63, 1.85, 1.66, 0.16, 0.44, 0.58, 0.54, 0.16: docs/first-order.md). The early set
+# points of the first joint (θ[0, ·]), which swing the whole
 # whip, bend it most; the last ones, which the filter has barely followed by T, hardly at all.
 THETA_METRIC = (2.9, 2.0, 1.6, 0.16, 0.48, 0.64, 0.36, 0.16)
 CHARTS = ("cartesian", "cylindrical")

@@ -28,8 +28,8 @@ train() {
     local run="$1"; shift
     trained "$run" && return
     if [ -f "$run/status.json" ]; then
-        python -m didp.train --out "$run" --resume "${TRAIN_RUNTIME[@]}"
+        python -m didp.train --out "$run" --resume ${TRAIN_RUNTIME[@]+"${TRAIN_RUNTIME[@]}"}
     else
-        python -m didp.train --out "$run" "$@" "${TRAIN_RUNTIME[@]}"
+        python -m didp.train --out "$run" "$@" ${TRAIN_RUNTIME[@]+"${TRAIN_RUNTIME[@]}"}
     fi
 }

@@ -210,15 +210,12 @@ pub fn simulate_theta(model: &WhipModel, theta: &[f64], n_segments: usize, opts:
 
 /// [`simulate_theta`] with sample `i` on `models.get(i)`.
 pub fn simulate_theta_models(models: &SampleModels<'_>, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
-    let structure = models.structure();
-    let m = structure.n_joints();
-    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
-    models.check_batch(b)?;
-    let lanes = crate::lanes::lane_count() > 1 && structure.n_joints() <= crate::lanes::rollout::MAX_JOINTS;
-    if let (Some(model), true) = (models.shared_model(), lanes) {
-        return simulate_theta_lanes(model, theta, n_segments, opts, threads);
+    // Each path checks the arguments itself.
+    let lanes = crate::lanes::lane_count() > 1 && models.structure().n_joints() <= crate::lanes::rollout::MAX_JOINTS;
+    match models.shared_model() {
+        Some(model) if lanes => simulate_theta_lanes(model, theta, n_segments, opts, threads),
+        _ => simulate_theta_generic(models, theta, n_segments, opts, threads),
     }
-    simulate_theta_generic(models, theta, n_segments, opts, threads)
 }
 
 /// [`simulate_theta_models`] on the generic path: one sample at a time per thread (the

@@ -154,6 +154,11 @@ mod tests {
         (q, uniform(batch * n, 7, 3.0))
     }
 
+    /// The bit patterns of `x`, so that assertions compare bits (and NaN equals NaN).
+    fn bits(x: &[f64]) -> Vec<u64> {
+        x.iter().map(|v| v.to_bits()).collect()
+    }
+
     /// A batch evaluation: `(q, qd, mass, force)`.
     type Evaluation<'a> = &'a dyn Fn(&[f64], &[f64], &mut [f64], &mut [f64]);
 
@@ -171,7 +176,6 @@ mod tests {
         let (mut mass, mut force) = (vec![0.0; batch * n * n], vec![0.0; batch * n]);
         run(&q, &qd, &mut mass, &mut force);
         for b in 0..batch {
-            let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&force[b * n..(b + 1) * n]), bits(&force_ref[b * n..(b + 1) * n]), "F of sample {b}");
             assert_eq!(bits(&mass[b * n * n..(b + 1) * n * n]), bits(&mass_ref[b * n * n..(b + 1) * n * n]), "M of sample {b}");
         }
@@ -228,7 +232,6 @@ mod tests {
         for threads in [1, 2] {
             let lanes = simulate_theta_lanes(&model, &theta, 4, opts, Some(threads)).unwrap();
             assert_eq!(lanes.status, reference.status);
-            let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             for (name, a, b) in [("q", &lanes.q, &reference.q), ("qd", &lanes.qd, &reference.qd), ("torque", &lanes.torque, &reference.torque), ("points", &lanes.points, &reference.points), ("points_vel", &lanes.points_vel, &reference.points_vel)] {
                 assert_eq!(bits(a), bits(b), "{name}, {threads} threads");
             }

@@ -166,14 +166,14 @@ impl<S: Simd> LaneSystem<S> {
 
 /// One frame of one lane, as `integrate::rollout`'s `on_frame` sees it: (lane, frame, t, q,
 /// q̇, torque).
-pub(crate) type LaneFrame<'a> = (usize, usize, f64, &'a [f64], &'a [f64], &'a [f64]);
+pub(crate) type FrameOfLane<'a> = (usize, usize, f64, &'a [f64], &'a [f64], &'a [f64]);
 
 /// [`crate::integrate::rollout`] of `Prescribed` systems whose joints follow `paths` (one per
 /// lane, at most [`Pack::LANES`]; missing lanes repeat the last path and are not reported),
 /// from the rope state `x0` (2r) in every lane. Calls `on_frame` for every recorded frame of
 /// every live lane, and returns each reported lane's status.
 #[inline(always)]
-pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(simd: S, model: &WhipModel, paths: &[P], x0: &[f64], opts: &RolloutOptions, mut on_frame: impl FnMut(LaneFrame<'_>)) -> Vec<Status> {
+pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(simd: S, model: &WhipModel, paths: &[P], x0: &[f64], opts: &RolloutOptions, mut on_frame: impl FnMut(FrameOfLane<'_>)) -> Vec<Status> {
     let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
     let lanes = Pack::<S>::LANES;
     let reported = paths.len().min(lanes);
