@@ -32,8 +32,11 @@ def test_sim_benchmark_reports_rates(tmp_path: Path, capsys: pytest.CaptureFixtu
     r = json.loads(path.read_text())
     assert r["threads_1"]["rollouts_per_second"] > 0 and r["threads_2"]["rollouts_per_second"] > 0
     assert r["tangent_cost_ratio"] > 1.0  # 8 dual tangents cannot be cheaper than the plain rollout
+    paths = ["batch", "generic"] if sim.lane_count() > 1 else ["generic"]
+    assert list(r["paths"]) == paths and r["threads_1"] == r["paths"][paths[0]]["threads_1"]
+    assert ("batch_path_speedup" in r) == (len(paths) == 2)
     printed = capsys.readouterr().out
-    assert "rollouts/s" in printed
+    assert "rollouts/s" in printed and all(f"{p} path," in printed for p in paths)
     assert r["simd"] == sim.simd_level() and f"simulator kernels: {r['simd']}" in printed
 
 

@@ -468,6 +468,37 @@ def test_deterministic_and_thread_independent(rng):
     _assert_same(a, d)
 
 
+def test_both_kernels_give_the_same_bits(rng, model):
+    # A ragged batch (not a multiple of any lane count) on both paths, θ-driven and joint-driven
+    # from per-sample rope states, on 1 and 2 threads.
+    theta = _theta(rng, 7)
+    kt = np.array([0.0, 0.05, 0.1])
+    jk = rng.uniform(-0.5, 0.5, (7, 3, 2))
+    jk[:, 0] = 0.0
+    q0 = np.zeros((7, 18))
+    q0[:, 0] = np.linspace(0.0, 0.3, 7)
+    for threads in (1, 2):
+        runs = {k: sim.simulate(theta, duration=0.1, threads=threads, kernels=k) for k in sim.KERNELS}
+        _assert_same(runs["generic"], runs["batch"])
+        _assert_same(runs["generic"], runs["auto"])
+        joints = {k: sim.simulate_joints(kt, jk, model, rope_q0=q0, threads=threads, kernels=k)
+                  for k in ("generic", "batch")}
+        _assert_same(joints["generic"], joints["batch"])
+
+
+def test_bad_kernels_are_named(raises_naming, model):
+    theta = np.zeros((2, 2, 4))
+    with raises_naming(InvalidValueError, "kernels", "'auto', 'generic' or 'batch'", "'fast'"):
+        sim.simulate(theta, kernels="fast")
+    with raises_naming(TypeError, "kernels"):
+        sim.simulate(theta, kernels=1)
+    ropes = np.tile([model.to_dict()["rope"][p] for p in sim.ROPE_PARAMS], (2, 1))
+    with raises_naming(InvalidValueError, "kernels", "different ropes"):
+        sim.simulate(theta, ropes=ropes, kernels="batch")
+    # The generic path takes them, and so does "auto".
+    _assert_same(sim.simulate(theta, ropes=ropes, kernels="generic"), sim.simulate(theta, ropes=ropes))
+
+
 def test_samples_are_independent_of_the_batch(rng):
     theta = _theta(rng, 4)
     whole = sim.simulate(theta, duration=0.1, threads=2)

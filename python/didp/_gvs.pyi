@@ -113,6 +113,7 @@ def simulate_theta(
     record_every: int,
     threads: int | None = None,
     ropes: _F64 | None = None,  # (B, 4) in ROPE_PARAMS order [m, kg/m³, Pa, Pa·s]
+    kernels: str = "auto",  # "auto", "generic" or "batch"
 ) -> _RolloutDict: ...
 def simulate_joints(
     model: WhipModel,
@@ -125,6 +126,7 @@ def simulate_joints(
     rope_qd0: _F64 | None = None,  # (B, r)
     threads: int | None = None,
     ropes: _F64 | None = None,  # (B, 4)
+    kernels: str = "auto",
 ) -> _RolloutDict: ...
 def simulate_torques(
     model: WhipModel,

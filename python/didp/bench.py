@@ -2,7 +2,7 @@
 
 Commands::
 
-    python -m didp.bench sim        [--batch 64] [--repeat 5]        # rollouts per second, 1 and 2 threads
+    python -m didp.bench sim        [--batch 64] [--repeat 5]        # rollouts per second, 1 and 2 threads, both paths
     python -m didp.bench wellposed  [--out runs/wellposed] [--n 2000] # the well-posedness study + ω_f sweep
     python -m didp.bench train-speed [--sizes 4x128 ...] [--batch 128]  # training samples/s per size
     python -m didp.bench runs RUN [RUN ...]                              # a table of training runs
@@ -66,47 +66,66 @@ def _pct(x: np.ndarray, q: float) -> float:
 # sim: rollouts per second
 
 
+def _time_batch(theta: np.ndarray, repeat: int, threads: int, kernels: str) -> dict[str, float]:
+    """The best of ``repeat`` timings of one batch of rollouts."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        sim.simulate(theta, record_every=10, threads=threads, kernels=kernels)
+        best = min(best, time.perf_counter() - t0)
+    return {"seconds_per_batch": best, "rollouts_per_second": len(theta) / best,
+            "ms_per_rollout_per_thread": 1e3 * best * threads / len(theta)}
+
+
 def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
-    """Times `sim.simulate` on a batch of θ (0.5 s, dt 1 ms, 51 frames) on 1 and 2 threads."""
+    """Times `sim.simulate` on a batch of θ (0.5 s, dt 1 ms, 51 frames) on 1 and 2 threads, on
+    the batch path and the generic path (only the generic one where the CPU has one lane), and
+    one rollout with exact d tip(T)/dθ.
+
+    ``threads_1`` and ``threads_2`` are what ``simulate`` runs by default (the batch path where
+    there is one); ``paths`` holds both paths' timings.
+    """
     theta = sim.sample_theta(batch, seed)
     sim.simulate(theta[:2], record_every=10)  # warm-up (page faults, thread pools)
     results: dict[str, Any] = {"batch": batch, "repeat": repeat, "machine": _machine(),
-                               "simd": sim.simd_level(), "lanes": sim.lane_count()}
-    for threads in (1, 2):
-        best = float("inf")
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            sim.simulate(theta, record_every=10, threads=threads)
-            best = min(best, time.perf_counter() - t0)
-        results[f"threads_{threads}"] = {
-            "seconds_per_batch": best,
-            "rollouts_per_second": batch / best,
-            "ms_per_rollout_per_thread": 1e3 * best * threads / batch,
-        }
-    results["speedup_2_threads"] = results["threads_1"]["seconds_per_batch"] / results["threads_2"]["seconds_per_batch"]
+                               "simd": sim.simd_level(), "lanes": sim.lane_count(), "paths": {}}
+    paths = ("batch", "generic") if sim.lane_count() > 1 else ("generic",)
+    for kernels in paths:
+        results["paths"][kernels] = {f"threads_{t}": _time_batch(theta, repeat, t, kernels) for t in (1, 2)}
+    default = results["paths"][paths[0]]
+    results |= default
+    results["speedup_2_threads"] = default["threads_1"]["seconds_per_batch"] / default["threads_2"]["seconds_per_batch"]
+    if "batch" in results["paths"]:
+        generic = results["paths"]["generic"]
+        results["batch_path_speedup"] = {t: generic[t]["seconds_per_batch"] / default[t]["seconds_per_batch"]
+                                         for t in ("threads_1", "threads_2")}
     # Exact d tip(T)/dθ (8 forward-mode tangents) on one thread.
     t0 = time.perf_counter()
     sim.rollout_jacobian(theta[: max(1, batch // 8)], threads=1)
     tj = (time.perf_counter() - t0) / max(1, batch // 8)
     results["rollout_jacobian_ms"] = 1e3 * tj
-    results["tangent_cost_ratio"] = tj / (results["threads_1"]["seconds_per_batch"] / batch)
+    results["tangent_cost_ratio"] = tj / (default["threads_1"]["seconds_per_batch"] / batch)
     return results
 
 
 def print_sim(r: dict[str, Any]) -> None:
     print(f"machine: {r['machine']}")
     print(f"simulator kernels: {r['simd']} (the widest instruction set of this CPU unless "
-          f"GVS_SIMD caps it; figures vary by CPU); θ batches on the "
+          f"GVS_SIMD caps it; figures vary by CPU); batches on one rope on the "
           + (f"batch path, {r['lanes']} samples per instruction" if r.get("lanes", 1) > 1
              else "generic path, one sample at a time"))
     print(f"batch {r['batch']} θ-rollouts (T = 0.5 s, dt = 1 ms, 51 frames), best of {r['repeat']}:")
-    for threads in (1, 2):
-        x = r[f"threads_{threads}"]
-        print(
-            f"  {threads} thread{'s' if threads > 1 else ' '}: {x['rollouts_per_second']:8.1f} rollouts/s"
-            f"  ({x['ms_per_rollout_per_thread']:.2f} ms per rollout per thread)"
-        )
+    for kernels, timings in r["paths"].items():
+        for threads in (1, 2):
+            x = timings[f"threads_{threads}"]
+            print(
+                f"  {kernels + ' path,':14s} {threads} thread{'s' if threads > 1 else ' '}: "
+                f"{x['rollouts_per_second']:8.1f} rollouts/s  ({x['ms_per_rollout_per_thread']:.2f} ms per rollout per thread)"
+            )
     print(f"  speed-up on 2 threads: {r['speedup_2_threads']:.2f}x")
+    if "batch_path_speedup" in r:
+        s = r["batch_path_speedup"]
+        print(f"  batch path against the generic path: {s['threads_1']:.2f}x on 1 thread, {s['threads_2']:.2f}x on 2")
     print(f"  rollout + exact d tip(T)/dθ (8 tangents): {r['rollout_jacobian_ms']:.1f} ms = {r['tangent_cost_ratio']:.1f}x a plain rollout")
 
 
@@ -648,7 +667,7 @@ def print_throws(dirs: list[Path], figure: Path | None) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m didp.bench", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("sim", help="rollouts per second on 1 and 2 threads")
+    p = sub.add_parser("sim", help="rollouts per second on 1 and 2 threads, on the batch and the generic path")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--repeat", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)

@@ -20,6 +20,9 @@ The kernels run the widest SIMD instruction set the CPU has (AVX-512, else AVX2 
 the baseline); :func:`simd_level` says which. The environment variable ``GVS_SIMD`` (``avx512``,
 ``avx2`` or ``baseline``, read once per process) caps it, to run an AVX2-only CPU's path on a
 wider one. The two FMA paths give the same bits; the baseline differs at rounding level.
+Rollouts with prescribed joints (:func:`simulate`, :func:`simulate_joints`) of a batch on one
+rope run on the batch path, :func:`lane_count` samples per instruction, each sample's results
+the generic path's bit for bit (``kernels=`` forces either path).
 
 Example::
 
@@ -49,6 +52,7 @@ from didp import _gvs
 from didp._gvs import InvalidValueError, ShapeError
 
 __all__ = [
+    "KERNELS",
     "ROPE_PARAMS",
     "THETA_HIGH",
     "THETA_LOW",
@@ -86,6 +90,9 @@ THETA_HIGH = np.array([math.pi, math.pi / 4])
 #: argument and of :func:`rope_jacobian`'s derivatives: length [m], density [kg/m³],
 #: Young's modulus [Pa], Kelvin–Voigt damping [Pa·s] (the keys of ``WhipModel(rope={...})``).
 ROPE_PARAMS: tuple[str, ...] = _gvs.ROPE_PARAMS
+#: The values of ``kernels=`` (:func:`simulate`, :func:`simulate_joints`): ``"auto"`` (the batch
+#: path for a batch on one rope, else the generic path), ``"generic"``, ``"batch"``.
+KERNELS: tuple[str, ...] = ("auto", "generic", "batch")
 
 
 def _check_simd_setting() -> None:
@@ -107,9 +114,9 @@ def simd_level() -> str:
 
 
 def lane_count() -> int:
-    """How many samples :func:`simulate` of θ advances per instruction on a batch that shares one
-    model (the batch path, bit for bit the generic results): 8 on AVX-512, 4 on AVX2; 1 means
-    the generic path (the baseline, and batches of different ropes always)."""
+    """How many samples :func:`simulate` and :func:`simulate_joints` advance per instruction on a
+    batch that shares one model (the batch path, bit for bit the generic results): 8 on AVX-512,
+    4 on AVX2; 1 means the generic path (the baseline, and batches of different ropes always)."""
     return _gvs.lane_count()
 
 
@@ -171,6 +178,12 @@ def _threads(x: Any) -> int | None:
     if int(x) < 1:
         raise InvalidValueError(f"threads: expected None or an integer >= 1, got {int(x)}")
     return int(x)
+
+
+def _kernels(x: Any) -> str:
+    if not isinstance(x, str):
+        raise TypeError(f"kernels: expected one of {', '.join(map(repr, KERNELS))}, got {type(x).__name__} {x!r}")
+    return x  # the native layer checks the value
 
 
 def _shape_str(shape: tuple[int, ...]) -> str:
@@ -545,6 +558,7 @@ def simulate(
     record_every: int = 1,
     threads: int | None = None,
     ropes: npt.ArrayLike | None = None,
+    kernels: str = "auto",
 ) -> Rollout:
     """Simulates θ-driven rollouts (the benchmark's actuation, docs/benchmark.md).
 
@@ -564,6 +578,10 @@ def simulate(
             density [kg/m³], Young's modulus [Pa], damping [Pa·s]): sample b runs on ``model``
             with its rope's parameters replaced by row b. None: ``model``'s rope for every
             sample. A row equal to the model's own parameters gives the same bits as None.
+        kernels: one of :data:`KERNELS`. ``"auto"``: the batch path (several samples per
+            instruction, :func:`lane_count`) for a batch on one rope, else the generic path;
+            ``"generic"`` or ``"batch"`` force one (the batch path takes one rope). Each
+            sample's results are the same bits on both.
 
     Returns:
         A :class:`Rollout` with F = duration / dt / record_every + 1 frames.
@@ -578,6 +596,7 @@ def simulate(
         _int(record_every, "record_every", 1),
         _threads(threads),
         _f64_opt(ropes, "ropes"),
+        _kernels(kernels),
     )
     return _rollout(d)
 
@@ -613,6 +632,7 @@ def simulate_joints(
     rope_qd0: npt.ArrayLike | None = None,
     threads: int | None = None,
     ropes: npt.ArrayLike | None = None,
+    kernels: str = "auto",
 ) -> Rollout:
     """Simulates rollouts whose joints follow given paths (how a policy's trajectory is run).
 
@@ -631,6 +651,7 @@ def simulate_joints(
         threads: thread count (None: all cores).
         ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
             :func:`simulate`.
+        kernels: as in :func:`simulate`.
 
     Returns:
         A :class:`Rollout`.
@@ -649,6 +670,7 @@ def simulate_joints(
         _f64_opt(rope_qd0, "rope_qd0"),
         _threads(threads),
         _f64_opt(ropes, "ropes"),
+        _kernels(kernels),
     )
     return _rollout(d)
 

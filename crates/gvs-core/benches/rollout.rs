@@ -124,7 +124,7 @@ fn bench(c: &mut Criterion) {
         // batch of different ropes, and on the baseline instruction set).
         let shared = SampleModels::shared(&model);
         group.bench_with_input(BenchmarkId::new("B=64/T=0.5s/generic/threads", threads), &threads, |b, &t| {
-            b.iter(|| gvs_core::batch::simulate_theta_generic(&shared, black_box(&theta), 4, opts, Some(t)).unwrap())
+            b.iter(|| gvs_core::batch::simulate_theta_on(gvs_core::batch::Kernels::Generic, &shared, black_box(&theta), 4, opts, Some(t)).unwrap())
         });
     }
     group.finish();

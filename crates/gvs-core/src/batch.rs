@@ -201,6 +201,38 @@ fn gather(batch: usize, opts: &RolloutOptions, samples: Vec<SampleFrames>) -> Ro
     out
 }
 
+/// Which kernels run a batch of rollouts with prescribed joints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernels {
+    /// The batch path where it applies (a batch that shares one model of at most
+    /// [`crate::lanes::MAX_JOINTS`] joints, a CPU with more than one lane), else the generic
+    /// path: what [`simulate_theta`] and [`simulate_joints`] use.
+    Auto,
+    /// The generic kernels, one sample at a time per thread: the reference of the batch path,
+    /// and the path of batches of different ropes.
+    Generic,
+    /// The batch path ([`crate::lanes`]), [`crate::lanes::lane_count`] samples per group (one
+    /// on the baseline instruction set); each lane's frames and status are the generic path's
+    /// bit for bit. An error for a batch of different models or of more joints than it takes.
+    Batch,
+}
+
+impl Kernels {
+    /// The names [`Kernels::from_name`] takes, in variant order.
+    pub const NAMES: [&'static str; 3] = ["auto", "generic", "batch"];
+
+    /// The kernels named `name` (one of [`Kernels::NAMES`]); `what` names the argument in the
+    /// error.
+    pub fn from_name(what: &str, name: &str) -> Result<Kernels> {
+        match name {
+            "auto" => Ok(Kernels::Auto),
+            "generic" => Ok(Kernels::Generic),
+            "batch" => Ok(Kernels::Batch),
+            _ => Err(Error::value(what, "'auto', 'generic' or 'batch'", format!("'{name}'"))),
+        }
+    }
+}
+
 /// Rollouts driven by θ (B, m, S): each joint follows the filtered set points of its row, the
 /// `S` segments splitting the horizon `opts.steps · opts.dt` equally; the rope starts hanging at
 /// rest.
@@ -210,77 +242,96 @@ pub fn simulate_theta(model: &WhipModel, theta: &[f64], n_segments: usize, opts:
 
 /// [`simulate_theta`] with sample `i` on `models.get(i)`.
 pub fn simulate_theta_models(models: &SampleModels<'_>, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
-    // Each path checks the arguments itself.
-    let lanes = crate::lanes::lane_count() > 1 && models.structure().n_joints() <= crate::lanes::rollout::MAX_JOINTS;
-    match models.shared_model() {
-        Some(model) if lanes => simulate_theta_lanes(model, theta, n_segments, opts, threads),
-        _ => simulate_theta_generic(models, theta, n_segments, opts, threads),
-    }
+    simulate_theta_on(Kernels::Auto, models, theta, n_segments, opts, threads)
 }
 
-/// [`simulate_theta_models`] on the generic path: one sample at a time per thread (the
-/// reference of the batch path, and the path of batches of different ropes).
-pub fn simulate_theta_generic(models: &SampleModels<'_>, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
+/// [`simulate_theta_models`] on the given kernels.
+pub fn simulate_theta_on(kernels: Kernels, models: &SampleModels<'_>, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
     let structure = models.structure();
-    let m = structure.n_joints();
-    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
-    models.check_batch(b)?;
+    let per_sample = structure.n_joints() * n_segments;
+    let b = batch_of("theta", theta, per_sample, &format!("(B, {}, {n_segments})", structure.n_joints()))?;
     let horizon = opts.steps as f64 * opts.dt;
-    let x0 = vec![0.0; 2 * structure.n_rope()];
-    let samples = with_threads(threads, || {
-        theta
-            .par_chunks(m * n_segments)
-            .enumerate()
-            .map_init(
-                || Workspace::new(structure),
-                |ws, (i, th)| {
-                    let model = &*models.get(i);
-                    let path = FilteredSteps::new(th, m, n_segments, horizon, model.description.actuation.filter_bandwidth);
-                    record(model, &mut Prescribed::new(model, ws, &path), &x0, &opts)
-                },
-            )
-            .collect()
-    })?;
+    let rest = vec![0.0; 2 * structure.n_rope()];
+    let path = |i: usize, model: &WhipModel| {
+        FilteredSteps::new(&theta[i * per_sample..(i + 1) * per_sample], model.n_joints(), n_segments, horizon, model.description.actuation.filter_bandwidth)
+    };
+    prescribed_batch(kernels, models, b, path, |_| rest.clone(), opts, threads)
+}
+
+/// Rollouts of `b` samples whose joints follow `path(i, model of i)` from the rope state `x0(i)`
+/// (2r), on `kernels`.
+fn prescribed_batch<P: JointPath<f64>>(
+    kernels: Kernels,
+    models: &SampleModels<'_>,
+    b: usize,
+    path: impl Fn(usize, &WhipModel) -> P + Sync,
+    x0: impl Fn(usize) -> Vec<f64> + Sync,
+    opts: RolloutOptions,
+    threads: Option<usize>,
+) -> Result<RolloutBatch> {
+    use crate::lanes::{lane_count, MAX_JOINTS};
+    models.check_batch(b)?;
+    let structure = models.structure();
+    let fits = structure.n_joints() <= MAX_JOINTS;
+    let lanes_model = match (kernels, models.shared_model()) {
+        (Kernels::Generic, _) | (Kernels::Auto, None) => None,
+        (Kernels::Auto, Some(model)) => (fits && lane_count() > 1).then_some(model),
+        (Kernels::Batch, Some(model)) if fits => Some(model),
+        (Kernels::Batch, Some(_)) => {
+            return Err(Error::value("kernels", format!("'auto' or 'generic' for a model of {} joints (the batch path takes at most {MAX_JOINTS})", structure.n_joints()), "'batch'"))
+        }
+        (Kernels::Batch, None) => return Err(Error::value("kernels", "'auto' or 'generic' for a batch of different ropes (the batch path takes one)", "'batch'")),
+    };
+    let samples: Vec<SampleFrames> = match lanes_model {
+        Some(model) => {
+            let lanes = lane_count();
+            let groups: Vec<Vec<SampleFrames>> = with_threads(threads, || {
+                (0..b.div_ceil(lanes))
+                    .into_par_iter()
+                    .map(|g| {
+                        let members = g * lanes..((g + 1) * lanes).min(b);
+                        let paths: Vec<P> = members.clone().map(|i| path(i, model)).collect();
+                        let states: Vec<Vec<f64>> = members.map(&x0).collect();
+                        crate::lanes::dispatch(PrescribedGroup { model, paths: &paths, x0: &states, opts: &opts })
+                    })
+                    .collect()
+            })?;
+            groups.into_iter().flatten().collect()
+        }
+        None => with_threads(threads, || {
+            (0..b)
+                .into_par_iter()
+                .map_init(
+                    || Workspace::new(structure),
+                    |ws, i| {
+                        let model = &*models.get(i);
+                        let p = path(i, model);
+                        record(model, &mut Prescribed::new(model, ws, &p), &x0(i), &opts)
+                    },
+                )
+                .collect()
+        })?,
+    };
     Ok(gather(b, &opts, samples))
 }
 
-/// [`simulate_theta_models`] of samples that share `model`, on the batch path
-/// ([`crate::lanes`]): groups of [`crate::lanes::lane_count`] samples in parallel, each lane's
-/// frames and status bit for bit those of the generic path.
-pub fn simulate_theta_lanes(model: &WhipModel, theta: &[f64], n_segments: usize, opts: RolloutOptions, threads: Option<usize>) -> Result<RolloutBatch> {
-    let m = model.n_joints();
-    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
-    if m > crate::lanes::rollout::MAX_JOINTS {
-        return Err(Error::value("model", format!("at most {} joints on the batch path", crate::lanes::rollout::MAX_JOINTS), m));
-    }
-    let per_group = crate::lanes::lane_count() * m * n_segments;
-    let groups: Vec<Vec<SampleFrames>> = with_threads(threads, || {
-        theta.par_chunks(per_group).map(|group| crate::lanes::dispatch(ThetaGroup { model, theta: group, n_segments, opts: &opts })).collect()
-    })?;
-    Ok(gather(b, &opts, groups.into_iter().flatten().collect()))
-}
-
-/// A group of θ rollouts for the batch path: one lane per row of `theta`.
-struct ThetaGroup<'a> {
+/// A group of rollouts for the batch path: lane l follows `paths[l]` from `x0[l]`.
+struct PrescribedGroup<'a, P> {
     model: &'a WhipModel,
-    theta: &'a [f64],
-    n_segments: usize,
+    paths: &'a [P],
+    x0: &'a [Vec<f64>],
     opts: &'a RolloutOptions,
 }
 
-impl crate::lanes::LaneJob for ThetaGroup<'_> {
+impl<P: JointPath<f64>> crate::lanes::LaneJob for PrescribedGroup<'_, P> {
     type Output = Vec<SampleFrames>;
     #[inline(always)]
     fn run<S: pulp::Simd, const FMA: bool>(self, simd: S) -> Vec<SampleFrames> {
-        let ThetaGroup { model, theta, n_segments, opts } = self;
-        let m = model.n_joints();
-        let horizon = opts.steps as f64 * opts.dt;
-        let bandwidth = model.description.actuation.filter_bandwidth;
-        let paths: Vec<FilteredSteps<f64>> = theta.chunks(m * n_segments).map(|th| FilteredSteps::new(th, m, n_segments, horizon, bandwidth)).collect();
+        let PrescribedGroup { model, paths, x0, opts } = self;
         let mut frames: Vec<SampleFrames> = paths.iter().map(|_| SampleFrames::empty(model, opts)).collect();
         let (mut pts, mut vel) = (vec![Vector3::zeros(); model.n_points()], vec![Vector3::zeros(); model.n_points()]);
-        let x0 = vec![0.0; 2 * model.n_rope()];
-        let status = crate::lanes::rollout::rollout_lanes::<S, FMA, _>(simd, model, &paths, &x0, opts, |(lane, k, _, q, qd, tau)| {
+        let x0: Vec<&[f64]> = x0.iter().map(Vec::as_slice).collect();
+        let status = crate::lanes::rollout::rollout_lanes::<S, FMA, _>(simd, model, paths, &x0, opts, |(lane, k, _, q, qd, tau)| {
             frames[lane].write(model, k, q, qd, tau, &mut pts, &mut vel);
         });
         for (f, s) in frames.iter_mut().zip(status) {
@@ -288,36 +339,6 @@ impl crate::lanes::LaneJob for ThetaGroup<'_> {
         }
         frames
     }
-}
-
-/// Runs `run(model, workspace, spline, x0)` for every sample of spline-driven rollouts: `values`
-/// (B, K, m) at `knot_times`, the initial state `[q0; qd0]` (each (B, dim), zeros if absent).
-fn spline_batch(
-    models: &SampleModels<'_>,
-    knot_times: &[f64],
-    values: &[f64],
-    (q0, qd0, dim): (Option<&[f64]>, Option<&[f64]>, usize),
-    opts: RolloutOptions,
-    threads: Option<usize>,
-    run: impl Fn(&WhipModel, &mut Workspace<f64>, &CubicSpline<f64>, &[f64]) -> SampleFrames + Sync + Send,
-) -> Result<RolloutBatch> {
-    let structure = models.structure();
-    let per_sample = knot_times.len() * structure.n_joints();
-    let b = values.len() / per_sample;
-    models.check_batch(b)?;
-    let samples = with_threads(threads, || {
-        (0..b)
-            .into_par_iter()
-            .map_init(
-                || Workspace::new(structure),
-                |ws, i| {
-                    let spline = CubicSpline::new(knot_times, &values[i * per_sample..(i + 1) * per_sample], structure.n_joints());
-                    run(&models.get(i), ws, &spline, &initial_state(q0, qd0, dim, i))
-                },
-            )
-            .collect()
-    })?;
-    Ok(gather(b, &opts, samples))
 }
 
 /// Rollouts whose joints follow the C² cubic spline through `joint_knots` (B, K, m) at
@@ -345,15 +366,27 @@ pub fn simulate_joints_models(
     opts: RolloutOptions,
     threads: Option<usize>,
 ) -> Result<RolloutBatch> {
+    simulate_joints_on(Kernels::Auto, models, knot_times, joint_knots, (rope_q0, rope_qd0), opts, threads)
+}
+
+/// [`simulate_joints_models`] on the given kernels; `rope_state` is `(rope_q0, rope_qd0)`.
+pub fn simulate_joints_on(
+    kernels: Kernels,
+    models: &SampleModels<'_>,
+    knot_times: &[f64],
+    joint_knots: &[f64],
+    rope_state: (Option<&[f64]>, Option<&[f64]>),
+    opts: RolloutOptions,
+    threads: Option<usize>,
+) -> Result<RolloutBatch> {
     check_knot_times(knot_times)?;
     let structure = models.structure();
     let (m, r, k) = (structure.n_joints(), structure.n_rope(), knot_times.len());
     let b = batch_of("joint_knots", joint_knots, k * m, &format!("(B, {k}, {m})"))?;
-    let q0 = optional_rows("rope_q0", rope_q0, b, r, &format!("(B, {r})"))?;
-    let qd0 = optional_rows("rope_qd0", rope_qd0, b, r, &format!("(B, {r})"))?;
-    spline_batch(models, knot_times, joint_knots, (q0, qd0, r), opts, threads, |model, ws, path, x0| {
-        record(model, &mut Prescribed::new(model, ws, path), x0, &opts)
-    })
+    let q0 = optional_rows("rope_q0", rope_state.0, b, r, &format!("(B, {r})"))?;
+    let qd0 = optional_rows("rope_qd0", rope_state.1, b, r, &format!("(B, {r})"))?;
+    let path = |i: usize, _: &WhipModel| CubicSpline::new(knot_times, &joint_knots[i * k * m..(i + 1) * k * m], m);
+    prescribed_batch(kernels, models, b, path, |i| initial_state(q0, qd0, r, i), opts, threads)
 }
 
 /// Rollouts driven by joint torques: `torque_knots` (B, K, m) [N·m] at `knot_times` (K,),
@@ -386,9 +419,21 @@ pub fn simulate_torques_models(
     let b = batch_of("torque_knots", torque_knots, k * m, &format!("(B, {k}, {m})"))?;
     let q0 = optional_rows("q0", q0, b, n, &format!("(B, {n})"))?;
     let qd0 = optional_rows("qd0", qd0, b, n, &format!("(B, {n})"))?;
-    spline_batch(models, knot_times, torque_knots, (q0, qd0, n), opts, threads, |model, ws, input, x0| {
-        record(model, &mut TorqueDriven::new(model, ws, input), x0, &opts)
-    })
+    models.check_batch(b)?;
+    let samples = with_threads(threads, || {
+        (0..b)
+            .into_par_iter()
+            .map_init(
+                || Workspace::new(structure),
+                |ws, i| {
+                    let model = &*models.get(i);
+                    let input = CubicSpline::new(knot_times, &torque_knots[i * k * m..(i + 1) * k * m], m);
+                    record(model, &mut TorqueDriven::new(model, ws, &input), &initial_state(q0, qd0, n, i), &opts)
+                },
+            )
+            .collect()
+    })?;
+    Ok(gather(b, &opts, samples))
 }
 
 /// Maps `f` over the rows of `q` (B, n) in parallel and concatenates the results.

@@ -252,6 +252,18 @@ mod tests {
 
     use crate::testing::uniform as lcg;
 
+    /// `M(q)` and `F(q, q̇)` on each path: the generic `assemble`, then the batch path
+    /// ([`crate::lanes::mass_and_force`], the sample in every lane). The physics checks below
+    /// run on both.
+    fn on_both_paths(model: &WhipModel, q: &[f64], qd: &[f64]) -> [(&'static str, Vec<f64>, Vec<f64>); 2] {
+        let n = model.ndof();
+        let mut ws = Workspace::new(model);
+        assemble(model, &mut ws, q, qd);
+        let (mut mass, mut force) = (vec![0.0; n * n], vec![0.0; n]);
+        crate::lanes::mass_and_force(model, q, qd, &mut mass, &mut force);
+        [("generic", ws.mass.clone(), ws.force.clone()), ("batch", mass, force)]
+    }
+
     fn eigenvalues(a: &[f64], n: usize) -> Vec<f64> {
         let m = nalgebra::DMatrix::from_row_slice(n, n, a);
         let mut e: Vec<f64> = m.symmetric_eigen().eigenvalues.iter().copied().collect();
@@ -263,18 +275,18 @@ mod tests {
     fn mass_matrix_is_symmetric_positive_definite() {
         let model = WhipModel::whip20();
         let n = model.ndof();
-        let mut ws = Workspace::new(&model);
         for seed in 0..5 {
             let q = lcg(n, seed, 2.0);
             let qd = lcg(n, seed + 100, 3.0);
-            assemble(&model, &mut ws, &q, &qd);
-            for i in 0..n {
-                for j in 0..n {
-                    assert_eq!(ws.mass[i * n + j], ws.mass[j * n + i]);
+            for (path, mass, _) in on_both_paths(&model, &q, &qd) {
+                for i in 0..n {
+                    for j in 0..n {
+                        assert_eq!(mass[i * n + j], mass[j * n + i], "{path}");
+                    }
                 }
+                let e = eigenvalues(&mass, n);
+                assert!(e[0] > 0.0, "{path}: smallest eigenvalue {}", e[0]);
             }
-            let e = eigenvalues(&ws.mass, n);
-            assert!(e[0] > 0.0, "smallest eigenvalue {}", e[0]);
         }
     }
 
@@ -299,19 +311,20 @@ mod tests {
         let n = model.ndof();
         let mut ws = Workspace::new(&model);
         let zero = vec![0.0; n];
-        assemble(&model, &mut ws, &zero, &zero);
-        let scale = ws.force.iter().fold(0.0f64, |a, f| a.max(f.abs()));
-        for a in 2..n {
-            assert!(ws.force[a].abs() < 1e-12 * scale.max(1.0), "rope force {a}: {}", ws.force[a]);
-        }
         // Joint 2 carries the gravity torque of link 2 and the rope: −(m₂ g L₂/2 + m_rope g L₂)
         // about +y... with z up and the arm along +x, gravity pulls the tip down: τ_y = +m g x.
         let m2 = model.joints[1].link.mass;
         let r = model.description.rope.radius;
         let m_rope = 1100.0 * std::f64::consts::PI * r * r * 1.0;
         let expected = 9.81 * (m2 * 0.2 + m_rope * 0.4);
-        assert_relative_eq!(ws.force[1], expected, max_relative = 1e-12);
-        assert!(ws.force[0].abs() < 1e-14);
+        for (path, _, force) in on_both_paths(&model, &zero, &zero) {
+            let scale = force.iter().fold(0.0f64, |a, f| a.max(f.abs()));
+            for a in 2..n {
+                assert!(force[a].abs() < 1e-12 * scale.max(1.0), "{path}: rope force {a}: {}", force[a]);
+            }
+            assert_relative_eq!(force[1], expected, max_relative = 1e-12);
+            assert!(force[0].abs() < 1e-14, "{path}");
+        }
         // In prescribed mode with q̈_j = 0 the rope stays at rest.
         let mut qdd = vec![1.0; n - 2];
         let mut tau = vec![0.0; 2];
@@ -325,10 +338,8 @@ mod tests {
         // With q̇ = 0, F(q, 0) − (−K q) is the gravity force −∂V_g/∂q.
         let model = WhipModel::whip20();
         let n = model.ndof();
-        let mut ws = Workspace::new(&model);
         let q = lcg(n, 3, 1.0);
         let zero = vec![0.0; n];
-        assemble(&model, &mut ws, &q, &zero);
         let elastic_free = |q: &[f64]| {
             let m = 2;
             let r = n - m;
@@ -351,7 +362,9 @@ mod tests {
                     kq += model.rope.stiffness[(i - 2) * (n - 2) + b] * q[2 + b];
                 }
             }
-            assert_relative_eq!(ws.force[i] + kq, -grad, epsilon = 1e-7, max_relative = 1e-6);
+            for (_, _, force) in on_both_paths(&model, &q, &zero) {
+                assert_relative_eq!(force[i] + kq, -grad, epsilon = 1e-7, max_relative = 1e-6);
+            }
         }
     }
 
@@ -359,18 +372,18 @@ mod tests {
     fn kinetic_energy_matches_mass_matrix() {
         let model = WhipModel::whip20();
         let n = model.ndof();
-        let mut ws = Workspace::new(&model);
         let q = lcg(n, 5, 1.0);
         let qd = lcg(n, 6, 2.0);
         let zero = vec![0.0; n];
-        assemble(&model, &mut ws, &q, &qd);
-        let mut ke = 0.0;
-        for i in 0..n {
-            for j in 0..n {
-                ke += 0.5 * qd[i] * ws.mass[i * n + j] * qd[j];
+        for (_, mass, _) in on_both_paths(&model, &q, &qd) {
+            let mut ke = 0.0;
+            for i in 0..n {
+                for j in 0..n {
+                    ke += 0.5 * qd[i] * mass[i * n + j] * qd[j];
+                }
             }
+            assert_relative_eq!(energy(&model, &q, &qd) - energy(&model, &q, &zero), ke, max_relative = 1e-12);
         }
-        assert_relative_eq!(energy(&model, &q, &qd) - energy(&model, &q, &zero), ke, max_relative = 1e-12);
     }
 
     #[test]

@@ -226,18 +226,10 @@ pub fn rollout<T: Real, S: System<T>>(
 mod tests {
     use super::*;
     use crate::actuation::{CubicSpline, FilteredSteps};
+    use crate::batch::{simulate_joints_on, Kernels};
     use crate::dynamics::energy;
+    use crate::ropes::SampleModels;
     use crate::model::ModelDescription;
-
-    /// Joints held at fixed angles.
-    struct Hold(Vec<f64>);
-    impl JointPath<f64> for Hold {
-        fn eval(&self, _t: f64, q: &mut [f64], qd: &mut [f64], qdd: &mut [f64]) {
-            q.copy_from_slice(&self.0);
-            qd.fill(0.0);
-            qdd.fill(0.0);
-        }
-    }
 
     fn undamped() -> WhipModel {
         let mut d = ModelDescription::default();
@@ -275,11 +267,21 @@ mod tests {
         order.iter().map(|&i| l_inv.transpose() * eig.eigenvectors.column(i)).collect()
     }
 
+    /// Energies of every frame of a rope swinging from `x0` (2r) with the joints held at
+    /// `held` (the spline through two equal knots), on `kernels`.
+    fn held_swing_energies(model: &WhipModel, held: [f64; 2], x0: &[f64], opts: RolloutOptions, kernels: Kernels) -> Vec<f64> {
+        let r = model.n_rope();
+        let knots = [held, held].concat();
+        let out = simulate_joints_on(kernels, &SampleModels::shared(model), &[0.0, 0.5], &knots, (Some(&x0[..r]), Some(&x0[r..])), opts, Some(1)).unwrap();
+        assert!(out.status[0].is_ok(), "{kernels:?}: {}", out.status[0]);
+        let n = model.ndof();
+        out.q.chunks(n).zip(out.qd.chunks(n)).map(|(q, qd)| energy(model, q, qd)).collect()
+    }
+
     /// Relative energy drift of a rope swinging in its two lowest modes with the joints held:
     /// max over the frames of |E(t) − E(0)| / (E(0) − E_rest).
-    fn energy_drift(model: &WhipModel, dt: f64) -> f64 {
+    fn energy_drift(model: &WhipModel, dt: f64, kernels: Kernels) -> f64 {
         // Joint 1 turns about the vertical, so the straight hanging rope stays the equilibrium.
-        let hold = Hold(vec![0.4, 0.0]);
         let modes = hanging_modes(model);
         let r = model.n_rope();
         let mut x0 = vec![0.0; 2 * r];
@@ -290,12 +292,7 @@ mod tests {
             x0[i] = sa * a[i];
             x0[r + i] = sb * b[i];
         }
-        let mut ws = Workspace::new(model);
-        let mut sys = Prescribed::new(model, &mut ws, &hold);
-        let opts = RolloutOptions::new(dt, 0.5, 1).unwrap();
-        let mut energies = Vec::new();
-        let status = rollout(&mut sys, model, &x0, &opts, |_, _, q, qd, _| energies.push(energy(model, q, qd)));
-        assert!(status.is_ok(), "{status}");
+        let energies = held_swing_energies(model, [0.4, 0.0], &x0, RolloutOptions::new(dt, 0.5, 1).unwrap(), kernels);
         let zero = vec![0.0; model.ndof()];
         let mut rest = zero.clone();
         rest[0] = 0.4;
@@ -308,27 +305,38 @@ mod tests {
     #[test]
     fn undamped_energy_is_conserved_at_rk4_order() {
         let model = undamped();
-        let drifts: Vec<f64> = [1e-3, 5e-4, 2.5e-4].iter().map(|&dt| energy_drift(&model, dt)).collect();
-        assert!(drifts[0] <= 1e-6, "relative drift {:e} at dt = 1 ms", drifts[0]);
-        // RK4 is 4th order: each halving of dt divides the drift by at least ≈ 2⁴ (12 leaves
-        // room for the pre-asymptotic regime; seen here: ≈ 29 and 31).
-        for w in drifts.windows(2) {
-            assert!(w[0] / w[1] > 12.0, "drifts {drifts:?} do not shrink at 4th order");
+        for kernels in [Kernels::Generic, Kernels::Batch] {
+            let drifts: Vec<f64> = [1e-3, 5e-4, 2.5e-4].iter().map(|&dt| energy_drift(&model, dt, kernels)).collect();
+            assert!(drifts[0] <= 1e-6, "{kernels:?}: relative drift {:e} at dt = 1 ms", drifts[0]);
+            // RK4 is 4th order: each halving of dt divides the drift by at least ≈ 2⁴ (12 leaves
+            // room for the pre-asymptotic regime; seen here: ≈ 29 and 31).
+            for w in drifts.windows(2) {
+                assert!(w[0] / w[1] > 12.0, "{kernels:?}: drifts {drifts:?} do not shrink at 4th order");
+            }
         }
     }
 
     #[test]
     fn damping_dissipates_energy() {
         let model = WhipModel::whip20();
-        let hold = Hold(vec![0.0, 0.0]);
-        let mut ws = Workspace::new(&model);
-        let mut sys = Prescribed::new(&model, &mut ws, &hold);
         let mut x0 = vec![0.0; 36];
         x0[0] = 1.0;
-        let opts = RolloutOptions::new(1e-3, 0.3, 10).unwrap();
-        let mut e = Vec::new();
-        assert!(rollout(&mut sys, &model, &x0, &opts, |_, _, q, qd, _| e.push(energy(&model, q, qd))).is_ok());
-        assert!(e.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{e:?}");
+        for kernels in [Kernels::Generic, Kernels::Batch] {
+            let e = held_swing_energies(&model, [0.0, 0.0], &x0, RolloutOptions::new(1e-3, 0.3, 10).unwrap(), kernels);
+            assert!(e.windows(2).all(|w| w[1] <= w[0] + 1e-12), "{kernels:?}: {e:?}");
+        }
+    }
+
+    #[test]
+    fn the_hanging_rope_stays_at_rest_with_the_joints_held() {
+        // The equilibrium of `dynamics` along a whole rollout: joint 1 turns about the vertical.
+        let model = WhipModel::whip20();
+        for kernels in [Kernels::Generic, Kernels::Batch] {
+            let out = simulate_joints_on(kernels, &SampleModels::shared(&model), &[0.0, 0.5], &[0.7, 0.0, 0.7, 0.0], (None, None), RolloutOptions::new(1e-3, 0.5, 50).unwrap(), Some(1)).unwrap();
+            let (n, m) = (model.ndof(), model.n_joints());
+            let worst = out.q.chunks(n).chain(out.qd.chunks(n)).flat_map(|x| &x[m..]).fold(0.0f64, |a, v| a.max(v.abs()));
+            assert!(worst < 1e-12, "{kernels:?}: the rope moved by {worst:e}");
+        }
     }
 
     #[test]

@@ -62,11 +62,13 @@ pub fn ropes_arg(py: Python<'_>, obj: Option<&Bound<'_, PyAny>>, b: usize) -> Py
 ///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters in `ROPE_PARAMS`
 ///         order (length [m], density [kg/m³], Young's modulus [Pa], damping [Pa·s]) replacing the
 ///         model's; None: the model's rope for every sample.
+///     kernels (str): "auto" (the batch path where it applies, else the generic one), "generic"
+///         or "batch"; each sample's results are the same bits on either.
 ///
 /// Returns:
 ///     dict: `t`, `q`, `qd`, `torque`, `points`, `points_vel`, `ok`, `status`.
 #[pyfunction]
-#[pyo3(signature = (model, theta, dt, duration, record_every, threads=None, ropes=None))]
+#[pyo3(signature = (model, theta, dt, duration, record_every, threads=None, ropes=None, kernels="auto"))]
 #[allow(clippy::too_many_arguments)]
 pub fn simulate_theta<'py>(
     py: Python<'py>,
@@ -77,8 +79,10 @@ pub fn simulate_theta<'py>(
     record_every: usize,
     threads: Option<usize>,
     ropes: Option<&Bound<'py, PyAny>>,
+    kernels: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     let model = &model.get().inner;
+    let kernels = run_attached(py, || batch::Kernels::from_name("kernels", kernels))?;
     let theta = ArrayArg::extract(theta, "theta")?;
     let shape = theta.expect(py, &[Dim::Any("B", 1), Dim::Is(model.n_joints()), Dim::Any("S", 1)])?;
     theta.expect_finite(py)?;
@@ -89,7 +93,7 @@ pub fn simulate_theta<'py>(
     let data = theta.data;
     let r = run_detached(py, move || {
         let models = SampleModels::with_ropes(model, ropes.as_deref(), shape[0])?;
-        batch::simulate_theta_models(&models, &data, n_segments, opts, threads)
+        batch::simulate_theta_on(kernels, &models, &data, n_segments, opts, threads)
     })?;
     rollout_dict(py, model, r)
 }
@@ -141,11 +145,13 @@ fn optional_state(
 ///     rope_qd0 (numpy.ndarray[float64] | None): (B, n_rope) initial rope rates [1/s].
 ///     threads (int | None): thread count.
 ///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters, as `simulate_theta`.
+///     kernels (str): as `simulate_theta`.
 ///
 /// Returns:
 ///     dict: as `simulate_theta`.
 #[pyfunction]
-#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, record_every, rope_q0=None, rope_qd0=None, threads=None, ropes=None))]
+#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, record_every, rope_q0=None, rope_qd0=None, threads=None, ropes=None, kernels="auto"))]
+#[allow(clippy::too_many_arguments)]
 pub fn simulate_joints<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyWhipModel>,
@@ -158,8 +164,10 @@ pub fn simulate_joints<'py>(
     rope_qd0: Option<&Bound<'py, PyAny>>,
     threads: Option<usize>,
     ropes: Option<&Bound<'py, PyAny>>,
+    kernels: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     let model = &model.get().inner;
+    let kernels = run_attached(py, || batch::Kernels::from_name("kernels", kernels))?;
     let (kt, kv, b) = knots(py, model, knot_times, joint_knots, "joint_knots")?;
     let q0 = optional_state(py, rope_q0, "rope_q0", b, model.n_rope())?;
     let qd0 = optional_state(py, rope_qd0, "rope_qd0", b, model.n_rope())?;
@@ -169,7 +177,7 @@ pub fn simulate_joints<'py>(
     let (kt, kv) = (kt.data, kv.data);
     let r = run_detached(py, move || {
         let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
-        batch::simulate_joints_models(&models, &kt, &kv, q0.as_deref(), qd0.as_deref(), opts, threads)
+        batch::simulate_joints_on(kernels, &models, &kt, &kv, (q0.as_deref(), qd0.as_deref()), opts, threads)
     })?;
     rollout_dict(py, model, r)
 }

@@ -15,6 +15,8 @@ pub mod dynamics;
 pub mod pack;
 pub(crate) mod rollout;
 
+pub use rollout::MAX_JOINTS;
+
 use crate::model::WhipModel;
 use crate::simd::{simd_level, SimdLevel};
 use dynamics::{assemble_lanes, LaneWorkspace};
@@ -93,8 +95,9 @@ impl LaneJob for MassAndForce<'_> {
         let mut ws = LaneWorkspace::new(simd, model);
         let (mut qp, mut qdp) = (vec![Pack::zero(simd); n], vec![Pack::zero(simd); n]);
         for b0 in (0..batch).step_by(lanes) {
-            gather(q, n, b0, &mut qp);
-            gather(qd, n, b0, &mut qdp);
+            let (q_rows, qd_rows): (Vec<&[f64]>, Vec<&[f64]>) = q.chunks(n).zip(qd.chunks(n)).skip(b0).take(lanes).unzip();
+            gather(&q_rows, &mut qp);
+            gather(&qd_rows, &mut qdp);
             assemble_lanes::<S, FMA>(model, &mut ws, &qp, &qdp);
             for l in 0..lanes.min(batch - b0) {
                 let b = b0 + l;
@@ -109,15 +112,14 @@ impl LaneJob for MassAndForce<'_> {
     }
 }
 
-/// Gathers samples `[b0, b0 + lanes)` of B × n row-major `x` into n packs (samples past the end
-/// repeat the last one).
+/// Lane l of `out[i]` ← `rows[l][i]`, for as many `out` as the rows are long; lanes past the
+/// last row repeat it.
 #[inline(always)]
-pub(crate) fn gather<S: Simd>(x: &[f64], n: usize, b0: usize, out: &mut [Pack<S>]) {
-    let batch = x.len() / n;
+pub(crate) fn gather<S: Simd>(rows: &[&[f64]], out: &mut [Pack<S>]) {
     let mut lane = [0.0; MAX_LANES];
-    for (i, p) in out.iter_mut().enumerate().take(n) {
+    for (i, p) in out.iter_mut().enumerate() {
         for (l, v) in lane[..Pack::<S>::LANES].iter_mut().enumerate() {
-            *v = x[(b0 + l).min(batch - 1) * n + i];
+            *v = rows[l.min(rows.len() - 1)][i];
         }
         *p = Pack::from_lanes(p.simd(), &lane[..Pack::<S>::LANES]);
     }
@@ -217,7 +219,7 @@ mod tests {
     /// count.
     #[test]
     fn theta_rollouts_on_the_batch_path_are_the_generic_ones() {
-        use crate::batch::{simulate_theta_generic, simulate_theta_lanes};
+        use crate::batch::{simulate_theta_on, Kernels};
         use crate::ropes::SampleModels;
         use crate::RolloutOptions;
         // Tight limits on the rope rates make the faster samples stop early, at different steps.
@@ -226,15 +228,54 @@ mod tests {
         let batch = 11;
         let theta = uniform(batch * 8, 5, 1.5);
         let opts = RolloutOptions::new(1e-3, 0.12, 10).unwrap();
-        let reference = simulate_theta_generic(&SampleModels::shared(&model), &theta, 4, opts, Some(1)).unwrap();
+        let reference = simulate_theta_on(Kernels::Generic, &SampleModels::shared(&model), &theta, 4, opts, Some(1)).unwrap();
         let stopped = reference.status.iter().filter(|s| matches!(s, crate::Status::Diverged { .. })).count();
         assert!(0 < stopped && stopped < batch, "{:?}", reference.status);
         for threads in [1, 2] {
-            let lanes = simulate_theta_lanes(&model, &theta, 4, opts, Some(threads)).unwrap();
-            assert_eq!(lanes.status, reference.status);
-            for (name, a, b) in [("q", &lanes.q, &reference.q), ("qd", &lanes.qd, &reference.qd), ("torque", &lanes.torque, &reference.torque), ("points", &lanes.points, &reference.points), ("points_vel", &lanes.points_vel, &reference.points_vel)] {
-                assert_eq!(bits(a), bits(b), "{name}, {threads} threads");
-            }
+            let lanes = simulate_theta_on(Kernels::Batch, &SampleModels::shared(&model), &theta, 4, opts, Some(threads)).unwrap();
+            assert_same_rollouts(&lanes, &reference, &format!("{threads} threads"));
+        }
+    }
+
+    /// Frames and statuses equal bit for bit.
+    fn assert_same_rollouts(a: &crate::batch::RolloutBatch, b: &crate::batch::RolloutBatch, what: &str) {
+        assert_eq!(a.status, b.status, "{what}");
+        for (name, x, y) in [("q", &a.q, &b.q), ("qd", &a.qd, &b.qd), ("torque", &a.torque, &b.torque), ("points", &a.points, &b.points), ("points_vel", &a.points_vel, &b.points_vel)] {
+            assert_eq!(bits(x), bits(y), "{name}, {what}");
+        }
+    }
+
+    /// Joint-spline rollouts of a ragged batch, each rope starting from its own state (some
+    /// swinging hard enough to stop early), on both paths: the same bits for any thread count.
+    #[test]
+    fn joint_rollouts_on_the_batch_path_are_the_generic_ones() {
+        use crate::batch::{simulate_joints_on, Kernels};
+        use crate::ropes::SampleModels;
+        use crate::RolloutOptions;
+        let description = crate::ModelDescription::from_json(r#"{"limits": {"max_abs_qd": 60.0}}"#).unwrap();
+        let model = WhipModel::new(description).unwrap();
+        let (batch, r) = (7, model.n_rope());
+        let times = [0.0, 0.2, 0.4];
+        // Every path starts at the rest pose (the rope hangs from an arm at rest there).
+        let mut knots = uniform(batch * times.len() * 2, 9, 0.8);
+        for row in knots.chunks_mut(times.len() * 2) {
+            row[..2].fill(0.0);
+        }
+        // Bent and swinging in the lowest bending coordinates, a different amount per sample.
+        let (mut rope_q0, mut rope_qd0) = (vec![0.0; batch * r], vec![0.0; batch * r]);
+        for i in 0..batch {
+            rope_q0[i * r] = 0.3 * i as f64;
+            rope_qd0[i * r + 1] = 2.0 - 0.6 * i as f64;
+        }
+        let opts = RolloutOptions::new(1e-3, 0.12, 10).unwrap();
+        let shared = SampleModels::shared(&model);
+        let state = (Some(&rope_q0[..]), Some(&rope_qd0[..]));
+        let reference = simulate_joints_on(Kernels::Generic, &shared, &times, &knots, state, opts, Some(1)).unwrap();
+        let stopped = reference.status.iter().filter(|s| matches!(s, crate::Status::Diverged { .. })).count();
+        assert!(0 < stopped && stopped < batch, "{:?}", reference.status);
+        for threads in [1, 2] {
+            let lanes = simulate_joints_on(Kernels::Batch, &shared, &times, &knots, state, opts, Some(threads)).unwrap();
+            assert_same_rollouts(&lanes, &reference, &format!("{threads} threads"));
         }
     }
 }

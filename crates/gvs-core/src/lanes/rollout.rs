@@ -19,7 +19,7 @@ use crate::rollout::{RolloutOptions, Status};
 
 /// The most joints a batch-path rollout takes (its joint-path buffers are fixed arrays); a model
 /// with more runs the generic path.
-pub(crate) const MAX_JOINTS: usize = 8;
+pub const MAX_JOINTS: usize = 8;
 
 /// Per-lane flags, bit l for lane l.
 type LaneMask = u32;
@@ -170,20 +170,24 @@ pub(crate) type FrameOfLane<'a> = (usize, usize, f64, &'a [f64], &'a [f64], &'a 
 
 /// [`crate::integrate::rollout`] of `Prescribed` systems whose joints follow `paths` (one per
 /// lane, at most [`Pack::LANES`]; missing lanes repeat the last path and are not reported),
-/// from the rope state `x0` (2r) in every lane. Calls `on_frame` for every recorded frame of
-/// every live lane, and returns each reported lane's status.
+/// lane l from the rope state `x0[l]` (2r; one per path). Calls `on_frame` for every recorded
+/// frame of every live lane, and returns each reported lane's status.
 #[inline(always)]
-pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(simd: S, model: &WhipModel, paths: &[P], x0: &[f64], opts: &RolloutOptions, mut on_frame: impl FnMut(FrameOfLane<'_>)) -> Vec<Status> {
+pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(simd: S, model: &WhipModel, paths: &[P], x0: &[&[f64]], opts: &RolloutOptions, mut on_frame: impl FnMut(FrameOfLane<'_>)) -> Vec<Status> {
     let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
     let lanes = Pack::<S>::LANES;
     let reported = paths.len().min(lanes);
-    assert!(reported >= 1 && m <= MAX_JOINTS && x0.len() == 2 * r, "rollout_lanes: expected 1 to {lanes} paths, at most {MAX_JOINTS} joints and x0 of 2 × {r}");
-    let lane_paths: Vec<&P> = (0..lanes).map(|l| &paths[l.min(reported - 1)]).collect();
     let d = 2 * r;
+    assert!(
+        reported >= 1 && m <= MAX_JOINTS && x0.len() == paths.len() && x0.iter().all(|x| x.len() == d),
+        "rollout_lanes: expected 1 to {lanes} paths, at most {MAX_JOINTS} joints and an x0 of 2 × {r} per path"
+    );
+    let lane_paths: Vec<&P> = (0..lanes).map(|l| &paths[l.min(reported - 1)]).collect();
     let dt = opts.dt;
     let z = Pack::zero(simd);
     let mut sys = LaneSystem::new(simd, model);
-    let mut x: Vec<Pack<S>> = x0.iter().map(|&v| Pack::splat(simd, v)).collect();
+    let mut x = vec![z; d];
+    crate::lanes::gather(x0, &mut x);
     let mut k = [vec![z; d], vec![z; d], vec![z; d], vec![z; d]];
     let mut stage = vec![z; d];
     let (mut torque, mut scratch_torque) = (vec![z; m], vec![z; m]);
