@@ -136,9 +136,12 @@ impl<S: Simd> Div for Pack<S> {
 
 impl<S: Simd> Neg for Pack<S> {
     type Output = Self;
+    /// Flips the sign bit, as f64 negation does. Not `Simd::neg_f64s`: that is only
+    /// `#[inline]`, so it is called out of the target-feature region, and its XOR and splat with
+    /// it (7 % of a rollout on AVX2).
     #[inline(always)]
     fn neg(self) -> Self {
-        Pack { v: self.simd.neg_f64s(self.v), simd: self.simd }
+        Pack { v: self.simd.xor_f64s(self.v, self.simd.splat_f64s(-0.0)), simd: self.simd }
     }
 }
 
