@@ -492,11 +492,20 @@ def test_bad_kernels_are_named(raises_naming, model):
         sim.simulate(theta, kernels="fast")
     with raises_naming(TypeError, "kernels"):
         sim.simulate(theta, kernels=1)
-    ropes = np.tile([model.to_dict()["rope"][p] for p in sim.ROPE_PARAMS], (2, 1))
-    with raises_naming(InvalidValueError, "kernels", "different ropes"):
-        sim.simulate(theta, ropes=ropes, kernels="batch")
-    # The generic path takes them, and so does "auto".
-    _assert_same(sim.simulate(theta, ropes=ropes, kernels="generic"), sim.simulate(theta, ropes=ropes))
+    full = model.to_dict()["joints"]
+    big = sim.WhipModel(joints=[full[0]] + [{**full[1], "link_length": 0.05}] * 8)
+    with raises_naming(InvalidValueError, "kernels", "9 joints", "'batch'"):
+        sim.simulate(np.zeros((1, 9, 4)), big, duration=0.01, kernels="batch")
+
+
+def test_both_kernels_give_the_same_bits_on_different_ropes(rng, model):
+    # Each lane of the batch path on its own sample's rope.
+    theta = _theta(rng, 6)
+    base = [model.to_dict()["rope"][p] for p in sim.ROPE_PARAMS]
+    ropes = np.array(base) * rng.uniform(0.8, 1.25, (6, 4))
+    runs = {k: sim.simulate(theta, duration=0.1, ropes=ropes, kernels=k) for k in sim.KERNELS}
+    _assert_same(runs["generic"], runs["batch"])
+    _assert_same(runs["generic"], runs["auto"])
 
 
 def test_samples_are_independent_of_the_batch(rng):

@@ -111,7 +111,7 @@ def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
 def print_sim(r: dict[str, Any]) -> None:
     print(f"machine: {r['machine']}")
     print(f"simulator kernels: {r['simd']} (the widest instruction set of this CPU unless "
-          f"GVS_SIMD caps it; figures vary by CPU); batches on one rope on the "
+          f"GVS_SIMD caps it; figures vary by CPU); rollouts with prescribed joints on the "
           + (f"batch path, {r['lanes']} samples per instruction" if r.get("lanes", 1) > 1
              else "generic path, one sample at a time"))
     print(f"batch {r['batch']} θ-rollouts (T = 0.5 s, dt = 1 ms, 51 frames), best of {r['repeat']}:")

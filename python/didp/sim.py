@@ -20,8 +20,8 @@ The kernels run the widest SIMD instruction set the CPU has (AVX-512, else AVX2 
 the baseline); :func:`simd_level` says which. The environment variable ``GVS_SIMD`` (``avx512``,
 ``avx2`` or ``baseline``, read once per process) caps it, to run an AVX2-only CPU's path on a
 wider one. The two FMA paths give the same bits; the baseline differs at rounding level.
-Rollouts with prescribed joints (:func:`simulate`, :func:`simulate_joints`) of a batch on one
-rope run on the batch path, :func:`lane_count` samples per instruction, each sample's results
+Rollouts with prescribed joints (:func:`simulate`, :func:`simulate_joints`) run on the batch
+path, :func:`lane_count` samples per instruction (each on its own rope), each sample's results
 the generic path's bit for bit (``kernels=`` forces either path).
 
 Example::
@@ -91,7 +91,7 @@ THETA_HIGH = np.array([math.pi, math.pi / 4])
 #: Young's modulus [Pa], Kelvin–Voigt damping [Pa·s] (the keys of ``WhipModel(rope={...})``).
 ROPE_PARAMS: tuple[str, ...] = _gvs.ROPE_PARAMS
 #: The values of ``kernels=`` (:func:`simulate`, :func:`simulate_joints`): ``"auto"`` (the batch
-#: path for a batch on one rope, else the generic path), ``"generic"``, ``"batch"``.
+#: path where the CPU has more than one lane, else the generic path), ``"generic"``, ``"batch"``.
 KERNELS: tuple[str, ...] = ("auto", "generic", "batch")
 
 
@@ -114,9 +114,9 @@ def simd_level() -> str:
 
 
 def lane_count() -> int:
-    """How many samples :func:`simulate` and :func:`simulate_joints` advance per instruction on a
-    batch that shares one model (the batch path, bit for bit the generic results): 8 on AVX-512,
-    4 on AVX2; 1 means the generic path (the baseline, and batches of different ropes always)."""
+    """How many samples :func:`simulate` and :func:`simulate_joints` advance per instruction (the
+    batch path, each lane on its sample's rope, bit for bit the generic results): 8 on AVX-512,
+    4 on AVX2; 1 means the generic path (the baseline instruction set)."""
     return _gvs.lane_count()
 
 
@@ -579,9 +579,10 @@ def simulate(
             with its rope's parameters replaced by row b. None: ``model``'s rope for every
             sample. A row equal to the model's own parameters gives the same bits as None.
         kernels: one of :data:`KERNELS`. ``"auto"``: the batch path (several samples per
-            instruction, :func:`lane_count`) for a batch on one rope, else the generic path;
-            ``"generic"`` or ``"batch"`` force one (the batch path takes one rope). Each
-            sample's results are the same bits on both.
+            instruction, :func:`lane_count`, each on its own rope) where the CPU has more than
+            one lane, else the generic path; ``"generic"`` or ``"batch"`` force one (the batch
+            path takes models of at most 8 joints). Each sample's results are the same bits on
+            both.
 
     Returns:
         A :class:`Rollout` with F = duration / dt / record_every + 1 frames.

@@ -204,16 +204,16 @@ fn gather(batch: usize, opts: &RolloutOptions, samples: Vec<SampleFrames>) -> Ro
 /// Which kernels run a batch of rollouts with prescribed joints.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernels {
-    /// The batch path where it applies (a batch that shares one model of at most
-    /// [`crate::lanes::MAX_JOINTS`] joints, a CPU with more than one lane), else the generic
-    /// path: what [`simulate_theta`] and [`simulate_joints`] use.
+    /// The batch path where it applies (a model of at most [`crate::lanes::MAX_JOINTS`]
+    /// joints, a CPU with more than one lane), else the generic path: what [`simulate_theta`]
+    /// and [`simulate_joints`] use.
     Auto,
-    /// The generic kernels, one sample at a time per thread: the reference of the batch path,
-    /// and the path of batches of different ropes.
+    /// The generic kernels, one sample at a time per thread: the reference of the batch path.
     Generic,
     /// The batch path ([`crate::lanes`]), [`crate::lanes::lane_count`] samples per group (one
-    /// on the baseline instruction set); each lane's frames and status are the generic path's
-    /// bit for bit. An error for a batch of different models or of more joints than it takes.
+    /// on the baseline instruction set), each lane on its own sample's rope; each lane's frames
+    /// and status are the generic path's bit for bit. An error for a model of more joints than
+    /// it takes.
     Batch,
 }
 
@@ -273,71 +273,73 @@ fn prescribed_batch<P: JointPath<f64>>(
     models.check_batch(b)?;
     let structure = models.structure();
     let fits = structure.n_joints() <= MAX_JOINTS;
-    let lanes_model = match (kernels, models.shared_model()) {
-        (Kernels::Generic, _) | (Kernels::Auto, None) => None,
-        (Kernels::Auto, Some(model)) => (fits && lane_count() > 1).then_some(model),
-        (Kernels::Batch, Some(model)) if fits => Some(model),
-        (Kernels::Batch, Some(_)) => {
+    let batch_path = match kernels {
+        Kernels::Generic => false,
+        Kernels::Auto => fits && lane_count() > 1,
+        Kernels::Batch if fits => true,
+        Kernels::Batch => {
             return Err(Error::value("kernels", format!("'auto' or 'generic' for a model of {} joints (the batch path takes at most {MAX_JOINTS})", structure.n_joints()), "'batch'"))
         }
-        (Kernels::Batch, None) => return Err(Error::value("kernels", "'auto' or 'generic' for a batch of different ropes (the batch path takes one)", "'batch'")),
     };
-    let samples: Vec<SampleFrames> = match lanes_model {
-        Some(model) => {
-            let lanes = lane_count();
-            let groups: Vec<Vec<SampleFrames>> = with_threads(threads, || {
-                (0..b.div_ceil(lanes))
-                    .into_par_iter()
-                    .map(|g| {
-                        let members = g * lanes..((g + 1) * lanes).min(b);
-                        let paths: Vec<P> = members.clone().map(|i| path(i, model)).collect();
-                        let states: Vec<Vec<f64>> = members.map(&x0).collect();
-                        crate::lanes::dispatch(PrescribedGroup { model, paths: &paths, x0: &states, opts: &opts })
-                    })
-                    .collect()
-            })?;
-            groups.into_iter().flatten().collect()
-        }
-        None => with_threads(threads, || {
-            (0..b)
+    let generic = |ws: &mut Workspace<f64>, i: usize| {
+        let model = &*models.get(i);
+        let p = path(i, model);
+        record(model, &mut Prescribed::new(model, ws, &p), &x0(i), &opts)
+    };
+    let samples: Vec<SampleFrames> = if batch_path {
+        let lanes = lane_count();
+        let groups: Vec<Vec<SampleFrames>> = with_threads(threads, || {
+            (0..b.div_ceil(lanes))
                 .into_par_iter()
-                .map_init(
-                    || Workspace::new(structure),
-                    |ws, i| {
-                        let model = &*models.get(i);
-                        let p = path(i, model);
-                        record(model, &mut Prescribed::new(model, ws, &p), &x0(i), &opts)
-                    },
-                )
+                .map(|g| {
+                    let members = g * lanes..((g + 1) * lanes).min(b);
+                    let group_models: Vec<_> = members.clone().map(|i| models.get(i)).collect();
+                    let paths: Vec<P> = members.clone().zip(&group_models).map(|(i, model)| path(i, model)).collect();
+                    let states: Vec<Vec<f64>> = members.clone().map(&x0).collect();
+                    let lane_models: Vec<&WhipModel> = group_models.iter().map(|m| &**m).collect();
+                    crate::lanes::dispatch(PrescribedGroup { structure, models: &lane_models, paths: &paths, x0: &states, opts: &opts })
+                        .unwrap_or_else(|| {
+                            // Models the kernels cannot mix in one group (never from `SampleModels`).
+                            let mut ws = Workspace::new(structure);
+                            members.map(|i| generic(&mut ws, i)).collect()
+                        })
+                })
                 .collect()
-        })?,
+        })?;
+        groups.into_iter().flatten().collect()
+    } else {
+        with_threads(threads, || (0..b).into_par_iter().map_init(|| Workspace::new(structure), |ws, i| generic(ws, i)).collect())?
     };
     Ok(gather(b, &opts, samples))
 }
 
-/// A group of rollouts for the batch path: lane l follows `paths[l]` from `x0[l]`.
+/// A group of rollouts for the batch path: lane l on `models[l]` follows `paths[l]` from
+/// `x0[l]`; `structure` gives what the lanes share.
 struct PrescribedGroup<'a, P> {
-    model: &'a WhipModel,
+    structure: &'a WhipModel,
+    models: &'a [&'a WhipModel],
     paths: &'a [P],
     x0: &'a [Vec<f64>],
     opts: &'a RolloutOptions,
 }
 
 impl<P: JointPath<f64>> crate::lanes::LaneJob for PrescribedGroup<'_, P> {
-    type Output = Vec<SampleFrames>;
+    /// `None` when the lanes' models cannot share the kernels ([`crate::lanes::dynamics::LaneRopes::of`]).
+    type Output = Option<Vec<SampleFrames>>;
     #[inline(always)]
-    fn run<S: pulp::Simd, const FMA: bool>(self, simd: S) -> Vec<SampleFrames> {
-        let PrescribedGroup { model, paths, x0, opts } = self;
-        let mut frames: Vec<SampleFrames> = paths.iter().map(|_| SampleFrames::empty(model, opts)).collect();
-        let (mut pts, mut vel) = (vec![Vector3::zeros(); model.n_points()], vec![Vector3::zeros(); model.n_points()]);
+    fn run<S: pulp::Simd, const FMA: bool>(self, simd: S) -> Option<Vec<SampleFrames>> {
+        let PrescribedGroup { structure, models, paths, x0, opts } = self;
+        let ropes = crate::lanes::dynamics::LaneRopes::of(simd, models)?;
+        let mut frames: Vec<SampleFrames> = models.iter().map(|model| SampleFrames::empty(model, opts)).collect();
+        let (mut pts, mut vel) = (vec![Vector3::zeros(); structure.n_points()], vec![Vector3::zeros(); structure.n_points()]);
         let x0: Vec<&[f64]> = x0.iter().map(Vec::as_slice).collect();
-        let status = crate::lanes::rollout::rollout_lanes::<S, FMA, _>(simd, model, paths, &x0, opts, |(lane, k, _, q, qd, tau)| {
-            frames[lane].write(model, k, q, qd, tau, &mut pts, &mut vel);
+        let status = crate::lanes::rollout::rollout_lanes::<S, FMA, _>(simd, structure, &ropes, paths, &x0, opts, |(lane, k, _, q, qd, tau)| {
+            frames[lane].write(models[lane], k, q, qd, tau, &mut pts, &mut vel);
         });
         for (f, s) in frames.iter_mut().zip(status) {
             f.status = s;
         }
-        frames
+        Some(frames)
     }
 }
 

@@ -145,14 +145,6 @@ impl<'a> SampleModels<'a> {
         }
     }
 
-    /// The model every sample shares, when they do (the batch path's kernels take one model).
-    pub(crate) fn shared_model(&self) -> Option<&'a WhipModel> {
-        match &self.0 {
-            Models::Shared(m) => Some(m),
-            Models::PerSample { .. } => None,
-        }
-    }
-
     /// Checks that there is a model for each of `batch` samples.
     pub(crate) fn check_batch(&self, batch: usize) -> Result<()> {
         match &self.0 {

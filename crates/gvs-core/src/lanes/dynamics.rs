@@ -42,6 +42,106 @@ impl<S: Simd> LaneWorkspace<S> {
     }
 }
 
+/// What each lane's rope changes in the walk: the Magnus step lengths, the basis values (the
+/// angular rows scale with 1/L), the mass sites' inertias, the stiffness and the damping, one
+/// lane per model (a batch of different ropes). Everything else the kernels read (the sizes, the
+/// joints, gravity) is the same for every lane and read from the model passed beside it. Each
+/// pack holds what the f64 code computes from its lane's model, with the same expressions, so
+/// each lane keeps the generic bits.
+#[derive(Debug, Clone)]
+pub struct LaneRopes<S: Simd> {
+    /// The rope steps of the dynamics grid that end at a mass point, in order.
+    steps: Vec<RopeStepLanes<S>>,
+    /// `K` (r × r, row-major).
+    stiffness: Vec<Pack<S>>,
+    /// `D` (r × r, row-major).
+    damping: Vec<Pack<S>>,
+}
+
+/// One rope step of [`LaneRopes`], per lane.
+#[derive(Debug, Clone)]
+struct RopeStepLanes<S: Simd> {
+    /// `h / 2` \[m\].
+    half_h: Pack<S>,
+    /// `c h²` (`c` = [`MAGNUS_C`]).
+    ch2: Pack<S>,
+    /// `2 c h²`.
+    two_ch2: Pack<S>,
+    /// `Φ` at the two Zanna points, one pack per rope column.
+    phi1: Vec<Pack<S>>,
+    phi2: Vec<Pack<S>>,
+    /// The same on each strain group's chunks of Jacobian columns (`MagnusStep::spread`).
+    spread_phi1: Vec<Vec<Pack<S>>>,
+    spread_phi2: Vec<Vec<Pack<S>>>,
+    /// The diagonal spatial inertia of the mass point at its end, and its square root.
+    inertia: [Pack<S>; 6],
+    sqrt_inertia: [Pack<S>; 6],
+}
+
+impl<S: Simd> LaneRopes<S> {
+    /// Every lane on `model`'s rope.
+    pub fn shared(simd: S, model: &WhipModel) -> Self {
+        Self::of(simd, &[model]).expect("a model has its own structure")
+    }
+
+    /// Lane l on `models[l]`'s rope (lanes past the last model repeat it); `None` when the models
+    /// differ in more than the rope's parameters (other sizes or grids), which the kernels
+    /// cannot mix.
+    pub fn of(simd: S, models: &[&WhipModel]) -> Option<Self> {
+        let first = models.first()?;
+        let same_structure = |m: &WhipModel| {
+            m.ndof() == first.ndof()
+                && m.rope.steps.len() == first.rope.steps.len()
+                && m.rope.steps.iter().zip(&first.rope.steps).all(|(a, b)| {
+                    (a.weight > 0.0) == (b.weight > 0.0)
+                        && a.phi1.len() == b.phi1.len()
+                        && a.spread.len() == b.spread.len()
+                        && a.spread.iter().zip(&b.spread).all(|(x, y)| x.chunks == y.chunks && x.phi1.len() == y.phi1.len())
+                })
+        };
+        if !models.iter().all(|m| same_structure(m)) {
+            return None;
+        }
+        let lane = |l: usize| models[l.min(models.len() - 1)];
+        let pack = |f: &dyn Fn(&WhipModel) -> f64| {
+            let mut v = [0.0; MAX_LANES];
+            for (l, x) in v[..Pack::<S>::LANES].iter_mut().enumerate() {
+                *x = f(lane(l));
+            }
+            Pack::from_lanes(simd, &v[..Pack::<S>::LANES])
+        };
+        let steps = (0..first.rope.steps.len())
+            .filter(|&k| first.rope.steps[k].weight > 0.0)
+            .map(|k| {
+                // The expressions of `advance_rope` and `assemble` on each lane's step.
+                let ch2 = |m: &WhipModel| MAGNUS_C * m.rope.steps[k].h * m.rope.steps[k].h;
+                let step = &first.rope.steps[k];
+                let columns = |len: usize, value: &dyn Fn(&WhipModel, usize) -> f64| (0..len).map(|c| pack(&|m| value(m, c))).collect::<Vec<_>>();
+                let spread = |which: fn(&crate::model::GroupSpread) -> &Vec<f64>| {
+                    (0..step.spread.len()).map(|g| columns(which(&step.spread[g]).len(), &|m, c| which(&m.rope.steps[k].spread[g])[c])).collect()
+                };
+                RopeStepLanes {
+                    half_h: pack(&|m| 0.5 * m.rope.steps[k].h),
+                    ch2: pack(&ch2),
+                    two_ch2: pack(&|m| 2.0 * ch2(m)),
+                    phi1: columns(step.phi1.len(), &|m, c| m.rope.steps[k].phi1[c]),
+                    phi2: columns(step.phi2.len(), &|m, c| m.rope.steps[k].phi2[c]),
+                    spread_phi1: spread(|s| &s.phi1),
+                    spread_phi2: spread(|s| &s.phi2),
+                    inertia: std::array::from_fn(|c| pack(&|m| m.rope.mass_density[c] * m.rope.steps[k].weight)),
+                    sqrt_inertia: std::array::from_fn(|c| pack(&|m| m.rope.steps[k].sqrt_inertia[c])),
+                }
+            })
+            .collect();
+        let r2 = first.rope.stiffness.len();
+        Some(LaneRopes {
+            steps,
+            stiffness: (0..r2).map(|i| pack(&|m| m.rope.stiffness[i])).collect(),
+            damping: (0..r2).map(|i| pack(&|m| m.rope.damping[i])).collect(),
+        })
+    }
+}
+
 /// Pose, twist and acceleration of the walk's current site (as [`crate::kinematics::Frame`]).
 #[derive(Clone, Copy)]
 struct LaneFrame<S: Simd> {
@@ -94,7 +194,7 @@ fn advance_fixed<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usiz
 
 /// `kinematics::zanna_strains`: `Φ₁ x`, `Φ₂ x` of rope coordinates x (packs).
 #[inline(always)]
-fn zanna_strains<S: Simd>(model: &WhipModel, step: &MagnusStep, x: &[Pack<S>]) -> [Tw<S>; 2] {
+fn zanna_strains<S: Simd>(model: &WhipModel, step: &RopeStepLanes<S>, x: &[Pack<S>]) -> [Tw<S>; 2] {
     let z = x[0].like(0.0);
     let mut out = [[z; 6]; 2];
     for g in &model.rope.basis.groups {
@@ -112,31 +212,30 @@ fn zanna_strains<S: Simd>(model: &WhipModel, step: &MagnusStep, x: &[Pack<S>]) -
 /// One rope step of the dynamics grid (`kinematics::advance_rope` with a Jacobian, no `q̈`, no
 /// rope scales).
 #[inline(always)]
-fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], step: &MagnusStep, qr: &[Pack<S>], qdr: &[Pack<S>]) {
+fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], step: &MagnusStep, lanes: &RopeStepLanes<S>, qr: &[Pack<S>], qdr: &[Pack<S>]) {
     let n = model.ndof();
-    let h = step.h;
-    let ch2 = MAGNUS_C * h * h;
+    let (half_h, ch2) = (lanes.half_h, lanes.ch2);
     let x = &model.rope.xi_star;
     let c = |v: f64| qr[0].like(v);
     let reference: Tw<S> = [c(x[0]), c(x[1]), c(x[2]), c(x[3]), c(x[4]), c(x[5])];
-    let [phi1_q, phi2_q] = zanna_strains(model, step, qr);
+    let [phi1_q, phi2_q] = zanna_strains(model, lanes, qr);
     let (xi1, xi2) = (add6(&phi1_q, &reference), add6(&phi2_q, &reference));
-    let [xid1, xid2] = zanna_strains(model, step, qdr);
-    let omega = add6(&scale6(&add6(&xi1, &xi2), 0.5 * h), &scale6(&ad(&xi1, &xi2), ch2));
-    let omega_dot = add6(&scale6(&add6(&xid1, &xid2), 0.5 * h), &scale6(&add6(&ad(&xid1, &xi2), &ad(&xi1, &xid2)), ch2));
-    let z_acc = scale6(&ad(&xid1, &xid2), 2.0 * ch2);
+    let [xid1, xid2] = zanna_strains(model, lanes, qdr);
+    let omega = add6(&scale6(&add6(&xi1, &xi2), half_h), &scale6(&ad(&xi1, &xi2), ch2));
+    let omega_dot = add6(&scale6(&add6(&xid1, &xid2), half_h), &scale6(&add6(&ad(&xid1, &xi2), &ad(&xi1, &xid2)), ch2));
+    let z_acc = scale6(&ad(&xid1, &xid2), lanes.two_ch2);
     let (gs, dexp, coeffs) = exp_and_dexp(&omega);
     let s_qd = dexp.apply(&omega_dot);
     let sd_qd = add6(&dexp_dot_apply(&omega, &omega_dot, &coeffs, &omega_dot), &dexp.apply(&z_acc));
-    for (g, spread) in model.rope.basis.groups.iter().zip(&step.spread) {
-        let half_e = unit6(g.row, c(0.5 * h));
+    for (((g, spread), phi1), phi2) in model.rope.basis.groups.iter().zip(&step.spread).zip(&lanes.spread_phi1).zip(&lanes.spread_phi2) {
+        let half_e = unit6(g.row, half_h);
         let a = dexp.apply(&sub6(&half_e, &scale6(&ad_col(&xi2, g.row), ch2)));
         let b = dexp.apply(&add6(&half_e, &scale6(&ad_col(&xi1, g.row), ch2)));
         let first = spread.chunks.start * CHUNK;
         let last = (spread.chunks.end * CHUNK).min(n);
         for (i, (ai, bi)) in a.iter().zip(&b).enumerate() {
             let row = &mut jac[i * n + first..i * n + last];
-            for ((x, &f1), &f2) in row.iter_mut().zip(&spread.phi1).zip(&spread.phi2) {
+            for ((x, &f1), &f2) in row.iter_mut().zip(phi1).zip(phi2) {
                 *x += *ai * f1 + *bi * f2;
             }
         }
@@ -147,7 +246,7 @@ fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut 
 /// Mass site number `site` with diagonal inertia `inertia` and its square root: adds `Jᵀ w` to
 /// `force` and writes its rows `√M_p J` (6 × n) into the stack of Gram rows.
 #[inline(always)]
-fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, site: usize, frame: &LaneFrame<S>, gravity: [f64; 3], inertia: &[f64; 6], sqrt_inertia: &[f64; 6]) {
+fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, site: usize, frame: &LaneFrame<S>, gravity: [f64; 3], inertia: &[Pack<S>; 6], sqrt_inertia: &[Pack<S>; 6]) {
     let a_g = mul_mtv(&frame.g.r, &splat3(frame.eta[0].simd(), gravity));
     let mut acc = [-frame.psi[0], -frame.psi[1], -frame.psi[2], -frame.psi[3], -frame.psi[4], -frame.psi[5]];
     for k in 0..3 {
@@ -226,7 +325,7 @@ fn gram_add<S: Simd, const FMA: bool>(a: Pack<S>, b: Pack<S>, x: Pack<S>) -> Pac
 /// [`crate::dynamics::assemble`] of each lane, with the Gram's FMA (`FMA = true`, as the AVX
 /// paths) or without (as the baseline path).
 #[inline(always)]
-pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ws: &mut LaneWorkspace<S>, q: &[Pack<S>], qd: &[Pack<S>]) {
+pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneRopes<S>, ws: &mut LaneWorkspace<S>, q: &[Pack<S>], qd: &[Pack<S>]) {
     let n = model.ndof();
     let m = model.n_joints();
     assert!(q.len() == n && qd.len() == n, "assemble_lanes: expected q, qd of {n} packs, got {} and {}", q.len(), qd.len());
@@ -259,17 +358,16 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ws: &mut Lane
         advance(&mut frame, &mut ws.jac, n, i + 1, &gs, &s_qd, &[z; 6]);
         let half = splat_pose(simd, &crate::lie::Se3::translation(nalgebra::Vector3::new(0.5 * joint.link.length, 0.0, 0.0)));
         advance_fixed(&mut frame, &mut ws.jac, n, i + 1, &half);
-        let inertia = joint.link.inertia;
-        visit_mass_site(ws, n, i, &frame, gravity, &inertia, &joint.link.sqrt_inertia);
+        let link = &joint.link;
+        visit_mass_site(ws, n, i, &frame, gravity, &link.inertia.map(|x| Pack::splat(simd, x)), &link.sqrt_inertia.map(|x| Pack::splat(simd, x)));
         advance_fixed(&mut frame, &mut ws.jac, n, i + 1, &half);
     }
     advance_fixed(&mut frame, &mut ws.jac, n, m, &splat_pose(simd, &model.rope_attachment));
     let (qr, qdr) = (&q[m..], &qd[m..]);
     let mut site = m;
-    for step in model.rope.steps.iter().filter(|s| s.weight > 0.0) {
-        advance_rope(model, &mut frame, &mut ws.jac, step, qr, qdr);
-        let inertia = model.rope.mass_density.map(|d| d * step.weight);
-        visit_mass_site(ws, n, site, &frame, gravity, &inertia, &step.sqrt_inertia);
+    for (step, lanes) in model.rope.steps.iter().filter(|s| s.weight > 0.0).zip(&ropes.steps) {
+        advance_rope(model, &mut frame, &mut ws.jac, step, lanes, qr, qdr);
+        visit_mass_site(ws, n, site, &frame, gravity, &lanes.inertia, &lanes.sqrt_inertia);
         site += 1;
     }
     gram_upper::<S, FMA>(&ws.rows, 6 * site, n, &mut ws.gram);
@@ -282,7 +380,7 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ws: &mut Lane
         }
     }
     let r = model.n_rope();
-    let (k_mat, d_mat) = (&model.rope.stiffness, &model.rope.damping);
+    let (k_mat, d_mat) = (&ropes.stiffness, &ropes.damping);
     for ((f, k_row), d_row) in ws.force[m..].iter_mut().zip(k_mat.chunks_exact(r)).zip(d_mat.chunks_exact(r)) {
         let mut s = z;
         for (((&x, &xd), &k), &d) in qr.iter().zip(qdr).zip(k_row).zip(d_row) {

@@ -7,9 +7,11 @@
 //! [`crate::simd`]: 8 on AVX-512, 4 on AVX2, 1 on the baseline (the scalar fallback).
 //!
 //! - [`pack`]: the lane type and the Lie-group helpers on it;
-//! - [`dynamics`]: `M(q)` and `F(q, q̇)` of L samples ([`dynamics::assemble_lanes`]);
+//! - [`dynamics`]: `M(q)` and `F(q, q̇)` of L samples ([`dynamics::assemble_lanes`]), each
+//!   lane on its own rope ([`dynamics::LaneRopes`]);
 //! - `rollout`: RK4 rollouts of L samples with prescribed joints, which
-//!   [`crate::batch::simulate_theta`] runs on a batch that shares one model.
+//!   [`crate::batch::simulate_theta`] and [`crate::batch::simulate_joints`] run
+//!   ([`crate::batch::Kernels`]).
 
 pub mod dynamics;
 pub mod pack;
@@ -19,7 +21,7 @@ pub use rollout::MAX_JOINTS;
 
 use crate::model::WhipModel;
 use crate::simd::{simd_level, SimdLevel};
-use dynamics::{assemble_lanes, LaneWorkspace};
+use dynamics::{assemble_lanes, LaneRopes, LaneWorkspace};
 use pack::{Pack, MAX_LANES};
 use pulp::Simd;
 
@@ -93,12 +95,13 @@ impl LaneJob for MassAndForce<'_> {
         assert!(q.len() == batch * n && qd.len() == q.len() && mass.len() == batch * n * n && force.len() == batch * n, "mass_and_force: buffer sizes do not match B × n");
         let lanes = Pack::<S>::LANES;
         let mut ws = LaneWorkspace::new(simd, model);
+        let ropes = LaneRopes::shared(simd, model);
         let (mut qp, mut qdp) = (vec![Pack::zero(simd); n], vec![Pack::zero(simd); n]);
         for b0 in (0..batch).step_by(lanes) {
             let (q_rows, qd_rows): (Vec<&[f64]>, Vec<&[f64]>) = q.chunks(n).zip(qd.chunks(n)).skip(b0).take(lanes).unzip();
             gather(&q_rows, &mut qp);
             gather(&qd_rows, &mut qdp);
-            assemble_lanes::<S, FMA>(model, &mut ws, &qp, &qdp);
+            assemble_lanes::<S, FMA>(model, &ropes, &mut ws, &qp, &qdp);
             for l in 0..lanes.min(batch - b0) {
                 let b = b0 + l;
                 for (dst, src) in mass[b * n * n..(b + 1) * n * n].iter_mut().zip(&ws.mass) {
@@ -235,6 +238,39 @@ mod tests {
             let lanes = simulate_theta_on(Kernels::Batch, &SampleModels::shared(&model), &theta, 4, opts, Some(threads)).unwrap();
             assert_same_rollouts(&lanes, &reference, &format!("{threads} threads"));
         }
+    }
+
+    /// θ rollouts of a ragged batch of different ropes (length, density, stiffness, damping;
+    /// one the model's own) on both paths: each lane on its own rope, the same bits.
+    #[test]
+    fn mixed_rope_rollouts_on_the_batch_path_are_the_generic_ones() {
+        use crate::batch::{simulate_joints_on, simulate_theta_on, Kernels};
+        use crate::ropes::SampleModels;
+        use crate::RolloutOptions;
+        let model = WhipModel::whip20();
+        let rows = [[1.0, 1100.0, 1e6, 1e3], [0.8, 1400.0, 2e6, 5e2], [1.3, 900.0, 6e5, 2e3], [1.1, 1100.0, 1e6, 0.0], [0.9, 1200.0, 1.5e6, 8e2]];
+        let batch = 11;
+        let ropes: Vec<f64> = (0..batch).flat_map(|i| rows[i % rows.len()]).collect();
+        let models = SampleModels::with_ropes(&model, Some(&ropes), batch).unwrap();
+        // One group can hold them all (else the group would fall back to the generic path).
+        let owned: Vec<_> = (0..rows.len()).map(|i| models.get(i)).collect();
+        let refs: Vec<&WhipModel> = owned.iter().map(|m| &**m).collect();
+        assert!(dynamics::LaneRopes::of(pulp::Scalar::new(), &refs).is_some());
+        let theta = uniform(batch * 8, 21, 1.2);
+        let opts = RolloutOptions::new(1e-3, 0.1, 10).unwrap();
+        let reference = simulate_theta_on(Kernels::Generic, &models, &theta, 4, opts, Some(1)).unwrap();
+        for threads in [1, 2] {
+            let lanes = simulate_theta_on(Kernels::Batch, &models, &theta, 4, opts, Some(threads)).unwrap();
+            assert_same_rollouts(&lanes, &reference, &format!("θ, {threads} threads"));
+        }
+        let times = [0.0, 0.2, 0.4];
+        let mut knots = uniform(batch * 6, 22, 0.8);
+        for row in knots.chunks_mut(6) {
+            row[..2].fill(0.0);
+        }
+        let generic = simulate_joints_on(Kernels::Generic, &models, &times, &knots, (None, None), opts, Some(1)).unwrap();
+        let lanes = simulate_joints_on(Kernels::Batch, &models, &times, &knots, (None, None), opts, Some(2)).unwrap();
+        assert_same_rollouts(&lanes, &generic, "joints");
     }
 
     /// Frames and statuses equal bit for bit.

@@ -223,9 +223,9 @@ pub fn sub6<S: Simd>(a: &Tw<S>, b: &Tw<S>) -> Tw<S> {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3], a[4] - b[4], a[5] - b[5]]
 }
 
-/// `a s` for a constant `s`.
+/// `a s`, lane by lane.
 #[inline(always)]
-pub fn scale6<S: Simd>(a: &Tw<S>, s: f64) -> Tw<S> {
+pub fn scale6<S: Simd>(a: &Tw<S>, s: Pack<S>) -> Tw<S> {
     [a[0] * s, a[1] * s, a[2] * s, a[3] * s, a[4] * s, a[5] * s]
 }
 

@@ -12,7 +12,7 @@ use pulp::Simd;
 
 use crate::actuation::JointPath;
 use crate::integrate::divergence_of;
-use crate::lanes::dynamics::{assemble_lanes, LaneWorkspace};
+use crate::lanes::dynamics::{assemble_lanes, LaneRopes, LaneWorkspace};
 use crate::lanes::pack::{Pack, MAX_LANES};
 use crate::model::WhipModel;
 use crate::rollout::{RolloutOptions, Status};
@@ -25,8 +25,9 @@ pub const MAX_JOINTS: usize = 8;
 type LaneMask = u32;
 
 /// Scratch buffers of a group's right-hand side; one per group.
-struct LaneSystem<S: Simd> {
+struct LaneSystem<'r, S: Simd> {
     ws: LaneWorkspace<S>,
+    ropes: &'r LaneRopes<S>,
     /// `M_rr`, then its Cholesky factor (r × r).
     a: Vec<Pack<S>>,
     /// The right-hand side, then `q̈_r` (r).
@@ -94,11 +95,11 @@ fn cholesky_solve_lanes<S: Simd>(l: &[Pack<S>], n: usize, b: &mut [Pack<S>]) {
     }
 }
 
-impl<S: Simd> LaneSystem<S> {
-    fn new(simd: S, model: &WhipModel) -> Self {
+impl<'r, S: Simd> LaneSystem<'r, S> {
+    fn new(simd: S, model: &WhipModel, ropes: &'r LaneRopes<S>) -> Self {
         let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
         let z = Pack::zero(simd);
-        LaneSystem { ws: LaneWorkspace::new(simd, model), a: vec![z; r * r], b: vec![z; r], q: vec![z; n], qd: vec![z; n], qdd_joints: vec![z; m] }
+        LaneSystem { ws: LaneWorkspace::new(simd, model), ropes, a: vec![z; r * r], b: vec![z; r], q: vec![z; n], qd: vec![z; n], qdd_joints: vec![z; m] }
     }
 
     /// The joints of every lane at `t` into `q[..m]`, `qd[..m]` and `qdd_joints`.
@@ -134,7 +135,7 @@ impl<S: Simd> LaneSystem<S> {
         self.qd[m..].copy_from_slice(&x[r..]);
         xdot[..r].copy_from_slice(&x[r..]);
         // dynamics::prescribed_accelerations
-        assemble_lanes::<S, FMA>(model, &mut self.ws, &self.q, &self.qd);
+        assemble_lanes::<S, FMA>(model, self.ropes, &mut self.ws, &self.q, &self.qd);
         let (mass, force) = (&self.ws.mass, &self.ws.force);
         for i in 0..r {
             let row = &mass[(m + i) * n..(m + i + 1) * n];
@@ -170,10 +171,20 @@ pub(crate) type FrameOfLane<'a> = (usize, usize, f64, &'a [f64], &'a [f64], &'a 
 
 /// [`crate::integrate::rollout`] of `Prescribed` systems whose joints follow `paths` (one per
 /// lane, at most [`Pack::LANES`]; missing lanes repeat the last path and are not reported),
-/// lane l from the rope state `x0[l]` (2r; one per path). Calls `on_frame` for every recorded
-/// frame of every live lane, and returns each reported lane's status.
+/// lane l on its rope of `ropes` from the rope state `x0[l]` (2r; one per path); `model` gives
+/// everything else. Calls `on_frame` for every recorded frame of every live lane, and returns
+/// each reported lane's status.
 #[inline(always)]
-pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(simd: S, model: &WhipModel, paths: &[P], x0: &[&[f64]], opts: &RolloutOptions, mut on_frame: impl FnMut(FrameOfLane<'_>)) -> Vec<Status> {
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(
+    simd: S,
+    model: &WhipModel,
+    ropes: &LaneRopes<S>,
+    paths: &[P],
+    x0: &[&[f64]],
+    opts: &RolloutOptions,
+    mut on_frame: impl FnMut(FrameOfLane<'_>),
+) -> Vec<Status> {
     let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
     let lanes = Pack::<S>::LANES;
     let reported = paths.len().min(lanes);
@@ -185,7 +196,7 @@ pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(simd: S
     let lane_paths: Vec<&P> = (0..lanes).map(|l| &paths[l.min(reported - 1)]).collect();
     let dt = opts.dt;
     let z = Pack::zero(simd);
-    let mut sys = LaneSystem::new(simd, model);
+    let mut sys = LaneSystem::new(simd, model, ropes);
     let mut x = vec![z; d];
     crate::lanes::gather(x0, &mut x);
     let mut k = [vec![z; d], vec![z; d], vec![z; d], vec![z; d]];
