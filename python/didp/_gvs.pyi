@@ -48,6 +48,7 @@ __all__ = [
     "rope_jacobian_theta",
     "rope_jacobian_joints",
     "ROPE_PARAMS",
+    "KERNELS",
     "__version__",
 ]
 
@@ -55,6 +56,7 @@ __version__: str
 #: The rope parameters a batch may set per sample (``ropes`` (B, 4) columns) and the columns of
 #: the rope-parameter tangents: ("length", "density", "youngs_modulus", "damping").
 ROPE_PARAMS: tuple[str, ...]
+KERNELS: tuple[str, ...]  # the values of simulate_theta's and simulate_joints' kernels=
 
 _F64 = npt.NDArray[np.float64]
 

@@ -92,7 +92,7 @@ THETA_HIGH = np.array([math.pi, math.pi / 4])
 ROPE_PARAMS: tuple[str, ...] = _gvs.ROPE_PARAMS
 #: The values of ``kernels=`` (:func:`simulate`, :func:`simulate_joints`): ``"auto"`` (the batch
 #: path where the CPU has more than one lane, else the generic path), ``"generic"``, ``"batch"``.
-KERNELS: tuple[str, ...] = ("auto", "generic", "batch")
+KERNELS: tuple[str, ...] = _gvs.KERNELS
 
 
 def _check_simd_setting() -> None:

@@ -58,6 +58,7 @@ fn _gvs(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(jacobian::rope_jacobian_joints, m)?)?;
     // The column order of `ropes` and of the rope-parameter tangents, from the core.
     m.add("ROPE_PARAMS", pyo3::types::PyTuple::new(m.py(), gvs_core::ropes::ROPE_PARAMS)?)?;
+    m.add("KERNELS", pyo3::types::PyTuple::new(m.py(), gvs_core::batch::Kernels::NAMES)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
