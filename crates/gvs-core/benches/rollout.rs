@@ -120,8 +120,8 @@ fn bench(c: &mut Criterion) {
         group.bench_with_input(BenchmarkId::new("B=64/T=0.5s/threads", threads), &threads, |b, &t| {
             b.iter(|| simulate_theta(&model, black_box(&theta), 4, opts, Some(t)).unwrap())
         });
-        // The generic path, one sample at a time per thread (what simulate_theta runs on a
-        // batch of different ropes, and on the baseline instruction set).
+        // The generic path, one sample at a time per thread (the reference of the batch path,
+        // and what simulate_theta runs on the baseline instruction set).
         let shared = SampleModels::shared(&model);
         group.bench_with_input(BenchmarkId::new("B=64/T=0.5s/generic/threads", threads), &threads, |b, &t| {
             b.iter(|| gvs_core::batch::simulate_theta_on(gvs_core::batch::Kernels::Generic, &shared, black_box(&theta), 4, opts, Some(t)).unwrap())

@@ -281,36 +281,41 @@ fn prescribed_batch<P: JointPath<f64>>(
             return Err(Error::value("kernels", format!("'auto' or 'generic' for a model of {} joints (the batch path takes at most {MAX_JOINTS})", structure.n_joints()), "'batch'"))
         }
     };
-    let generic = |ws: &mut Workspace<f64>, i: usize| {
-        let model = &*models.get(i);
-        let p = path(i, model);
-        record(model, &mut Prescribed::new(model, ws, &p), &x0(i), &opts)
-    };
-    let samples: Vec<SampleFrames> = if batch_path {
-        let lanes = lane_count();
-        let groups: Vec<Vec<SampleFrames>> = with_threads(threads, || {
-            (0..b.div_ceil(lanes))
-                .into_par_iter()
-                .map(|g| {
-                    let members = g * lanes..((g + 1) * lanes).min(b);
-                    let group_models: Vec<_> = members.clone().map(|i| models.get(i)).collect();
-                    let paths: Vec<P> = members.clone().zip(&group_models).map(|(i, model)| path(i, model)).collect();
-                    let states: Vec<Vec<f64>> = members.clone().map(&x0).collect();
-                    let lane_models: Vec<&WhipModel> = group_models.iter().map(|m| &**m).collect();
-                    crate::lanes::dispatch(PrescribedGroup { structure, models: &lane_models, paths: &paths, x0: &states, opts: &opts })
-                        .unwrap_or_else(|| {
-                            // Models the kernels cannot mix in one group (never from `SampleModels`).
-                            let mut ws = Workspace::new(structure);
-                            members.map(|i| generic(&mut ws, i)).collect()
-                        })
+    let generic = |ws: &mut Workspace<f64>, model: &WhipModel, i: usize| record(model, &mut Prescribed::new(model, ws, &path(i, model)), &x0(i), &opts);
+    if !batch_path {
+        return per_sample(models, b, &opts, threads, generic);
+    }
+    let lanes = lane_count();
+    let groups: Vec<Vec<SampleFrames>> = with_threads(threads, || {
+        (0..b.div_ceil(lanes))
+            .into_par_iter()
+            .map(|g| {
+                let members = g * lanes..((g + 1) * lanes).min(b);
+                let group_models: Vec<_> = members.clone().map(|i| models.get(i)).collect();
+                let paths: Vec<P> = members.clone().zip(&group_models).map(|(i, model)| path(i, model)).collect();
+                let states: Vec<Vec<f64>> = members.clone().map(&x0).collect();
+                let lane_models: Vec<&WhipModel> = group_models.iter().map(|m| &**m).collect();
+                crate::lanes::dispatch(PrescribedGroup { structure, models: &lane_models, paths: &paths, x0: &states, opts: &opts }).unwrap_or_else(|| {
+                    // Models the kernels cannot mix with the structure (never from `SampleModels`).
+                    let mut ws = Workspace::new(structure);
+                    members.zip(&group_models).map(|(i, model)| generic(&mut ws, model, i)).collect()
                 })
-                .collect()
-        })?;
-        groups.into_iter().flatten().collect()
-    } else {
-        with_threads(threads, || (0..b).into_par_iter().map_init(|| Workspace::new(structure), |ws, i| generic(ws, i)).collect())?
-    };
-    Ok(gather(b, &opts, samples))
+            })
+            .collect()
+    })?;
+    Ok(gather(b, &opts, groups.into_iter().flatten().collect()))
+}
+
+/// `run(workspace, model of i, i)` for every sample `i < b` on the generic path, in parallel.
+fn per_sample(
+    models: &SampleModels<'_>,
+    b: usize,
+    opts: &RolloutOptions,
+    threads: Option<usize>,
+    run: impl Fn(&mut Workspace<f64>, &WhipModel, usize) -> SampleFrames + Sync,
+) -> Result<RolloutBatch> {
+    let samples = with_threads(threads, || (0..b).into_par_iter().map_init(|| Workspace::new(models.structure()), |ws, i| run(ws, &models.get(i), i)).collect())?;
+    Ok(gather(b, opts, samples))
 }
 
 /// A group of rollouts for the batch path: lane l on `models[l]` follows `paths[l]` from
@@ -329,7 +334,7 @@ impl<P: JointPath<f64>> crate::lanes::LaneJob for PrescribedGroup<'_, P> {
     #[inline(always)]
     fn run<S: pulp::Simd, const FMA: bool>(self, simd: S) -> Option<Vec<SampleFrames>> {
         let PrescribedGroup { structure, models, paths, x0, opts } = self;
-        let ropes = crate::lanes::dynamics::LaneRopes::of(simd, models)?;
+        let ropes = crate::lanes::dynamics::LaneRopes::of(simd, structure, models)?;
         let mut frames: Vec<SampleFrames> = models.iter().map(|model| SampleFrames::empty(model, opts)).collect();
         let (mut pts, mut vel) = (vec![Vector3::zeros(); structure.n_points()], vec![Vector3::zeros(); structure.n_points()]);
         let x0: Vec<&[f64]> = x0.iter().map(Vec::as_slice).collect();
@@ -422,20 +427,10 @@ pub fn simulate_torques_models(
     let q0 = optional_rows("q0", q0, b, n, &format!("(B, {n})"))?;
     let qd0 = optional_rows("qd0", qd0, b, n, &format!("(B, {n})"))?;
     models.check_batch(b)?;
-    let samples = with_threads(threads, || {
-        (0..b)
-            .into_par_iter()
-            .map_init(
-                || Workspace::new(structure),
-                |ws, i| {
-                    let model = &*models.get(i);
-                    let input = CubicSpline::new(knot_times, &torque_knots[i * k * m..(i + 1) * k * m], m);
-                    record(model, &mut TorqueDriven::new(model, ws, &input), &initial_state(q0, qd0, n, i), &opts)
-                },
-            )
-            .collect()
-    })?;
-    Ok(gather(b, &opts, samples))
+    per_sample(models, b, &opts, threads, |ws, model, i| {
+        let input = CubicSpline::new(knot_times, &torque_knots[i * k * m..(i + 1) * k * m], m);
+        record(model, &mut TorqueDriven::new(model, ws, &input), &initial_state(q0, qd0, n, i), &opts)
+    })
 }
 
 /// Maps `f` over the rows of `q` (B, n) in parallel and concatenates the results.

@@ -81,18 +81,20 @@ struct RopeStepLanes<S: Simd> {
 impl<S: Simd> LaneRopes<S> {
     /// Every lane on `model`'s rope.
     pub fn shared(simd: S, model: &WhipModel) -> Self {
-        Self::of(simd, &[model]).expect("a model has its own structure")
+        Self::of(simd, model, &[model]).expect("a model has its own structure")
     }
 
-    /// Lane l on `models[l]`'s rope (lanes past the last model repeat it); `None` when the models
-    /// differ in more than the rope's parameters (other sizes or grids), which the kernels
-    /// cannot mix.
-    pub fn of(simd: S, models: &[&WhipModel]) -> Option<Self> {
-        let first = models.first()?;
+    /// Lane l on `models[l]`'s rope (lanes past the last model repeat it), for the kernels that
+    /// read everything else from `structure`; `None` when a model differs from `structure` in
+    /// more than the rope's parameters (other sizes or grids), which the kernels cannot mix.
+    pub fn of(simd: S, structure: &WhipModel, models: &[&WhipModel]) -> Option<Self> {
+        if models.is_empty() {
+            return None;
+        }
         let same_structure = |m: &WhipModel| {
-            m.ndof() == first.ndof()
-                && m.rope.steps.len() == first.rope.steps.len()
-                && m.rope.steps.iter().zip(&first.rope.steps).all(|(a, b)| {
+            m.ndof() == structure.ndof()
+                && m.rope.steps.len() == structure.rope.steps.len()
+                && m.rope.steps.iter().zip(&structure.rope.steps).all(|(a, b)| {
                     (a.weight > 0.0) == (b.weight > 0.0)
                         && a.phi1.len() == b.phi1.len()
                         && a.spread.len() == b.spread.len()
@@ -110,12 +112,12 @@ impl<S: Simd> LaneRopes<S> {
             }
             Pack::from_lanes(simd, &v[..Pack::<S>::LANES])
         };
-        let steps = (0..first.rope.steps.len())
-            .filter(|&k| first.rope.steps[k].weight > 0.0)
+        let steps = (0..structure.rope.steps.len())
+            .filter(|&k| structure.rope.steps[k].weight > 0.0)
             .map(|k| {
                 // The expressions of `advance_rope` and `assemble` on each lane's step.
                 let ch2 = |m: &WhipModel| MAGNUS_C * m.rope.steps[k].h * m.rope.steps[k].h;
-                let step = &first.rope.steps[k];
+                let step = &structure.rope.steps[k];
                 let columns = |len: usize, value: &dyn Fn(&WhipModel, usize) -> f64| (0..len).map(|c| pack(&|m| value(m, c))).collect::<Vec<_>>();
                 let spread = |which: fn(&crate::model::GroupSpread) -> &Vec<f64>| {
                     (0..step.spread.len()).map(|g| columns(which(&step.spread[g]).len(), &|m, c| which(&m.rope.steps[k].spread[g])[c])).collect()
@@ -133,7 +135,7 @@ impl<S: Simd> LaneRopes<S> {
                 }
             })
             .collect();
-        let r2 = first.rope.stiffness.len();
+        let r2 = structure.rope.stiffness.len();
         Some(LaneRopes {
             steps,
             stiffness: (0..r2).map(|i| pack(&|m| m.rope.stiffness[i])).collect(),

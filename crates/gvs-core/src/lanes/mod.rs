@@ -255,7 +255,7 @@ mod tests {
         // One group can hold them all (else the group would fall back to the generic path).
         let owned: Vec<_> = (0..rows.len()).map(|i| models.get(i)).collect();
         let refs: Vec<&WhipModel> = owned.iter().map(|m| &**m).collect();
-        assert!(dynamics::LaneRopes::of(pulp::Scalar::new(), &refs).is_some());
+        assert!(dynamics::LaneRopes::of(pulp::Scalar::new(), models.structure(), &refs).is_some());
         let theta = uniform(batch * 8, 21, 1.2);
         let opts = RolloutOptions::new(1e-3, 0.1, 10).unwrap();
         let reference = simulate_theta_on(Kernels::Generic, &models, &theta, 4, opts, Some(1)).unwrap();
