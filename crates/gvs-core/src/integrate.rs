@@ -175,7 +175,7 @@ pub fn rollout<T: Real, S: System<T>>(
     let mut scratch_torque = vec![T::zero(); m];
     let (mut q, mut qd) = (vec![T::zero(); n], vec![T::zero(); n]);
     let not_pd = |step: usize| Status::Diverged { step, time: step as f64 * dt, reason: "mass matrix not positive definite".into() };
-    let half = T::cst(0.5 * dt);
+    let half = 0.5 * dt;
     for step in 0..opts.steps {
         let t = step as f64 * dt;
         let [k1, k2, k3, k4] = &mut k;
@@ -199,14 +199,14 @@ pub fn rollout<T: Real, S: System<T>>(
             return not_pd(step + 1);
         }
         for i in 0..d {
-            stage[i] = x[i] + k3[i] * T::cst(dt);
+            stage[i] = x[i] + k3[i] * dt;
         }
         if sys.rhs(t + dt, &stage, k4, &mut scratch_torque).is_err() {
             return not_pd(step + 1);
         }
-        let sixth = T::cst(dt / 6.0);
+        let sixth = dt / 6.0;
         for i in 0..d {
-            x[i] += (k1[i] + (k2[i] + k3[i]) * T::cst(2.0) + k4[i]) * sixth;
+            x[i] += (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * sixth;
         }
         if let Some(reason) = divergence(sys, model, &x) {
             return Status::Diverged { step: step + 1, time: (step + 1) as f64 * dt, reason };

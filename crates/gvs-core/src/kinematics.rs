@@ -31,7 +31,7 @@ use std::ops::Range;
 use nalgebra::Vector3;
 
 use crate::gram::{padded_width, CHUNK};
-use crate::lie::{ad, ad_col, add_to_component, dexp_dot_apply, exp_and_dexp, exp_so3, unit_v6, Dexp, Se3, V6};
+use crate::lie::{ad, ad_col, add_to_component, dexp_dot_apply, exp_and_dexp, exp_so3, scale, unit_v6, Dexp, Se3, V6};
 use crate::model::{MagnusStep, WhipModel};
 use crate::ropes::{scale_linear, RopeScales};
 use crate::scalar::Real;
@@ -301,17 +301,19 @@ fn advance_rope<T: Real>(
             scale_linear(x, s);
         }
     }
-    let omega = (xi1 + xi2) * T::cst(0.5 * h) + ad(&xi1, &xi2) * T::cst(ch2);
-    let omega_dot = (xid1 + xid2) * T::cst(0.5 * h) + (ad(&xid1, &xi2) + ad(&xi1, &xid2)) * T::cst(ch2);
+    // Products with the step's constants are scalings by f64 (`scale`): on duals, a product
+    // with a constant's zero tangents would cost a full dual product for the same values.
+    let omega = scale(&(xi1 + xi2), 0.5 * h) + scale(&ad(&xi1, &xi2), ch2);
+    let omega_dot = scale(&(xid1 + xid2), 0.5 * h) + scale(&(ad(&xid1, &xi2) + ad(&xi1, &xid2)), ch2);
     // Ż q̇ (the part of Ω̈ quadratic in q̇), plus Z q̈ when accelerations are given.
-    let mut z_acc = ad(&xid1, &xid2) * T::cst(2.0 * ch2);
+    let mut z_acc = scale(&ad(&xid1, &xid2), 2.0 * ch2);
     if let Some(qdd) = rope.qdd {
         let [mut xidd1, mut xidd2] = zanna_strains(model, step, qdd);
         if let Some(s) = rope.length_scale {
             scale_linear(&mut xidd1, s);
             scale_linear(&mut xidd2, s);
         }
-        z_acc += (xidd1 + xidd2) * T::cst(0.5 * h) + (ad(&xidd1, &xi2) + ad(&xi1, &xidd2)) * T::cst(ch2);
+        z_acc += scale(&(xidd1 + xidd2), 0.5 * h) + scale(&(ad(&xidd1, &xi2) + ad(&xi1, &xidd2)), ch2);
     }
     let (gs, dexp) = exp_and_dexp(&omega);
     let s_qd = dexp.apply(&omega_dot);
@@ -327,8 +329,8 @@ fn advance_rope<T: Real>(
         // b = T(H/2 e_r + c H² ad(ξ₁) e_r), two vectors per strain group.
         for (g, spread) in model.rope.basis.groups.iter().zip(&step.spread) {
             let half_e = unit_v6(g.row, T::cst(0.5 * h));
-            let a = dexp.apply(&(half_e - ad_col(&xi2, g.row) * T::cst(ch2)));
-            let b = dexp.apply(&(half_e + ad_col(&xi1, g.row) * T::cst(ch2)));
+            let a = dexp.apply(&(half_e - scale(&ad_col(&xi2, g.row), ch2)));
+            let b = dexp.apply(&(half_e + scale(&ad_col(&xi1, g.row), ch2)));
             // Whole chunks: the spread Φ is zero on the other groups' columns there.
             let rows = jac.rows_mut(spread.chunks.start * CHUNK..spread.chunks.end * CHUNK);
             let (p1, p2) = (&spread.phi1[..], &spread.phi2[..]);

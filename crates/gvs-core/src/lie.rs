@@ -94,6 +94,13 @@ pub fn coadj<T: Real>(x: &V6<T>, h: &V6<T>) -> V6<T> {
     v6(&(cross(&w, &hw) + cross(&v, &hv)), &cross(&w, &hv))
 }
 
+/// `a x` for a constant `a` (the same products as `x * T::cst(a)` on f64; on duals, without the
+/// products with a constant's zero tangents).
+#[inline]
+pub fn scale<T: Real>(x: &V6<T>, a: f64) -> V6<T> {
+    x.map(|e| e * a)
+}
+
 /// `x[r] += a`, written as one constant-index update per `r`. A store at a run-time index keeps
 /// `x` in memory, and reading it back whole right after stalls store forwarding (once per
 /// Magnus step in the walk); with constant indices an f64 `x` stays in registers.
@@ -442,8 +449,7 @@ impl<T: Real> Dexp<T> {
     /// `T(Ω)ᵀ w = [Aᵀ w_ω + Bᵀ w_v; Aᵀ w_v]` (a wrench pulled back through `T`).
     #[inline]
     pub fn apply_transpose(&self, w: &V6<T>) -> V6<T> {
-        let wv = lin(w);
-        v6(&(mul_mtv(&self.a, &ang(w)) + mul_mtv(&self.b, &wv)), &mul_mtv(&self.a, &wv))
+        dexp_transpose_apply(&self.a, &self.b, w)
     }
 
     /// The full 6 × 6 matrix (tests and diagnostics).
@@ -454,6 +460,13 @@ impl<T: Real> Dexp<T> {
         m.fixed_view_mut::<3, 3>(3, 3).copy_from(&self.a);
         m
     }
+}
+
+/// [`Dexp::apply_transpose`] from the blocks `A`, `B` alone (what a recorded step keeps).
+#[inline]
+pub fn dexp_transpose_apply<T: Real>(a: &Matrix3<T>, b: &Matrix3<T>, w: &V6<T>) -> V6<T> {
+    let wv = lin(w);
+    v6(&(mul_mtv(a, &ang(w)) + mul_mtv(b, &wv)), &mul_mtv(a, &wv))
 }
 
 /// `Ṫ(Ω, Ω̇) y`: the time derivative of the tangent operator along `Ω̇`, applied to `y`.

@@ -17,34 +17,64 @@ use nalgebra::Vector3;
 
 use crate::dynamics::site_inertia;
 use crate::kinematics::{walk_with, Frame, Grid, Jacobian, Site, Visitor, MAGNUS_C};
-use crate::lie::{coadj, dot3, mul_mtv, Dexp, Se3, V6};
+use crate::lie::{coadj, dexp_transpose_apply, dot3, mul_mtv, Dexp, Se3, V6};
 use crate::model::WhipModel;
 use crate::ropes::RopeScales;
 use crate::scalar::Real;
 
-/// One event of the forward pass, replayed backwards.
+/// What the forward pass met, in order; each kind's data sits in its own list of
+/// [`RneaWorkspace`] and is replayed backwards.
 #[derive(Debug, Clone, Copy)]
-enum Event<T: Real> {
-    /// A mass site with its wrench `f_p` (body frame).
-    Site(V6<T>),
-    /// The frame moved by this pose.
-    Moved(Se3<T>),
-    /// Revolute joint: `S = [axis; 0]` in column `col`.
-    Joint { col: usize, axis: Vector3<T> },
-    /// Rope step `step` (dynamics grid) with `T(Ω)` and the Zanna strains.
-    Rope { step: usize, dexp: Dexp<T>, xi1: V6<T>, xi2: V6<T> },
+enum Event {
+    /// A mass site (its wrench in `wrenches`).
+    Site,
+    /// The frame moved (the pose in `moves`).
+    Moved,
+    /// A revolute joint (in `joints`).
+    Joint,
+    /// A rope step (in `rope_steps`).
+    Rope,
+}
+
+/// A rope step of the dynamics grid: `T(Ω)`'s blocks and the Zanna strains.
+#[derive(Debug, Clone, Copy)]
+struct RopeStep<T: Real> {
+    step: usize,
+    a: nalgebra::Matrix3<T>,
+    b: nalgebra::Matrix3<T>,
+    xi1: V6<T>,
+    xi2: V6<T>,
 }
 
 /// Scratch buffers of [`rnea`]; reuse one per thread.
+///
+/// Each kind of event has its own list, so that an event takes the room of its own data: one
+/// list of an enum of them would give a site wrench (6 scalars) the room of a rope step (30),
+/// several kilobytes per event on duals.
 #[derive(Debug, Clone)]
 pub struct RneaWorkspace<T: Real> {
-    events: Vec<Event<T>>,
+    events: Vec<Event>,
+    /// `f_p` (body frame) of every mass site.
+    wrenches: Vec<V6<T>>,
+    /// Every pose the frame moved by.
+    moves: Vec<Se3<T>>,
+    /// Every revolute joint: `S = [axis; 0]` in column `col`.
+    joints: Vec<(usize, Vector3<T>)>,
+    rope_steps: Vec<RopeStep<T>>,
 }
 
 impl<T: Real> RneaWorkspace<T> {
     /// Empty buffers (they grow to the model's size on first use).
     pub fn new() -> Self {
-        RneaWorkspace { events: Vec::new() }
+        RneaWorkspace { events: Vec::new(), wrenches: Vec::new(), moves: Vec::new(), joints: Vec::new(), rope_steps: Vec::new() }
+    }
+
+    fn clear(&mut self) {
+        self.events.clear();
+        self.wrenches.clear();
+        self.moves.clear();
+        self.joints.clear();
+        self.rope_steps.clear();
     }
 }
 
@@ -73,8 +103,8 @@ impl<T: Real> Visitor<T> for Recorder<'_, T> {
             acc[3 + k] -= a_g[k];
         }
         for k in 0..6 {
-            acc[k] *= T::cst(inertia[k]);
-            m_eta[k] *= T::cst(inertia[k]);
+            acc[k] = acc[k] * inertia[k];
+            m_eta[k] = m_eta[k] * inertia[k];
         }
         let f = acc + coadj(&frame.eta, &m_eta);
         // A site wrench is linear in the site's inertia, so a scaled rope inertia scales it.
@@ -82,19 +112,23 @@ impl<T: Real> Visitor<T> for Recorder<'_, T> {
             (Some(s), Site::RopeMass { .. }) => f * s.inertia,
             _ => f,
         };
-        self.ws.events.push(Event::Site(f));
+        self.ws.wrenches.push(f);
+        self.ws.events.push(Event::Site);
     }
 
     fn joint_subspace(&mut self, col: usize, axis: &Vector3<T>) {
-        self.ws.events.push(Event::Joint { col, axis: *axis });
+        self.ws.joints.push((col, *axis));
+        self.ws.events.push(Event::Joint);
     }
 
     fn rope_subspace(&mut self, step: usize, dexp: &Dexp<T>, xi1: &V6<T>, xi2: &V6<T>) {
-        self.ws.events.push(Event::Rope { step, dexp: *dexp, xi1: *xi1, xi2: *xi2 });
+        self.ws.rope_steps.push(RopeStep { step, a: dexp.a, b: dexp.b, xi1: *xi1, xi2: *xi2 });
+        self.ws.events.push(Event::Rope);
     }
 
     fn moved(&mut self, g: &Se3<T>) {
-        self.ws.events.push(Event::Moved(*g));
+        self.ws.moves.push(*g);
+        self.ws.events.push(Event::Moved);
     }
 }
 
@@ -110,24 +144,31 @@ pub fn rnea<T: Real>(model: &WhipModel, ws: &mut RneaWorkspace<T>, q: &[T], qd: 
 /// fixed `(q, q̇, q̈)` (plus whatever `q`, `q̇`, `q̈` carry).
 pub fn rnea_scaled<T: Real>(model: &WhipModel, ws: &mut RneaWorkspace<T>, q: &[T], qd: &[T], qdd: &[T], scales: Option<&RopeScales<T>>, tau: &mut [T]) {
     let m = model.n_joints();
-    ws.events.clear();
+    ws.clear();
     let mut recorder = Recorder { model, gravity: model.gravity.map(T::cst), scales, ws };
     walk_with(model, Grid::Dynamics, q, qd, Some(qdd), None, scales, &mut recorder);
     tau.fill(T::zero());
     let groups = &model.rope.basis.groups;
     let mut w = V6::zeros();
+    let (mut wrenches, mut moves) = (ws.wrenches.iter().rev(), ws.moves.iter().rev());
+    let (mut joints, mut rope_steps) = (ws.joints.iter().rev(), ws.rope_steps.iter().rev());
+    let recorded = "the forward pass recorded every event it listed";
     for event in ws.events.iter().rev() {
         match event {
-            Event::Site(f) => w += f,
-            Event::Moved(g) => w = g.adj_inv_transpose(&w),
-            Event::Joint { col, axis } => tau[*col] += dot3(axis, &crate::lie::ang(&w)),
-            Event::Rope { step, dexp, xi1, xi2 } => {
+            Event::Site => w += wrenches.next().expect(recorded),
+            Event::Moved => w = moves.next().expect(recorded).adj_inv_transpose(&w),
+            Event::Joint => {
+                let (col, axis) = joints.next().expect(recorded);
+                tau[*col] += dot3(axis, &crate::lie::ang(&w));
+            }
+            Event::Rope => {
+                let RopeStep { step, a, b, xi1, xi2 } = rope_steps.next().expect(recorded);
                 // Sᵀ W = Zᵀ y with y = T(Ω)ᵀ W. Column c of Z (strain row r) is
                 // φ₁ (H/2 e_r − cH² ad(ξ₂) e_r) + φ₂ (H/2 e_r + cH² ad(ξ₁) e_r), and
                 // (ad(ξ) e_r)·y = (ad(ξ)ᵀ y)_r = −coadj(ξ, y)_r.
                 let step = &model.rope.steps[*step];
-                let y = dexp.apply_transpose(&w);
-                let ch2 = T::cst(MAGNUS_C * step.h * step.h);
+                let y = dexp_transpose_apply(a, b, &w);
+                let ch2 = MAGNUS_C * step.h * step.h;
                 let (c1, c2) = (coadj(xi1, &y), coadj(xi2, &y));
                 for g in groups {
                     let half = y[g.row] * (0.5 * step.h);
