@@ -227,9 +227,40 @@ def test_refinement_seeded_with_stored_jacobians_saves_the_evaluations(
     np.testing.assert_allclose(seeded.theta, plain.theta, atol=1e-8)
     np.testing.assert_allclose(seeded.error, plain.error, atol=1e-9)
     assert (seeded.evaluations < plain.evaluations).all()
-    with pytest.raises(ValueError, match="known_tips, known_jacobians"):
+    with pytest.raises(ValueError, match=r"known_tips: expected shape \(12, 2, 3\)"):
         refine.refine(proposals, goals, cfg, known_tips=train.goals()[idx][:, :1],
                       known_jacobians=train.goal_jacobians()[idx])
+    with pytest.raises(ValueError, match="known_tips: expected the tips beside known_jacobians"):
+        refine.refine(proposals, goals, cfg, known_jacobians=train.goal_jacobians()[idx])
+
+
+def test_known_tips_alone_order_the_starts_without_rollouts(dataset: Path) -> None:
+    train, test = WhipDataset(dataset, "train"), WhipDataset(dataset, "test")
+    goals = test.goals()[:8]
+    idx = refine.nearest_indices(goals, train.goals(), k=3)
+    proposals = train.thetas()[idx]
+    cfg = refine.RefineConfig(starts=3, threads=1, progress=False)
+    plain = refine.refine(proposals, goals, cfg)
+    told = refine.refine(proposals, goals, cfg, known_tips=train.goals()[idx])
+    # the stored goals are the simulator's tips, so the order and everything after it is the same
+    assert told.screen_rollouts == 0 < plain.screen_rollouts
+    np.testing.assert_array_equal(told.theta, plain.theta)
+    np.testing.assert_array_equal(told.evaluations, plain.evaluations)
+    np.testing.assert_array_equal(told.start, plain.start)
+
+
+def test_nearest_refine_orders_by_the_stored_tips_without_the_layer(dataset: Path,
+                                                                    tmp_path: Path) -> None:
+    args = ["--data", str(dataset), "--policy", "nearest+refine", "--n-goals", "4",
+            "--no-figures"]
+    assert didp_eval.main([*args, "--out", str(tmp_path / "on")]) == 0
+    assert didp_eval.main([*args, "--stored-jacobians", "off", "--out", str(tmp_path / "off")]) == 0
+    on = json.loads((tmp_path / "on" / "metrics.json").read_text())
+    off = json.loads((tmp_path / "off" / "metrics.json").read_text())
+    assert on["settings"]["stored_tips"] and not off["settings"]["stored_tips"]
+    assert not on["settings"]["stored_jacobians"]
+    assert on["settings"]["refine"]["screen_rollouts"] == 0 < off["settings"]["refine"]["screen_rollouts"]
+    assert on["executed"]["mean_m"] == off["executed"]["mean_m"]
 
 
 def test_nearest_refine_uses_the_layer_unless_told_not_to(jacobian_dataset: Path,

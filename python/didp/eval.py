@@ -156,10 +156,11 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     ``first-order`` (needs ``data`` with a Jacobian layer): one damped step from each of the
     nearest training θ with its stored Jacobian, one chosen without simulating
     (:mod:`didp.firstorder`; ``first_order`` is its :class:`~didp.firstorder.FirstOrderConfig`).
-    With ``stored_jacobians`` (the default), ``nearest+refine`` on a dataset with a Jacobian
-    layer starts from the stored tips and Jacobians of its proposals instead of simulating them
-    (the same refinement, without its most expensive evaluations; one rope only, since a
-    training trajectory's Jacobian is on its own rope).
+    With ``stored_jacobians`` (the default), ``nearest+refine`` uses what the dataset stores at
+    its proposals instead of simulating it: their tips (the training goals) order the starts, and
+    on a dataset with a Jacobian layer their stored Jacobians are each start's first (the same
+    refinement, without those evaluations; one rope only, since a training trajectory's tip and
+    Jacobian are on its own rope).
 
     ``ropes`` (B, 4): each goal's rope, which the policy is told (module docstring) and which
     executes its plan; None: the model's own rope for every goal.
@@ -203,9 +204,10 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     t0 = time.perf_counter()
     q = None
     theta = None
-    known: tuple[np.ndarray, np.ndarray] | None = None  # tips and Jacobians at the proposals
+    # Tips and, if stored, Jacobians known at the proposals.
+    known: tuple[np.ndarray, np.ndarray | None] | None = None
     # What is known at a later round's proposals (rows, round) -> (tips, Jacobians) or None.
-    more_known: Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray] | None] = \
+    more_known: Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray | None] | None] = \
         lambda rows, r: None
     frame_dt = 0.01
     if base == "didp":  # a θ-space run proposes θ, the others trajectories
@@ -274,7 +276,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         train_goals, train_thetas = train.goals(), train.thetas()
         train_ropes = train.ropes() if ropes is not None else None
         # A training trajectory's stored tip and Jacobian hold on its own rope only.
-        seeded = refined and stored_jacobians and train.has_jacobians and ropes is None
+        stored = refined and stored_jacobians and ropes is None
+        seeded = stored and train.has_jacobians
         train_jac = train.goal_jacobians() if base == "first-order" or seeded else None
 
         def lookup(rows: np.ndarray, first: int, count: int, warn: bool) -> np.ndarray:
@@ -285,9 +288,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
 
         near = lookup(np.arange(len(goals)), 0, k, True)
         theta = train_thetas[near]
-        if seeded:
-            assert train_jac is not None
-            known = (train_goals[near], train_jac[near])
+        if stored:
+            known = (train_goals[near], None if train_jac is None else train_jac[near])
         if base == "first-order":
             assert train_jac is not None
             fo = first_order_thetas(goals, train_goals[near], theta, train_jac[near], fo_cfg)
@@ -296,18 +298,18 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
         frame_dt = float(train.t[1] - train.t[0])
         settings["starts"] = k
         settings["stored_jacobians"] = bool(seeded or base == "first-order")
+        settings["stored_tips"] = bool(stored)
 
         def more_proposals(rows: np.ndarray, r: int) -> np.ndarray:
             """Round r's proposals: the r-th next ``samples`` nearest θ."""
             return train_thetas[lookup(rows, r * samples, samples, False)]  # warned once
 
-        def stored_at(rows: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray] | None:
-            """The stored goals and Jacobians at round r's proposals."""
-            assert train_jac is not None
+        def stored_at(rows: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray | None] | None:
+            """The stored goals (and Jacobians, with the layer) at round r's proposals."""
             idx = lookup(rows, r * samples, samples, False)
-            return train_goals[idx], train_jac[idx]
+            return train_goals[idx], None if train_jac is None else train_jac[idx]
 
-        if seeded:
+        if stored:
             more_known = stored_at
     seconds_proposal = time.perf_counter() - t0
     refine_info = None
@@ -398,7 +400,7 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
     return res
 
 
-def _known_kwargs(known: tuple[np.ndarray, np.ndarray] | None) -> dict[str, Any]:
+def _known_kwargs(known: tuple[np.ndarray, np.ndarray | None] | None) -> dict[str, Any]:
     """`refine`'s keyword arguments for tips and Jacobians known at the proposals."""
     return {} if known is None else {"known_tips": known[0], "known_jacobians": known[1]}
 

@@ -280,10 +280,10 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     goal b's rope replaced by row b of ``ropes`` (B, 4) (``sim.ROPE_PARAMS`` order).
 
     ``known_tips`` (B, K, 3) and ``known_jacobians`` (B, K, 3, 2, 4): tip(T) and d tip(T)/dθ at
-    every proposal, when they are known already (proposals that are training θ of a dataset with
-    a Jacobian layer: their goals and stored Jacobians, on the same rope). Then the screening
-    orders the proposals by the known tips, and each start's first Jacobian is the known one:
-    the same method, without those rollouts."""
+    every proposal, when they are known already (proposals that are training θ of a dataset: their
+    goals, and with a Jacobian layer their stored Jacobians, on the same rope). Known tips order
+    the proposals without the screening rollouts; known Jacobians (which need the tips beside
+    them) are each start's first Jacobian: the same method, without those rollouts."""
     cfg = cfg or RefineConfig()
     goals = check_goals(goals)
     p = np.asarray(proposals, dtype=np.float64)
@@ -303,16 +303,19 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
     if p.shape[1] < cfg.starts:
         raise ValueError(f"proposals: expected at least starts = {cfg.starts} per goal, got "
                          f"{p.shape[1]}")
-    if (known_tips is None) != (known_jacobians is None):
-        raise ValueError("known_tips, known_jacobians: expected both or neither")
-    if known_tips is not None and known_jacobians is not None:
-        b, k = p.shape[:2]
+    if known_jacobians is not None and known_tips is None:
+        raise ValueError("known_tips: expected the tips beside known_jacobians, got None")
+    b, k = p.shape[:2]
+    if known_tips is not None:
         known_tips = np.asarray(known_tips, dtype=np.float64)
+        if known_tips.shape != (b, k, 3):
+            raise ValueError(f"known_tips: expected shape ({b}, {k}, 3) (one per proposal), got "
+                             f"{known_tips.shape}")
+    if known_jacobians is not None:
         known_jacobians = np.asarray(known_jacobians, dtype=np.float64)
-        if known_tips.shape != (b, k, 3) or known_jacobians.shape != (b, k, 3, 2, 4):
-            raise ValueError(f"known_tips, known_jacobians: expected shapes ({b}, {k}, 3) and "
-                             f"({b}, {k}, 3, 2, 4) (one per proposal), got {known_tips.shape} "
-                             f"and {known_jacobians.shape}")
+        if known_jacobians.shape != (b, k, 3, 2, 4):
+            raise ValueError(f"known_jacobians: expected shape ({b}, {k}, 3, 2, 4) (one per "
+                             f"proposal), got {known_jacobians.shape}")
     t0 = time.perf_counter()
     b, n_prop = goals.shape[0], p.shape[1]
     order = np.tile(np.arange(n_prop), (b, 1))
@@ -324,8 +327,9 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
         order = screen_order(p, goals, model, cfg.threads, ropes=ropes)
     if screened:
         p = np.take_along_axis(p, order[:, :, None, None], axis=1)
-        if known_tips is not None and known_jacobians is not None:
+        if known_tips is not None:
             known_tips = np.take_along_axis(known_tips, order[:, :, None], axis=1)
+        if known_jacobians is not None:
             known_jacobians = np.take_along_axis(known_jacobians,
                                                  order[:, :, None, None, None], axis=1)
     best_theta = p[:, 0].copy()
