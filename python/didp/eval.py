@@ -637,8 +637,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="first-order: the goal's coordinates in which each neighbour's map is "
                         "linear: cylindrical about joint 1's axis (default) or cartesian")
     p.add_argument("--stored-jacobians", choices=("on", "off"), default="on",
-                   help="nearest+refine on a dataset with a Jacobian layer: start from its "
-                        "stored tips and Jacobians (on, default) or simulate them (off)")
+                   help="nearest+refine: order the proposals by their stored goals and, on a "
+                        "dataset with a Jacobian layer, start from their stored Jacobians (on, "
+                        "default), or simulate both (off)")
     p.add_argument("--ddim-steps", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
