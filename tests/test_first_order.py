@@ -249,14 +249,21 @@ def test_known_tips_alone_order_the_starts_without_rollouts(dataset: Path) -> No
     np.testing.assert_array_equal(told.start, plain.start)
 
 
+def _nearest_refine_on_and_off(data: Path, n_goals: int, out: Path
+                               ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """metrics.json of `--policy nearest+refine` on DATA, with and without
+    `--stored-jacobians off`."""
+    args = ["--data", str(data), "--policy", "nearest+refine", "--n-goals", str(n_goals),
+            "--no-figures"]
+    assert didp_eval.main([*args, "--out", str(out / "on")]) == 0
+    assert didp_eval.main([*args, "--stored-jacobians", "off", "--out", str(out / "off")]) == 0
+    on, off = (json.loads((out / k / "metrics.json").read_text()) for k in ("on", "off"))
+    return on, off
+
+
 def test_nearest_refine_orders_by_the_stored_tips_without_the_layer(dataset: Path,
                                                                     tmp_path: Path) -> None:
-    args = ["--data", str(dataset), "--policy", "nearest+refine", "--n-goals", "4",
-            "--no-figures"]
-    assert didp_eval.main([*args, "--out", str(tmp_path / "on")]) == 0
-    assert didp_eval.main([*args, "--stored-jacobians", "off", "--out", str(tmp_path / "off")]) == 0
-    on = json.loads((tmp_path / "on" / "metrics.json").read_text())
-    off = json.loads((tmp_path / "off" / "metrics.json").read_text())
+    on, off = _nearest_refine_on_and_off(dataset, 4, tmp_path)
     assert on["settings"]["stored_tips"] and not off["settings"]["stored_tips"]
     assert not on["settings"]["stored_jacobians"]
     assert on["settings"]["refine"]["screen_rollouts"] == 0 < off["settings"]["refine"]["screen_rollouts"]
@@ -265,12 +272,7 @@ def test_nearest_refine_orders_by_the_stored_tips_without_the_layer(dataset: Pat
 
 def test_nearest_refine_uses_the_layer_unless_told_not_to(jacobian_dataset: Path,
                                                           tmp_path: Path) -> None:
-    args = ["--data", str(jacobian_dataset), "--policy", "nearest+refine", "--n-goals", "6",
-            "--no-figures"]
-    assert didp_eval.main([*args, "--out", str(tmp_path / "on")]) == 0
-    assert didp_eval.main([*args, "--stored-jacobians", "off", "--out", str(tmp_path / "off")]) == 0
-    on = json.loads((tmp_path / "on" / "metrics.json").read_text())
-    off = json.loads((tmp_path / "off" / "metrics.json").read_text())
+    on, off = _nearest_refine_on_and_off(jacobian_dataset, 6, tmp_path)
     assert on["settings"]["stored_jacobians"] and not off["settings"]["stored_jacobians"]
     assert on["settings"]["refine"]["screen_rollouts"] == 0
     assert on["settings"]["refine"]["iterations_mean"] < off["settings"]["refine"]["iterations_mean"]
