@@ -147,14 +147,14 @@ impl<S: Simd> LaneRopes<S> {
 /// Pose, twist and acceleration of the walk's current site (as [`crate::kinematics::Frame`]).
 #[derive(Clone, Copy)]
 struct LaneFrame<S: Simd> {
-    g: Pose<S>,
-    eta: Tw<S>,
-    psi: Tw<S>,
+    g: Pose<Pack<S>>,
+    eta: Tw<Pack<S>>,
+    psi: Tw<Pack<S>>,
 }
 
 /// `J[:, ..k] ← Ad_{g⁻¹} J[:, ..k]`, the arithmetic of `kinematics::adj_inv_rows`.
 #[inline(always)]
-fn adj_inv_columns<S: Simd>(jac: &mut [Pack<S>], n: usize, g: &Pose<S>, k: usize) {
+fn adj_inv_columns<S: Simd>(jac: &mut [Pack<S>], n: usize, g: &Pose<Pack<S>>, k: usize) {
     let r = &g.r;
     let p = &g.p;
     let (w0, rest) = jac.split_at_mut(n);
@@ -178,7 +178,7 @@ fn adj_inv_columns<S: Simd>(jac: &mut [Pack<S>], n: usize, g: &Pose<S>, k: usize
 
 /// `kinematics::advance_joint_common` with `S q̈ + Ṡ q̇` = `sd_qd`.
 #[inline(always)]
-fn advance<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usize, n_active: usize, gs: &Pose<S>, s_qd: &Tw<S>, sd_qd: &Tw<S>) {
+fn advance<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usize, n_active: usize, gs: &Pose<Pack<S>>, s_qd: &Tw<Pack<S>>, sd_qd: &Tw<Pack<S>>) {
     frame.psi = gs.adj_inv(&add6(&add6(&frame.psi, sd_qd), &ad(&frame.eta, s_qd)));
     frame.eta = gs.adj_inv(&add6(&frame.eta, s_qd));
     adj_inv_columns(jac, n, gs, n_active);
@@ -187,7 +187,7 @@ fn advance<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usize, n_a
 
 /// `kinematics::advance_fixed`: across a constant offset.
 #[inline(always)]
-fn advance_fixed<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usize, n_active: usize, g_off: &Pose<S>) {
+fn advance_fixed<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usize, n_active: usize, g_off: &Pose<Pack<S>>) {
     frame.psi = g_off.adj_inv(&frame.psi);
     frame.eta = g_off.adj_inv(&frame.eta);
     adj_inv_columns(jac, n, g_off, n_active);
@@ -196,7 +196,7 @@ fn advance_fixed<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usiz
 
 /// `kinematics::zanna_strains`: `Φ₁ x`, `Φ₂ x` of rope coordinates x (packs).
 #[inline(always)]
-fn zanna_strains<S: Simd>(model: &WhipModel, step: &RopeStepLanes<S>, x: &[Pack<S>]) -> [Tw<S>; 2] {
+fn zanna_strains<S: Simd>(model: &WhipModel, step: &RopeStepLanes<S>, x: &[Pack<S>]) -> [Tw<Pack<S>>; 2] {
     let z = x[0].like(0.0);
     let mut out = [[z; 6]; 2];
     for g in &model.rope.basis.groups {
@@ -219,7 +219,7 @@ fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut 
     let (half_h, ch2) = (lanes.half_h, lanes.ch2);
     let x = &model.rope.xi_star;
     let c = |v: f64| qr[0].like(v);
-    let reference: Tw<S> = [c(x[0]), c(x[1]), c(x[2]), c(x[3]), c(x[4]), c(x[5])];
+    let reference: Tw<Pack<S>> = [c(x[0]), c(x[1]), c(x[2]), c(x[3]), c(x[4]), c(x[5])];
     let [phi1_q, phi2_q] = zanna_strains(model, lanes, qr);
     let (xi1, xi2) = (add6(&phi1_q, &reference), add6(&phi2_q, &reference));
     let [xid1, xid2] = zanna_strains(model, lanes, qdr);

@@ -13,6 +13,7 @@
 //!   [`crate::batch::simulate_theta`] and [`crate::batch::simulate_joints`] run
 //!   ([`crate::batch::Kernels`]).
 
+pub mod dual;
 pub mod dynamics;
 pub mod pack;
 pub(crate) mod rollout;

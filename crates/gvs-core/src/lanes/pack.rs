@@ -145,204 +145,40 @@ impl<S: Simd> Neg for Pack<S> {
     }
 }
 
-/// A 3-vector of packs.
-pub type V3<S> = [Pack<S>; 3];
-/// A twist or wrench of packs, `[ω; v]`.
-pub type Tw<S> = [Pack<S>; 6];
-/// A 3 × 3 matrix of packs, row by row.
-pub type M3<S> = [[Pack<S>; 3]; 3];
-
-/// A pose of packs: rotation and translation.
-#[derive(Debug, Clone, Copy)]
-pub struct Pose<S: Simd> {
-    /// Rotation (row by row).
-    pub r: M3<S>,
-    /// Translation \[m\].
-    pub p: V3<S>,
+/// What the Lie-group helpers below compute on: one number per sample in each of L lanes, with
+/// the operations of the generic scalar it mirrors, in the same order. [`Pack`] mirrors `f64`;
+/// [`crate::lanes::dual::DualPack`] mirrors [`crate::scalar::Dual`].
+pub trait Lane:
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Neg<Output = Self>
+    + Add<f64, Output = Self>
+    + Sub<f64, Output = Self>
+    + Mul<f64, Output = Self>
+    + AddAssign
+    + SubAssign
+    + MulAssign
+{
+    /// The constant `v` in every lane (on the same instruction set as `self`).
+    fn like(self, v: f64) -> Self;
+    /// [`ExpCoeffs`] at `s`, every lane as the generic code computes its sample's.
+    fn exp_coeffs(s: Self) -> Coeffs<Self>;
 }
 
-/// The constant `v` in every lane of a 3-vector.
-#[inline(always)]
-pub fn splat3<S: Simd>(simd: S, v: [f64; 3]) -> V3<S> {
-    [Pack::splat(simd, v[0]), Pack::splat(simd, v[1]), Pack::splat(simd, v[2])]
-}
-
-/// The constant pose `(r, p)` in every lane.
-#[inline(always)]
-pub fn splat_pose<S: Simd>(simd: S, g: &crate::lie::Se3<f64>) -> Pose<S> {
-    let r = matrix!(|i, j| Pack::splat(simd, g.r[(i, j)]));
-    Pose { r, p: splat3(simd, [g.p[0], g.p[1], g.p[2]]) }
-}
-
-/// The identity pose.
-#[inline(always)]
-pub fn identity<S: Simd>(simd: S) -> Pose<S> {
-    let (z, o) = (Pack::zero(simd), Pack::splat(simd, 1.0));
-    Pose { r: [[o, z, z], [z, o, z], [z, z, o]], p: [z; 3] }
-}
-
-#[inline(always)]
-fn add3<S: Simd>(a: &V3<S>, b: &V3<S>) -> V3<S> {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-#[inline(always)]
-fn sub3<S: Simd>(a: &V3<S>, b: &V3<S>) -> V3<S> {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-#[inline(always)]
-fn scale3<S: Simd>(a: &V3<S>, s: Pack<S>) -> V3<S> {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-
-#[inline(always)]
-fn ang<S: Simd>(x: &Tw<S>) -> V3<S> {
-    [x[0], x[1], x[2]]
-}
-
-#[inline(always)]
-fn lin<S: Simd>(x: &Tw<S>) -> V3<S> {
-    [x[3], x[4], x[5]]
-}
-
-#[inline(always)]
-fn tw<S: Simd>(w: &V3<S>, v: &V3<S>) -> Tw<S> {
-    [w[0], w[1], w[2], v[0], v[1], v[2]]
-}
-
-/// `a + b`, component by component.
-#[inline(always)]
-pub fn add6<S: Simd>(a: &Tw<S>, b: &Tw<S>) -> Tw<S> {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4] + b[4], a[5] + b[5]]
-}
-
-/// `a − b`, component by component.
-#[inline(always)]
-pub fn sub6<S: Simd>(a: &Tw<S>, b: &Tw<S>) -> Tw<S> {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3], a[4] - b[4], a[5] - b[5]]
-}
-
-/// `a s`, lane by lane.
-#[inline(always)]
-pub fn scale6<S: Simd>(a: &Tw<S>, s: Pack<S>) -> Tw<S> {
-    [a[0] * s, a[1] * s, a[2] * s, a[3] * s, a[4] * s, a[5] * s]
-}
-
-/// [`crate::lie::cross`].
-#[inline(always)]
-pub fn cross<S: Simd>(a: &V3<S>, b: &V3<S>) -> V3<S> {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-
-/// [`crate::lie::dot3`].
-#[inline(always)]
-pub fn dot3<S: Simd>(a: &V3<S>, b: &V3<S>) -> Pack<S> {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// [`crate::lie::mul_mv`]: `m v`.
-#[inline(always)]
-pub fn mul_mv<S: Simd>(m: &M3<S>, v: &V3<S>) -> V3<S> {
-    [m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2], m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2], m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2]]
-}
-
-/// [`crate::lie::mul_mtv`]: `mᵀ v`.
-#[inline(always)]
-pub fn mul_mtv<S: Simd>(m: &M3<S>, v: &V3<S>) -> V3<S> {
-    [m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2], m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2], m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2]]
-}
-
-/// [`crate::lie::mul_mm`]: `a b`.
-#[inline(always)]
-fn mul_mm<S: Simd>(a: &M3<S>, b: &M3<S>) -> M3<S> {
-    matrix!(|i, j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j])
-}
-
-/// [`crate::lie::hat3`].
-#[inline(always)]
-fn hat3<S: Simd>(w: &V3<S>) -> M3<S> {
-    let z = w[0].like(0.0);
-    [[z, -w[2], w[1]], [w[2], z, -w[0]], [-w[1], w[0], z]]
-}
-
-/// [`crate::lie::ad`]: `ad(x) y`.
-#[inline(always)]
-pub fn ad<S: Simd>(x: &Tw<S>, y: &Tw<S>) -> Tw<S> {
-    let (wx, vx, wy, vy) = (ang(x), lin(x), ang(y), lin(y));
-    tw(&cross(&wx, &wy), &add3(&cross(&wx, &vy), &cross(&vx, &wy)))
-}
-
-/// [`crate::lie::coadj`]: `ad(x)ᵀ h`.
-#[inline(always)]
-pub fn coadj<S: Simd>(x: &Tw<S>, h: &Tw<S>) -> Tw<S> {
-    let (w, v, hw, hv) = (ang(x), lin(x), ang(h), lin(h));
-    tw(&add3(&cross(&w, &hw), &cross(&v, &hv)), &cross(&w, &hv))
-}
-
-/// [`crate::lie::ad_col`]: `ad(x) e_r`, built from the constant unit vector as there.
-#[inline(always)]
-pub fn ad_col<S: Simd>(x: &Tw<S>, r: usize) -> Tw<S> {
-    let (w, v) = (ang(x), lin(x));
-    let unit = |i: usize| {
-        let mut u = [0.0; 3];
-        u[i] = 1.0;
-        u
-    };
-    let simd = w[0].simd();
-    if r < 3 {
-        let er = splat3(simd, unit(r));
-        tw(&cross(&w, &er), &cross(&v, &er))
-    } else {
-        tw(&[Pack::zero(simd); 3], &cross(&w, &splat3(simd, unit(r - 3))))
-    }
-}
-
-/// [`crate::lie::unit_v6`]: `a e_r`, as `0 + a` in component r.
-#[inline(always)]
-pub fn unit6<S: Simd>(r: usize, a: Pack<S>) -> Tw<S> {
-    let mut x = [a.like(0.0); 6];
-    x[r] += a;
-    x
-}
-
-impl<S: Simd> Pose<S> {
-    /// [`crate::lie::Se3::compose`]: `self · other`.
+impl<S: Simd> Lane for Pack<S> {
     #[inline(always)]
-    pub fn compose(&self, other: &Self) -> Self {
-        Pose { r: mul_mm(&self.r, &other.r), p: add3(&mul_mv(&self.r, &other.p), &self.p) }
+    fn like(self, v: f64) -> Self {
+        Pack::like(self, v)
     }
 
-    /// [`crate::lie::Se3::adj_inv`]: `Ad_{g⁻¹} x`.
+    /// On packs when every lane takes the series branch (s below [`SERIES_BELOW`], the common
+    /// case along a rope), else lane by lane by the f64 code itself.
     #[inline(always)]
-    pub fn adj_inv(&self, x: &Tw<S>) -> Tw<S> {
-        let w = ang(x);
-        tw(&mul_mtv(&self.r, &w), &mul_mtv(&self.r, &sub3(&lin(x), &cross(&self.p, &w))))
-    }
-}
-
-/// [`ExpCoeffs`] of every lane, as packs: each lane's are computed by the f64 code itself,
-/// whose series/closed-form branch depends on the lane's own s.
-#[derive(Debug, Clone, Copy)]
-pub struct Coeffs<S: Simd> {
-    /// `s = ω·ω`.
-    pub s: Pack<S>,
-    /// `[c₁, g₂, g₃]` of exp.
-    pub exp: [Pack<S>; 3],
-    /// `f₁ … f₄` of `T(Ω)`.
-    pub f: [Pack<S>; 4],
-    /// Their derivatives by s.
-    pub df: [Pack<S>; 4],
-}
-
-impl<S: Simd> Coeffs<S> {
-    /// The coefficients at `s`, lane by lane, as `ExpCoeffs::new` computes them: on packs when
-    /// every lane takes the series branch (s below [`SERIES_BELOW`], the common case along a
-    /// rope), else lane by lane by the f64 code itself.
-    #[inline(always)]
-    pub fn new(s: Pack<S>) -> Self {
+    fn exp_coeffs(s: Self) -> Coeffs<Self> {
         if s.lanes().iter().all(|&x| x < SERIES_BELOW) {
-            return Self::series(s);
+            return Coeffs::series(s);
         }
         // Lane by lane into [coefficient][lane] buffers, loaded as packs at the end.
         let mut table = [[0.0; MAX_LANES]; 11];
@@ -363,10 +199,215 @@ impl<S: Simd> Coeffs<S> {
         });
         Coeffs { s, exp: [exp[0], exp[1], exp[2]], f, df }
     }
+}
+
+/// A 3-vector of lane numbers.
+pub type V3<P> = [P; 3];
+/// A twist or wrench of lane numbers, `[ω; v]`.
+pub type Tw<P> = [P; 6];
+/// A 3 × 3 matrix of lane numbers, row by row.
+pub type M3<P> = [[P; 3]; 3];
+
+/// A pose of lane numbers: rotation and translation.
+#[derive(Debug, Clone, Copy)]
+pub struct Pose<P> {
+    /// Rotation (row by row).
+    pub r: M3<P>,
+    /// Translation \[m\].
+    pub p: V3<P>,
+}
+
+/// The constant `v` in every lane of a 3-vector.
+#[inline(always)]
+pub fn splat3<S: Simd>(simd: S, v: [f64; 3]) -> V3<Pack<S>> {
+    [Pack::splat(simd, v[0]), Pack::splat(simd, v[1]), Pack::splat(simd, v[2])]
+}
+
+/// The constant pose `(r, p)` in every lane.
+#[inline(always)]
+pub fn splat_pose<S: Simd>(simd: S, g: &crate::lie::Se3<f64>) -> Pose<Pack<S>> {
+    let r = matrix!(|i, j| Pack::splat(simd, g.r[(i, j)]));
+    Pose { r, p: splat3(simd, [g.p[0], g.p[1], g.p[2]]) }
+}
+
+/// The identity pose.
+#[inline(always)]
+pub fn identity<S: Simd>(simd: S) -> Pose<Pack<S>> {
+    let (z, o) = (Pack::zero(simd), Pack::splat(simd, 1.0));
+    Pose { r: [[o, z, z], [z, o, z], [z, z, o]], p: [z; 3] }
+}
+
+#[inline(always)]
+fn add3<P: Lane>(a: &V3<P>, b: &V3<P>) -> V3<P> {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+#[inline(always)]
+fn sub3<P: Lane>(a: &V3<P>, b: &V3<P>) -> V3<P> {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+#[inline(always)]
+fn scale3<P: Lane>(a: &V3<P>, s: P) -> V3<P> {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+
+#[inline(always)]
+fn ang<P: Lane>(x: &Tw<P>) -> V3<P> {
+    [x[0], x[1], x[2]]
+}
+
+#[inline(always)]
+fn lin<P: Lane>(x: &Tw<P>) -> V3<P> {
+    [x[3], x[4], x[5]]
+}
+
+#[inline(always)]
+fn tw<P: Lane>(w: &V3<P>, v: &V3<P>) -> Tw<P> {
+    [w[0], w[1], w[2], v[0], v[1], v[2]]
+}
+
+/// `a + b`, component by component.
+#[inline(always)]
+pub fn add6<P: Lane>(a: &Tw<P>, b: &Tw<P>) -> Tw<P> {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4] + b[4], a[5] + b[5]]
+}
+
+/// `a − b`, component by component.
+#[inline(always)]
+pub fn sub6<P: Lane>(a: &Tw<P>, b: &Tw<P>) -> Tw<P> {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3], a[4] - b[4], a[5] - b[5]]
+}
+
+/// `a s`, lane by lane.
+#[inline(always)]
+pub fn scale6<P: Lane>(a: &Tw<P>, s: P) -> Tw<P> {
+    [a[0] * s, a[1] * s, a[2] * s, a[3] * s, a[4] * s, a[5] * s]
+}
+
+/// [`crate::lie::cross`].
+#[inline(always)]
+pub fn cross<P: Lane>(a: &V3<P>, b: &V3<P>) -> V3<P> {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+
+/// [`crate::lie::dot3`].
+#[inline(always)]
+pub fn dot3<P: Lane>(a: &V3<P>, b: &V3<P>) -> P {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// [`crate::lie::mul_mv`]: `m v`.
+#[inline(always)]
+pub fn mul_mv<P: Lane>(m: &M3<P>, v: &V3<P>) -> V3<P> {
+    [m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2], m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2], m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2]]
+}
+
+/// [`crate::lie::mul_mtv`]: `mᵀ v`.
+#[inline(always)]
+pub fn mul_mtv<P: Lane>(m: &M3<P>, v: &V3<P>) -> V3<P> {
+    [m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2], m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2], m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2]]
+}
+
+/// [`crate::lie::mul_mm`]: `a b`.
+#[inline(always)]
+fn mul_mm<P: Lane>(a: &M3<P>, b: &M3<P>) -> M3<P> {
+    matrix!(|i, j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j])
+}
+
+/// [`crate::lie::hat3`].
+#[inline(always)]
+fn hat3<P: Lane>(w: &V3<P>) -> M3<P> {
+    let z = w[0].like(0.0);
+    [[z, -w[2], w[1]], [w[2], z, -w[0]], [-w[1], w[0], z]]
+}
+
+/// [`crate::lie::ad`]: `ad(x) y`.
+#[inline(always)]
+pub fn ad<P: Lane>(x: &Tw<P>, y: &Tw<P>) -> Tw<P> {
+    let (wx, vx, wy, vy) = (ang(x), lin(x), ang(y), lin(y));
+    tw(&cross(&wx, &wy), &add3(&cross(&wx, &vy), &cross(&vx, &wy)))
+}
+
+/// [`crate::lie::coadj`]: `ad(x)ᵀ h`.
+#[inline(always)]
+pub fn coadj<P: Lane>(x: &Tw<P>, h: &Tw<P>) -> Tw<P> {
+    let (w, v, hw, hv) = (ang(x), lin(x), ang(h), lin(h));
+    tw(&add3(&cross(&w, &hw), &cross(&v, &hv)), &cross(&w, &hv))
+}
+
+/// [`crate::lie::ad_col`]: `ad(x) e_r`, built from the constant unit vector as there.
+#[inline(always)]
+pub fn ad_col<P: Lane>(x: &Tw<P>, r: usize) -> Tw<P> {
+    let (w, v) = (ang(x), lin(x));
+    let unit = |i: usize| {
+        let mut u = [0.0; 3];
+        u[i] = 1.0;
+        u
+    };
+    let z = w[0];
+    if r < 3 {
+        let er = like3(z, unit(r));
+        tw(&cross(&w, &er), &cross(&v, &er))
+    } else {
+        tw(&like3(z, [0.0; 3]), &cross(&w, &like3(z, unit(r - 3))))
+    }
+}
+
+/// The constant 3-vector `u` on the lanes of `x`.
+#[inline(always)]
+fn like3<P: Lane>(x: P, u: [f64; 3]) -> V3<P> {
+    [x.like(u[0]), x.like(u[1]), x.like(u[2])]
+}
+
+/// [`crate::lie::unit_v6`]: `a e_r`, as `0 + a` in component r.
+#[inline(always)]
+pub fn unit6<P: Lane>(r: usize, a: P) -> Tw<P> {
+    let mut x = [a.like(0.0); 6];
+    x[r] += a;
+    x
+}
+
+impl<P: Lane> Pose<P> {
+    /// [`crate::lie::Se3::compose`]: `self · other`.
+    #[inline(always)]
+    pub fn compose(&self, other: &Self) -> Self {
+        Pose { r: mul_mm(&self.r, &other.r), p: add3(&mul_mv(&self.r, &other.p), &self.p) }
+    }
+
+    /// [`crate::lie::Se3::adj_inv`]: `Ad_{g⁻¹} x`.
+    #[inline(always)]
+    pub fn adj_inv(&self, x: &Tw<P>) -> Tw<P> {
+        let w = ang(x);
+        tw(&mul_mtv(&self.r, &w), &mul_mtv(&self.r, &sub3(&lin(x), &cross(&self.p, &w))))
+    }
+}
+
+/// [`ExpCoeffs`] of every lane, as packs: each lane's are computed by the f64 code itself,
+/// whose series/closed-form branch depends on the lane's own s.
+#[derive(Debug, Clone, Copy)]
+pub struct Coeffs<P: Lane> {
+    /// `s = ω·ω`.
+    pub s: P,
+    /// `[c₁, g₂, g₃]` of exp.
+    pub exp: [P; 3],
+    /// `f₁ … f₄` of `T(Ω)`.
+    pub f: [P; 4],
+    /// Their derivatives by s.
+    pub df: [P; 4],
+}
+
+impl<P: Lane> Coeffs<P> {
+    /// The coefficients at `s`, lane by lane, as `ExpCoeffs::new` computes them
+    /// ([`Lane::exp_coeffs`]).
+    #[inline(always)]
+    pub fn new(s: P) -> Self {
+        P::exp_coeffs(s)
+    }
 
     /// The series branch of `lie::coefficients`, operation for operation.
     #[inline(always)]
-    fn series(s: Pack<S>) -> Self {
+    pub(crate) fn series(s: P) -> Self {
         let (h4, h5) = (poly(&H4, s), poly(&H5, s));
         let (dh4, dh5) = (dpoly(&H4, s), dpoly(&H5, s));
         let g3 = s.like(1.0 / 6.0) - s * h5;
@@ -386,7 +427,7 @@ impl<S: Simd> Coeffs<S> {
 
 /// `lie::poly`: Σ c_j s^j by Horner.
 #[inline(always)]
-fn poly<S: Simd>(c: &[f64], s: Pack<S>) -> Pack<S> {
+fn poly<P: Lane>(c: &[f64], s: P) -> P {
     let mut acc = s.like(c[c.len() - 1]);
     for &cj in c[..c.len() - 1].iter().rev() {
         acc = acc * s + cj;
@@ -396,7 +437,7 @@ fn poly<S: Simd>(c: &[f64], s: Pack<S>) -> Pack<S> {
 
 /// `lie::dpoly`: its derivative by s.
 #[inline(always)]
-fn dpoly<S: Simd>(c: &[f64], s: Pack<S>) -> Pack<S> {
+fn dpoly<P: Lane>(c: &[f64], s: P) -> P {
     let mut acc = s.like(c[c.len() - 1] * (c.len() - 1) as f64);
     for j in (1..c.len() - 1).rev() {
         acc = acc * s + c[j] * j as f64;
@@ -406,17 +447,17 @@ fn dpoly<S: Simd>(c: &[f64], s: Pack<S>) -> Pack<S> {
 
 /// [`crate::lie::Dexp`] on packs: `T(Ω) = [[A, 0], [B, A]]`.
 #[derive(Debug, Clone, Copy)]
-pub struct Dexp<S: Simd> {
+pub struct Dexp<P: Lane> {
     /// Diagonal block.
-    pub a: M3<S>,
+    pub a: M3<P>,
     /// Lower-left block.
-    pub b: M3<S>,
+    pub b: M3<P>,
 }
 
-impl<S: Simd> Dexp<S> {
+impl<P: Lane> Dexp<P> {
     /// [`crate::lie::Dexp::apply`]: `T(Ω) z`.
     #[inline(always)]
-    pub fn apply(&self, z: &Tw<S>) -> Tw<S> {
+    pub fn apply(&self, z: &Tw<P>) -> Tw<P> {
         let zw = ang(z);
         tw(&mul_mv(&self.a, &zw), &add3(&mul_mv(&self.b, &zw), &mul_mv(&self.a, &lin(z))))
     }
@@ -424,7 +465,7 @@ impl<S: Simd> Dexp<S> {
 
 /// [`crate::lie::exp_and_dexp`]: `exp(Ω)`, `T(Ω)` and the coefficients they share.
 #[inline(always)]
-pub fn exp_and_dexp<S: Simd>(x: &Tw<S>) -> (Pose<S>, Dexp<S>, Coeffs<S>) {
+pub fn exp_and_dexp<P: Lane>(x: &Tw<P>) -> (Pose<P>, Dexp<P>, Coeffs<P>) {
     let (w, v) = (ang(x), lin(x));
     let coeffs = Coeffs::new(dot3(&w, &w));
     let s = coeffs.s;
@@ -433,9 +474,8 @@ pub fn exp_and_dexp<S: Simd>(x: &Tw<S>) -> (Pose<S>, Dexp<S>, Coeffs<S>) {
     let hat2 = sub3(&scale3(&w, dot3(&w, &v)), &scale3(&v, s));
     let p = add3(&add3(&v, &scale3(&cross(&w, &v), g2)), &scale3(&hat2, g3));
     let wh = hat3(&w);
-    let simd = s.simd();
-    let z = Pack::zero(simd);
-    let diag = Pack::splat(simd, 1.0) - g2 * s;
+    let z = s.like(0.0);
+    let diag = s.like(1.0) - g2 * s;
     let r = matrix!(|i, j| wh[i][j] * c1 + w[i] * w[j] * g2 + if i == j { diag } else { z });
     // Dexp::with_coeffs
     let c = dot3(&w, &v);
@@ -443,7 +483,7 @@ pub fn exp_and_dexp<S: Simd>(x: &Tw<S>) -> (Pose<S>, Dexp<S>, Coeffs<S>) {
     let [f1, f2, f3, f4] = coeffs.f;
     let (alpha, beta) = (f1 - s * f3, f2 - s * f4);
     let (k3, k4) = (c * f3 * 2.0, c * f4 * 2.0);
-    let (a_diag, b_diag) = (Pack::splat(simd, 1.0) - beta * s, k4 * s - beta * c * 2.0);
+    let (a_diag, b_diag) = (s.like(1.0) - beta * s, k4 * s - beta * c * 2.0);
     let a = matrix!(|i, j| wh[i][j] * alpha + w[i] * w[j] * beta + if i == j { a_diag } else { z });
     let b = matrix!(|i, j| vh[i][j] * alpha + (w[i] * v[j] + v[i] * w[j]) * beta - wh[i][j] * k3 - w[i] * w[j] * k4 + if i == j { b_diag } else { z });
     (Pose { r, p }, Dexp { a, b }, coeffs)
@@ -451,7 +491,7 @@ pub fn exp_and_dexp<S: Simd>(x: &Tw<S>) -> (Pose<S>, Dexp<S>, Coeffs<S>) {
 
 /// `Ȧ z` of [`dexp_dot_apply`] (its closure `a_dot`), a function so that it is inlined.
 #[inline(always)]
-fn a_dot<S: Simd>(w: &V3<S>, wd: &V3<S>, s: Pack<S>, sd: Pack<S>, [alpha, alpha_d, beta, beta_d]: [Pack<S>; 4], z: &V3<S>) -> V3<S> {
+fn a_dot<P: Lane>(w: &V3<P>, wd: &V3<P>, s: P, sd: P, [alpha, alpha_d, beta, beta_d]: [P; 4], z: &V3<P>) -> V3<P> {
     let hat2_apply = sub3(&scale3(w, dot3(w, z)), &scale3(z, s));
     let w2z_dot = sub3(&add3(&scale3(wd, dot3(w, z)), &scale3(w, dot3(wd, z))), &scale3(z, sd));
     add3(&add3(&add3(&scale3(&cross(w, z), alpha_d), &scale3(&cross(wd, z), alpha)), &scale3(&hat2_apply, beta_d)), &scale3(&w2z_dot, beta))
@@ -459,7 +499,7 @@ fn a_dot<S: Simd>(w: &V3<S>, wd: &V3<S>, s: Pack<S>, sd: Pack<S>, [alpha, alpha_
 
 /// [`crate::lie::dexp_dot_apply`]: `Ṫ(Ω, Ω̇) y`.
 #[inline(always)]
-pub fn dexp_dot_apply<S: Simd>(x: &Tw<S>, xd: &Tw<S>, coeffs: &Coeffs<S>, y: &Tw<S>) -> Tw<S> {
+pub fn dexp_dot_apply<P: Lane>(x: &Tw<P>, xd: &Tw<P>, coeffs: &Coeffs<P>, y: &Tw<P>) -> Tw<P> {
     let (w, v, wd, vd) = (ang(x), lin(x), ang(xd), lin(xd));
     let s = coeffs.s;
     let [_, _, f3, f4] = coeffs.f;
@@ -473,7 +513,7 @@ pub fn dexp_dot_apply<S: Simd>(x: &Tw<S>, xd: &Tw<S>, coeffs: &Coeffs<S>, y: &Tw
     let (k3, k4) = (c * f3 * 2.0, c * f4 * 2.0);
     let k3_d = (cd * f3 + c * fd[2]) * 2.0;
     let k4_d = (cd * f4 + c * fd[3]) * 2.0;
-    let a_dot = |z: &V3<S>| a_dot(&w, &wd, s, sd, [alpha, alpha_d, beta, beta_d], z);
+    let a_dot = |z: &V3<P>| a_dot(&w, &wd, s, sd, [alpha, alpha_d, beta, beta_d], z);
     let (yw, yv) = (ang(y), lin(y));
     let wy = dot3(&w, &yw);
     let wdy = dot3(&wd, &yw);
