@@ -212,13 +212,20 @@ def test_first_order_policy_needs_the_layer(dataset: Path, tmp_path: Path,
         capsys.readouterr().err
 
 
+def _nearest_starts(data: Path, n_goals: int, k: int
+                    ) -> tuple[WhipDataset, np.ndarray, np.ndarray, np.ndarray, refine.RefineConfig]:
+    """The first test goals of DATA, the rows and θ of their k nearest training goals, and a
+    refinement with k starts: (train split, goals, rows, proposals, config)."""
+    train, test = WhipDataset(data, "train"), WhipDataset(data, "test")
+    goals = test.goals()[:n_goals]
+    idx = refine.nearest_indices(goals, train.goals(), k=k)
+    return train, goals, idx, train.thetas()[idx], refine.RefineConfig(starts=k, threads=1,
+                                                                         progress=False)
+
+
 def test_refinement_seeded_with_stored_jacobians_saves_the_evaluations(
         jacobian_dataset: Path) -> None:
-    train, test = WhipDataset(jacobian_dataset, "train"), WhipDataset(jacobian_dataset, "test")
-    goals = test.goals()[:12]
-    idx = refine.nearest_indices(goals, train.goals(), k=2)
-    proposals = train.thetas()[idx]
-    cfg = refine.RefineConfig(starts=2, threads=1, progress=False)
+    train, goals, idx, proposals, cfg = _nearest_starts(jacobian_dataset, 12, 2)
     plain = refine.refine(proposals, goals, cfg)
     seeded = refine.refine(proposals, goals, cfg, known_tips=train.goals()[idx],
                            known_jacobians=train.goal_jacobians()[idx])
@@ -235,11 +242,7 @@ def test_refinement_seeded_with_stored_jacobians_saves_the_evaluations(
 
 
 def test_known_tips_alone_order_the_starts_without_rollouts(dataset: Path) -> None:
-    train, test = WhipDataset(dataset, "train"), WhipDataset(dataset, "test")
-    goals = test.goals()[:8]
-    idx = refine.nearest_indices(goals, train.goals(), k=3)
-    proposals = train.thetas()[idx]
-    cfg = refine.RefineConfig(starts=3, threads=1, progress=False)
+    train, goals, idx, proposals, cfg = _nearest_starts(dataset, 8, 3)
     plain = refine.refine(proposals, goals, cfg)
     told = refine.refine(proposals, goals, cfg, known_tips=train.goals()[idx])
     # the stored goals are the simulator's tips, so the order and everything after it is the same

@@ -305,19 +305,18 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
                          f"{p.shape[1]}")
     if known_jacobians is not None and known_tips is None:
         raise ValueError("known_tips: expected the tips beside known_jacobians, got None")
-    b, k = p.shape[:2]
+    b, n_prop = p.shape[:2]
     if known_tips is not None:
         known_tips = np.asarray(known_tips, dtype=np.float64)
-        if known_tips.shape != (b, k, 3):
-            raise ValueError(f"known_tips: expected shape ({b}, {k}, 3) (one per proposal), got "
-                             f"{known_tips.shape}")
+        if known_tips.shape != (b, n_prop, 3):
+            raise ValueError(f"known_tips: expected shape ({b}, {n_prop}, 3) (one per "
+                             f"proposal), got {known_tips.shape}")
     if known_jacobians is not None:
         known_jacobians = np.asarray(known_jacobians, dtype=np.float64)
-        if known_jacobians.shape != (b, k, 3, 2, 4):
-            raise ValueError(f"known_jacobians: expected shape ({b}, {k}, 3, 2, 4) (one per "
+        if known_jacobians.shape != (b, n_prop, 3, 2, 4):
+            raise ValueError(f"known_jacobians: expected shape ({b}, {n_prop}, 3, 2, 4) (one per "
                              f"proposal), got {known_jacobians.shape}")
     t0 = time.perf_counter()
-    b, n_prop = goals.shape[0], p.shape[1]
     order = np.tile(np.arange(n_prop), (b, 1))
     screened = cfg.screen and n_prop > 1
     if screened and known_tips is not None:

@@ -345,12 +345,11 @@ pub fn ad_col<P: Lane>(x: &Tw<P>, r: usize) -> Tw<P> {
         u[i] = 1.0;
         u
     };
-    let z = w[0];
     if r < 3 {
-        let er = like3(z, unit(r));
+        let er = like3(w[0], unit(r));
         tw(&cross(&w, &er), &cross(&v, &er))
     } else {
-        tw(&like3(z, [0.0; 3]), &cross(&w, &like3(z, unit(r - 3))))
+        tw(&like3(w[0], [0.0; 3]), &cross(&w, &like3(w[0], unit(r - 3))))
     }
 }
 
@@ -489,7 +488,8 @@ pub fn exp_and_dexp<P: Lane>(x: &Tw<P>) -> (Pose<P>, Dexp<P>, Coeffs<P>) {
     (Pose { r, p }, Dexp { a, b }, coeffs)
 }
 
-/// `Ȧ z` of [`dexp_dot_apply`] (its closure `a_dot`), a function so that it is inlined.
+/// `Ȧ z` of [`dexp_dot_apply`] (`lie`'s closure `a_dot`), a function called directly: a
+/// closure may be called outlined, outside the target-feature region.
 #[inline(always)]
 fn a_dot<P: Lane>(w: &V3<P>, wd: &V3<P>, s: P, sd: P, [alpha, alpha_d, beta, beta_d]: [P; 4], z: &V3<P>) -> V3<P> {
     let hat2_apply = sub3(&scale3(w, dot3(w, z)), &scale3(z, s));
@@ -513,7 +513,7 @@ pub fn dexp_dot_apply<P: Lane>(x: &Tw<P>, xd: &Tw<P>, coeffs: &Coeffs<P>, y: &Tw
     let (k3, k4) = (c * f3 * 2.0, c * f4 * 2.0);
     let k3_d = (cd * f3 + c * fd[2]) * 2.0;
     let k4_d = (cd * f4 + c * fd[3]) * 2.0;
-    let a_dot = |z: &V3<P>| a_dot(&w, &wd, s, sd, [alpha, alpha_d, beta, beta_d], z);
+    let a_coeffs = [alpha, alpha_d, beta, beta_d];
     let (yw, yv) = (ang(y), lin(y));
     let wy = dot3(&w, &yw);
     let wdy = dot3(&wd, &yw);
@@ -537,7 +537,7 @@ pub fn dexp_dot_apply<P: Lane>(x: &Tw<P>, xd: &Tw<P>, coeffs: &Coeffs<P>, y: &Tw
         ),
         &scale3(&w2y_dot, k4),
     );
-    tw(&a_dot(&yw), &add3(&b_dot_y, &a_dot(&yv)))
+    tw(&a_dot(&w, &wd, s, sd, a_coeffs, &yw), &add3(&b_dot_y, &a_dot(&w, &wd, s, sd, a_coeffs, &yv)))
 }
 
 #[cfg(test)]
