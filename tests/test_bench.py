@@ -35,8 +35,10 @@ def test_sim_benchmark_reports_rates(tmp_path: Path, capsys: pytest.CaptureFixtu
     paths = ["batch", "generic"] if sim.lane_count() > 1 else ["generic"]
     assert list(r["paths"]) == paths and r["threads_1"] == r["paths"][paths[0]]["threads_1"]
     assert ("batch_path_speedup" in r) == (len(paths) == 2)
+    assert list(r["jacobian_paths"]) == paths and ("jacobian_batch_path_speedup" in r) == (len(paths) == 2)
+    assert r["rollout_jacobian_ms"] == r["jacobian_paths"][paths[0]]["ms_per_jacobian"]
     printed = capsys.readouterr().out
-    assert "rollouts/s" in printed and all(f"{p} path," in printed for p in paths)
+    assert "rollouts/s" in printed and "Jacobians/s" in printed and all(f"{p} path," in printed for p in paths)
     assert r["simd"] == sim.simd_level() and f"simulator kernels: {r['simd']}" in printed
 
 

@@ -508,6 +508,25 @@ def test_both_kernels_give_the_same_bits_on_different_ropes(rng, model):
     _assert_same(runs["generic"], runs["auto"])
 
 
+def test_both_kernels_give_the_same_jacobian_bits(rng, model):
+    # Exact d tip(T)/dθ and d tip(T)/d knots of a ragged batch of different ropes on both paths,
+    # on 1 and 2 threads: the tangents on the batch path are each sample's generic bits.
+    theta = _theta(rng, 5)
+    base = [model.to_dict()["rope"][p] for p in sim.ROPE_PARAMS]
+    ropes = np.array(base) * rng.uniform(0.8, 1.25, (5, 4))
+    kt = np.array([0.0, 0.05, 0.1])
+    jk = rng.uniform(-0.5, 0.5, (5, 3, 2))
+    jk[:, 0] = 0.0
+    for threads in (1, 2):
+        runs = {k: sim.rollout_jacobian(theta, duration=0.1, ropes=ropes, threads=threads, kernels=k) for k in sim.KERNELS}
+        joints = {k: sim.rollout_jacobian_joints(kt, jk, model, threads=threads, kernels=k) for k in sim.KERNELS}
+        for k in ("batch", "auto"):
+            for got, want in zip((*runs[k], *joints[k]), (*runs["generic"], *joints["generic"]), strict=True):
+                assert got.tobytes() == want.tobytes(), k
+    with pytest.raises(InvalidValueError, match="kernels"):
+        sim.rollout_jacobian(theta, duration=0.1, kernels="fast")
+
+
 def test_samples_are_independent_of_the_batch(rng):
     theta = _theta(rng, 4)
     whole = sim.simulate(theta, duration=0.1, threads=2)

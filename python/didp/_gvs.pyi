@@ -183,6 +183,7 @@ def rollout_jacobian_theta(
     duration: float,
     threads: int | None = None,
     ropes: _F64 | None = None,  # (B, 4)
+    kernels: str = "auto",  # "auto", "generic" or "batch"
 ) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, m, S), status
     ...
 def rollout_jacobian_joints(
@@ -193,6 +194,7 @@ def rollout_jacobian_joints(
     duration: float,
     threads: int | None = None,
     ropes: _F64 | None = None,  # (B, 4)
+    kernels: str = "auto",  # "auto", "generic" or "batch"
 ) -> tuple[_F64, _F64, list[str]]:  # tip (B, 3), jac (B, 3, K, m), status
     ...
 

@@ -99,12 +99,24 @@ def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
         generic = results["paths"]["generic"]
         results["batch_path_speedup"] = {t: generic[t]["seconds_per_batch"] / default[t]["seconds_per_batch"]
                                          for t in ("threads_1", "threads_2")}
-    # Exact d tip(T)/dθ (8 forward-mode tangents) on one thread.
-    t0 = time.perf_counter()
-    sim.rollout_jacobian(theta[: max(1, batch // 8)], threads=1)
-    tj = (time.perf_counter() - t0) / max(1, batch // 8)
+    # Exact d tip(T)/dθ (8 forward-mode tangents) on one thread, on each path: the best of
+    # `repeat` timings of a batch of 8 (two groups of lanes on AVX2, one on AVX-512).
+    jacobian_batch = theta[:8]
+    results["jacobian_paths"] = {}
+    for kernels in paths:
+        best = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            sim.rollout_jacobian(jacobian_batch, threads=1, kernels=kernels)
+            best = min(best, time.perf_counter() - t0)
+        results["jacobian_paths"][kernels] = {"ms_per_jacobian": 1e3 * best / len(jacobian_batch),
+                                              "jacobians_per_second": len(jacobian_batch) / best}
+    tj = results["jacobian_paths"][paths[0]]["ms_per_jacobian"] / 1e3
     results["rollout_jacobian_ms"] = 1e3 * tj
     results["tangent_cost_ratio"] = tj / (default["threads_1"]["seconds_per_batch"] / batch)
+    if "batch" in results["jacobian_paths"]:
+        j = results["jacobian_paths"]
+        results["jacobian_batch_path_speedup"] = j["generic"]["ms_per_jacobian"] / j["batch"]["ms_per_jacobian"]
     return results
 
 
@@ -126,7 +138,12 @@ def print_sim(r: dict[str, Any]) -> None:
     if "batch_path_speedup" in r:
         s = r["batch_path_speedup"]
         print(f"  batch path against the generic path: {s['threads_1']:.2f}x on 1 thread, {s['threads_2']:.2f}x on 2")
-    print(f"  rollout + exact d tip(T)/dθ (8 tangents): {r['rollout_jacobian_ms']:.1f} ms = {r['tangent_cost_ratio']:.1f}x a plain rollout")
+    print("rollout + exact d tip(T)/dθ (8 tangents), 1 thread, batch of 8:")
+    for kernels, x in r["jacobian_paths"].items():
+        print(f"  {kernels + ' path,':14s} {x['jacobians_per_second']:8.2f} Jacobians/s  ({x['ms_per_jacobian']:.1f} ms each)")
+    if "jacobian_batch_path_speedup" in r:
+        print(f"  batch path against the generic path: {r['jacobian_batch_path_speedup']:.2f}x")
+    print(f"  a Jacobian costs {r['tangent_cost_ratio']:.1f}x a plain rollout ({r['rollout_jacobian_ms']:.1f} ms)")
 
 
 # ----------------------------------------------------------------------------------------------

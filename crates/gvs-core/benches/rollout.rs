@@ -6,7 +6,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use std::hint::black_box;
 
 use gvs_core::actuation::FilteredSteps;
-use gvs_core::batch::{rollout_jacobian_theta, rope_jacobian_theta, simulate_theta, RolloutOptions};
+use gvs_core::batch::{rollout_jacobian_theta, rollout_jacobian_theta_on, rope_jacobian_theta, simulate_theta, Kernels, RolloutOptions};
 use gvs_core::dynamics::{assemble, Workspace};
 use gvs_core::integrate::{rollout, Prescribed};
 use gvs_core::kinematics::tip_jacobian;
@@ -102,8 +102,15 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("rollout_tangents");
     group.sample_size(10);
     group.bench_function("T=0.5s/tangents=8", |b| b.iter(|| rollout_jacobian_theta(&model, black_box(&theta[..8]), 4, 1e-3, 500, Some(1)).unwrap()));
-    // d tip(t_k) / d log(L, ρ, E, η) at the 51 frames: 4 tangents, plus the tip walk per frame.
+    // A batch of 8 on one thread on each path: the batch path's tangents (two groups of lanes on
+    // AVX2, one on AVX-512) against the generic path's, one sample at a time.
     let shared = SampleModels::shared(&model);
+    for (name, kernels) in [("batch", Kernels::Batch), ("generic", Kernels::Generic)] {
+        group.bench_function(format!("B=8/T=0.5s/tangents=8/{name}"), |b| {
+            b.iter(|| rollout_jacobian_theta_on(kernels, &shared, black_box(&theta[..64]), 4, 1e-3, 500, Some(1)).unwrap())
+        });
+    }
+    // d tip(t_k) / d log(L, ρ, E, η) at the 51 frames: 4 tangents, plus the tip walk per frame.
     let recorded = RolloutOptions::new(1e-3, 0.5, 10).unwrap();
     group.bench_function("T=0.5s/rope_params=4", |b| b.iter(|| rope_jacobian_theta(&shared, black_box(&theta[..8]), 4, recorded, Some(1)).unwrap()));
     group.finish();

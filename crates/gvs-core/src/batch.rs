@@ -205,8 +205,8 @@ fn gather(batch: usize, opts: &RolloutOptions, samples: Vec<SampleFrames>) -> Ro
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernels {
     /// The batch path where it applies (a model of at most [`crate::lanes::MAX_JOINTS`]
-    /// joints, a CPU with more than one lane), else the generic path: what [`simulate_theta`]
-    /// and [`simulate_joints`] use.
+    /// joints, a CPU with more than one lane, a group of more than one sample), else the generic
+    /// path: what [`simulate_theta`], [`simulate_joints`] and the rollout Jacobians use.
     Auto,
     /// The generic kernels, one sample at a time per thread: the reference of the batch path.
     Generic,
@@ -220,6 +220,19 @@ pub enum Kernels {
 impl Kernels {
     /// The names [`Kernels::from_name`] takes, in variant order.
     pub const NAMES: [&'static str; 3] = ["auto", "generic", "batch"];
+
+    /// Whether these kernels run `structure`'s rollouts on the batch path; an error for
+    /// [`Kernels::Batch`] on a model the batch path does not take.
+    fn batch_path(self, structure: &WhipModel) -> Result<bool> {
+        use crate::lanes::{lane_count, MAX_JOINTS};
+        let fits = structure.n_joints() <= MAX_JOINTS;
+        match self {
+            Kernels::Generic => Ok(false),
+            Kernels::Auto => Ok(fits && lane_count() > 1),
+            Kernels::Batch if fits => Ok(true),
+            Kernels::Batch => Err(Error::value("kernels", format!("'auto' or 'generic' for a model of {} joints (the batch path takes at most {MAX_JOINTS})", structure.n_joints()), "'batch'")),
+        }
+    }
 
     /// The kernels named `name` (one of [`Kernels::NAMES`]); `what` names the argument in the
     /// error.
@@ -269,18 +282,10 @@ fn prescribed_batch<P: JointPath<f64>>(
     opts: RolloutOptions,
     threads: Option<usize>,
 ) -> Result<RolloutBatch> {
-    use crate::lanes::{lane_count, MAX_JOINTS};
+    use crate::lanes::lane_count;
     models.check_batch(b)?;
     let structure = models.structure();
-    let fits = structure.n_joints() <= MAX_JOINTS;
-    let batch_path = match kernels {
-        Kernels::Generic => false,
-        Kernels::Auto => fits && lane_count() > 1,
-        Kernels::Batch if fits => true,
-        Kernels::Batch => {
-            return Err(Error::value("kernels", format!("'auto' or 'generic' for a model of {} joints (the batch path takes at most {MAX_JOINTS})", structure.n_joints()), "'batch'"))
-        }
-    };
+    let batch_path = kernels.batch_path(structure)?;
     let generic = |ws: &mut Workspace<f64>, model: &WhipModel, i: usize| record(model, &mut Prescribed::new(model, ws, &path(i, model)), &x0(i), &opts);
     if !batch_path {
         return per_sample(models, b, &opts, threads, generic);
@@ -295,8 +300,10 @@ fn prescribed_batch<P: JointPath<f64>>(
                 let paths: Vec<P> = members.clone().zip(&group_models).map(|(i, model)| path(i, model)).collect();
                 let states: Vec<Vec<f64>> = members.clone().map(&x0).collect();
                 let lane_models: Vec<&WhipModel> = group_models.iter().map(|m| &**m).collect();
-                crate::lanes::dispatch(PrescribedGroup { structure, models: &lane_models, paths: &paths, x0: &states, opts: &opts }).unwrap_or_else(|| {
-                    // Models the kernels cannot mix with the structure (never from `SampleModels`).
+                let job = PrescribedGroup { structure, models: &lane_models, paths: &paths, x0: &states, opts: &opts };
+                on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten().unwrap_or_else(|| {
+                    // A lone sample, or models the kernels cannot mix with the structure (never
+                    // from `SampleModels`).
                     let mut ws = Workspace::new(structure);
                     members.zip(&group_models).map(|(i, model)| generic(&mut ws, model, i)).collect()
                 })
@@ -304,6 +311,13 @@ fn prescribed_batch<P: JointPath<f64>>(
             .collect()
     })?;
     Ok(gather(b, &opts, groups.into_iter().flatten().collect()))
+}
+
+/// Whether a group of `members` samples runs on the batch path: always on [`Kernels::Batch`]; on
+/// [`Kernels::Auto`] unless it is a lone sample (the last of a batch, or a batch of one), which
+/// would pay for every lane and runs faster on the generic path. Either gives the same bits.
+fn on_lanes(kernels: Kernels, members: usize) -> bool {
+    kernels == Kernels::Batch || members > 1
 }
 
 /// `run(workspace, model of i, i)` for every sample `i < b` on the generic path, in parallel.
@@ -636,6 +650,47 @@ fn tip_jacobians(batch: usize, results: Vec<(Status, [f64; 3], Vec<f64>)>) -> Ti
     out
 }
 
+/// [`tangent::rollout_tip_jacobian`] of `b` samples, sample `i` on `models.get(i)` along
+/// `params(i)`, on `kernels`: on the batch path a group of [`crate::lanes::lane_count`]
+/// samples per task ([`crate::lanes::tangent`]), each with the generic bits.
+fn tip_jacobian_batch<'p>(
+    kernels: Kernels,
+    models: &SampleModels<'_>,
+    b: usize,
+    params: impl Fn(usize) -> PathParams<'p> + Sync,
+    opts: &RolloutOptions,
+    threads: Option<usize>,
+) -> Result<TipJacobian> {
+    models.check_batch(b)?;
+    let structure = models.structure();
+    let generic = |i: usize| tangent::rollout_tip_jacobian(&models.get(i), params(i), opts);
+    let results: Vec<(Status, [f64; 3], Vec<f64>)> = if !kernels.batch_path(structure)? {
+        with_threads(threads, || (0..b).into_par_iter().map(generic).collect())?
+    } else {
+        let lanes = crate::lanes::lane_count();
+        let groups: Vec<Vec<_>> = with_threads(threads, || {
+            (0..b.div_ceil(lanes))
+                .into_par_iter()
+                .map(|g| {
+                    let members = g * lanes..((g + 1) * lanes).min(b);
+                    let group_models: Vec<_> = members.clone().map(|i| models.get(i)).collect();
+                    let lane_models: Vec<&WhipModel> = group_models.iter().map(|m| &**m).collect();
+                    let group_params: Vec<PathParams<'_>> = members.clone().map(&params).collect();
+                    let job = crate::lanes::tangent::TipJacobianGroup { structure, models: &lane_models, params: &group_params, opts };
+                    match on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten() {
+                        Some(samples) => samples.into_iter().map(tangent::TipJacobianOfSample::into_parts).collect(),
+                        // A lone sample, or models the kernels cannot mix with the structure
+                        // (never from `SampleModels`).
+                        None => members.map(generic).collect(),
+                    }
+                })
+                .collect()
+        })?;
+        groups.into_iter().flatten().collect()
+    };
+    Ok(tip_jacobians(b, results))
+}
+
 /// tip(T) (B, 3) and d tip(T)/dθ (B, 3, m, S) of θ-driven rollouts (exact, forward mode).
 pub fn rollout_jacobian_theta(model: &WhipModel, theta: &[f64], n_segments: usize, dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
     rollout_jacobian_theta_models(&SampleModels::shared(model), theta, n_segments, dt, steps, threads)
@@ -643,18 +698,16 @@ pub fn rollout_jacobian_theta(model: &WhipModel, theta: &[f64], n_segments: usiz
 
 /// [`rollout_jacobian_theta`] with sample `i` on `models.get(i)`.
 pub fn rollout_jacobian_theta_models(models: &SampleModels<'_>, theta: &[f64], n_segments: usize, dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
+    rollout_jacobian_theta_on(Kernels::Auto, models, theta, n_segments, dt, steps, threads)
+}
+
+/// [`rollout_jacobian_theta_models`] on the given kernels.
+pub fn rollout_jacobian_theta_on(kernels: Kernels, models: &SampleModels<'_>, theta: &[f64], n_segments: usize, dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
     let m = models.structure().n_joints();
-    let b = batch_of("theta", theta, m * n_segments, &format!("(B, {m}, {n_segments})"))?;
-    models.check_batch(b)?;
+    let per_sample = m * n_segments;
+    let b = batch_of("theta", theta, per_sample, &format!("(B, {m}, {n_segments})"))?;
     let opts = RolloutOptions::new(dt, steps as f64 * dt, steps)?;
-    let results = with_threads(threads, || {
-        theta
-            .par_chunks(m * n_segments)
-            .enumerate()
-            .map(|(i, th)| tangent::rollout_tip_jacobian(&models.get(i), PathParams::Theta { theta: th, segments: n_segments }, &opts))
-            .collect()
-    })?;
-    Ok(tip_jacobians(b, results))
+    tip_jacobian_batch(kernels, models, b, |i| PathParams::Theta { theta: &theta[i * per_sample..(i + 1) * per_sample], segments: n_segments }, &opts, threads)
 }
 
 /// tip(T) (B, 3) and d tip(T)/d joint_knots (B, 3, K, m) of spline-driven rollouts.
@@ -664,19 +717,24 @@ pub fn rollout_jacobian_joints(model: &WhipModel, knot_times: &[f64], joint_knot
 
 /// [`rollout_jacobian_joints`] with sample `i` on `models.get(i)`.
 pub fn rollout_jacobian_joints_models(models: &SampleModels<'_>, knot_times: &[f64], joint_knots: &[f64], dt: f64, steps: usize, threads: Option<usize>) -> Result<TipJacobian> {
+    rollout_jacobian_joints_on(Kernels::Auto, models, knot_times, joint_knots, dt, steps, threads)
+}
+
+/// [`rollout_jacobian_joints_models`] on the given kernels.
+pub fn rollout_jacobian_joints_on(
+    kernels: Kernels,
+    models: &SampleModels<'_>,
+    knot_times: &[f64],
+    joint_knots: &[f64],
+    dt: f64,
+    steps: usize,
+    threads: Option<usize>,
+) -> Result<TipJacobian> {
     check_knot_times(knot_times)?;
     let (m, k) = (models.structure().n_joints(), knot_times.len());
     let b = batch_of("joint_knots", joint_knots, k * m, &format!("(B, {k}, {m})"))?;
-    models.check_batch(b)?;
     let opts = RolloutOptions::new(dt, steps as f64 * dt, steps)?;
-    let results = with_threads(threads, || {
-        joint_knots
-            .par_chunks(k * m)
-            .enumerate()
-            .map(|(i, v)| tangent::rollout_tip_jacobian(&models.get(i), PathParams::Knots { times: knot_times, values: v }, &opts))
-            .collect()
-    })?;
-    Ok(tip_jacobians(b, results))
+    tip_jacobian_batch(kernels, models, b, |i| PathParams::Knots { times: knot_times, values: &joint_knots[i * k * m..(i + 1) * k * m] }, &opts, threads)
 }
 
 /// Tip paths of a batch and their derivatives with respect to the log rope parameters.

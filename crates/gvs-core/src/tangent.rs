@@ -175,7 +175,8 @@ pub enum PathParams<'a> {
 }
 
 impl PathParams<'_> {
-    fn len(&self) -> usize {
+    /// The number of parameters.
+    pub(crate) fn len(&self) -> usize {
         match self {
             PathParams::Theta { theta, .. } => theta.len(),
             PathParams::Knots { values, .. } => values.len(),
@@ -183,8 +184,88 @@ impl PathParams<'_> {
     }
 }
 
-/// Runs one rollout with the parameters `first .. first + CHUNK` seeded; returns the final tip
-/// position as duals.
+/// The joint path of `PathParams` with the parameters `first .. first + CHUNK` seeded as the
+/// tangents (the others constant).
+#[derive(Debug, Clone)]
+pub(crate) enum SeededPath {
+    /// θ through the filter.
+    Theta(FilteredSteps<Dual<CHUNK>>),
+    /// Spline knots.
+    Knots(CubicSpline<Dual<CHUNK>>),
+}
+
+impl SeededPath {
+    /// The path of `params` for `model` over `horizon` seconds, parameters `first ..` seeded.
+    pub(crate) fn new(model: &WhipModel, params: PathParams<'_>, first: usize, horizon: f64) -> Self {
+        let m = model.n_joints();
+        let seed = |values: &[f64]| -> Vec<Dual<CHUNK>> {
+            values
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| if i >= first && i < first + CHUNK { Dual::variable(v, i - first) } else { Dual::constant(v) })
+                .collect()
+        };
+        match params {
+            PathParams::Theta { theta, segments } => SeededPath::Theta(FilteredSteps::new(&seed(theta), m, segments, horizon, model.description.actuation.filter_bandwidth)),
+            PathParams::Knots { times, values } => SeededPath::Knots(CubicSpline::new(times, &seed(values), m)),
+        }
+    }
+}
+
+impl JointPath<Dual<CHUNK>> for SeededPath {
+    fn eval(&self, t: f64, q: &mut [Dual<CHUNK>], qd: &mut [Dual<CHUNK>], qdd: &mut [Dual<CHUNK>]) {
+        match self {
+            SeededPath::Theta(path) => path.eval(t, q, qd, qdd),
+            SeededPath::Knots(path) => path.eval(t, q, qd, qdd),
+        }
+    }
+}
+
+/// [`rollout_tip_jacobian`]'s result of one sample, filled chunk of parameters by chunk.
+#[derive(Debug, Clone)]
+pub(crate) struct TipJacobianOfSample {
+    status: Status,
+    tip: [f64; 3],
+    /// `d tip(T) / d params` (3 × P, row-major).
+    jac: Vec<f64>,
+}
+
+impl TipJacobianOfSample {
+    /// Nothing recorded yet, for `p` parameters.
+    pub(crate) fn unfinished(p: usize) -> Self {
+        TipJacobianOfSample { status: Status::Ok, tip: [f64::NAN; 3], jac: vec![f64::NAN; 3 * p] }
+    }
+
+    /// The rollout with the parameters `first ..` seeded ended with `status` and, if it is ok,
+    /// the tip position `tip()`: its tangents are those parameters' columns. A failed rollout
+    /// makes the whole sample NaN with its status, and later chunks change nothing.
+    pub(crate) fn record(&mut self, first: usize, status: Status, tip: impl FnOnce() -> Vector3<Dual<CHUNK>>) {
+        if !self.status.is_ok() {
+            return;
+        }
+        let p = self.jac.len() / 3;
+        if !status.is_ok() {
+            *self = TipJacobianOfSample { status, tip: [f64::NAN; 3], jac: vec![f64::NAN; 3 * p] };
+            return;
+        }
+        let tip_dual = tip();
+        self.status = status;
+        for k in 0..3 {
+            self.tip[k] = tip_dual[k].re();
+            for i in first..p.min(first + CHUNK) {
+                self.jac[k * p + i] = tip_dual[k].eps[i - first];
+            }
+        }
+    }
+
+    /// `(status, tip(T), d tip(T) / d params)`.
+    pub(crate) fn into_parts(self) -> (Status, [f64; 3], Vec<f64>) {
+        (self.status, self.tip, self.jac)
+    }
+}
+
+/// Runs one rollout along `path` (with its seeded tangents); returns how it ended and the final
+/// tip position as duals.
 fn tip_with_tangents<P: JointPath<Dual<CHUNK>>>(model: &WhipModel, path: &P, opts: &RolloutOptions) -> (Status, Vector3<Dual<CHUNK>>) {
     let mut ws = TangentWorkspace::<CHUNK>::new(model);
     let mut sys = Prescribed::new(model, &mut ws, path);
@@ -206,41 +287,16 @@ fn tip_with_tangents<P: JointPath<Dual<CHUNK>>>(model: &WhipModel, path: &P, opt
 /// from the hanging rest state. NaN where the rollout diverged.
 pub fn rollout_tip_jacobian(model: &WhipModel, params: PathParams<'_>, opts: &RolloutOptions) -> (Status, [f64; 3], Vec<f64>) {
     let p = params.len();
-    let m = model.n_joints();
     let horizon = opts.steps as f64 * opts.dt;
-    let mut tip = [f64::NAN; 3];
-    let mut jac = vec![f64::NAN; 3 * p];
-    let mut status = Status::Ok;
+    let mut out = TipJacobianOfSample::unfinished(p);
     for first in (0..p).step_by(CHUNK) {
-        let seed = |values: &[f64]| -> Vec<Dual<CHUNK>> {
-            values
-                .iter()
-                .enumerate()
-                .map(|(i, &v)| if i >= first && i < first + CHUNK { Dual::variable(v, i - first) } else { Dual::constant(v) })
-                .collect()
-        };
-        let (st, tip_dual) = match params {
-            PathParams::Theta { theta, segments } => {
-                let path = FilteredSteps::new(&seed(theta), m, segments, horizon, model.description.actuation.filter_bandwidth);
-                tip_with_tangents(model, &path, opts)
-            }
-            PathParams::Knots { times, values } => {
-                let path = CubicSpline::new(times, &seed(values), m);
-                tip_with_tangents(model, &path, opts)
-            }
-        };
-        if !st.is_ok() {
-            return (st, [f64::NAN; 3], vec![f64::NAN; 3 * p]);
-        }
-        status = st;
-        for k in 0..3 {
-            tip[k] = tip_dual[k].re();
-            for i in first..p.min(first + CHUNK) {
-                jac[k * p + i] = tip_dual[k].eps[i - first];
-            }
+        let (status, tip) = tip_with_tangents(model, &SeededPath::new(model, params, first, horizon), opts);
+        out.record(first, status, || tip);
+        if !out.status.is_ok() {
+            break;
         }
     }
-    (status, tip, jac)
+    out.into_parts()
 }
 
 /// Tip positions at the recorded frames of a prescribed-joint rollout and their derivatives with

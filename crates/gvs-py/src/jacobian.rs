@@ -7,7 +7,7 @@ use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 
 use crate::convert::{check_threads, to_numpy, ArrayArg, Dim};
-use crate::error::run_detached;
+use crate::error::{run_attached, run_detached};
 use crate::kinematics::{configurations, per_configuration};
 use crate::model::PyWhipModel;
 use crate::simulate::{knots, options, ropes_arg};
@@ -93,11 +93,14 @@ pub fn tip_log_error<'py>(
 ///     threads (int | None): thread count.
 ///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters in `ROPE_PARAMS`
 ///         order replacing the model's (None: the model's rope for every sample).
+///     kernels (str): "auto", "generic" or "batch", as `simulate_theta`; each sample's results
+///         are the same bits on either.
 ///
 /// Returns:
 ///     tuple: tip (B, 3) [m], jac (B, 3, n_joints, S) [m/rad], status (list of B str).
 #[pyfunction]
-#[pyo3(signature = (model, theta, dt, duration, threads=None, ropes=None))]
+#[pyo3(signature = (model, theta, dt, duration, threads=None, ropes=None, kernels="auto"))]
+#[allow(clippy::too_many_arguments)]
 pub fn rollout_jacobian_theta<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyWhipModel>,
@@ -106,8 +109,10 @@ pub fn rollout_jacobian_theta<'py>(
     duration: f64,
     threads: Option<usize>,
     ropes: Option<&Bound<'py, PyAny>>,
+    kernels: &str,
 ) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
     let model = &model.get().inner;
+    let kernels = run_attached(py, || batch::Kernels::from_name("kernels", kernels))?;
     let m = model.n_joints();
     let theta = ArrayArg::extract(theta, "theta")?;
     let shape = theta.expect(py, &[Dim::Any("B", 1), Dim::Is(m), Dim::Any("S", 1)])?;
@@ -119,7 +124,7 @@ pub fn rollout_jacobian_theta<'py>(
     let data = theta.data;
     let r = run_detached(py, move || {
         let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
-        batch::rollout_jacobian_theta_models(&models, &data, s, dt, steps, threads)
+        batch::rollout_jacobian_theta_on(kernels, &models, &data, s, dt, steps, threads)
     })?;
     tip_jacobian_tuple(py, r, &[b, 3, m, s])
 }
@@ -224,11 +229,12 @@ pub fn rope_jacobian_joints<'py>(
 ///     duration (float): horizon [s], a whole number of steps.
 ///     threads (int | None): thread count.
 ///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters.
+///     kernels (str): "auto", "generic" or "batch", as `simulate_theta`.
 ///
 /// Returns:
 ///     tuple: tip (B, 3) [m], jac (B, 3, K, n_joints) [m/rad], status (list of B str).
 #[pyfunction]
-#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, threads=None, ropes=None))]
+#[pyo3(signature = (model, knot_times, joint_knots, dt, duration, threads=None, ropes=None, kernels="auto"))]
 #[allow(clippy::too_many_arguments)]
 pub fn rollout_jacobian_joints<'py>(
     py: Python<'py>,
@@ -239,8 +245,10 @@ pub fn rollout_jacobian_joints<'py>(
     duration: f64,
     threads: Option<usize>,
     ropes: Option<&Bound<'py, PyAny>>,
+    kernels: &str,
 ) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {
     let model = &model.get().inner;
+    let kernels = run_attached(py, || batch::Kernels::from_name("kernels", kernels))?;
     let m = model.n_joints();
     let (kt, kv, b) = knots(py, model, knot_times, joint_knots, "joint_knots")?;
     let k = kt.data.len();
@@ -250,7 +258,7 @@ pub fn rollout_jacobian_joints<'py>(
     let (kt, kv) = (kt.data, kv.data);
     let r = run_detached(py, move || {
         let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
-        batch::rollout_jacobian_joints_models(&models, &kt, &kv, dt, steps, threads)
+        batch::rollout_jacobian_joints_on(kernels, &models, &kt, &kv, dt, steps, threads)
     })?;
     tip_jacobian_tuple(py, r, &[b, 3, k, m])
 }

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy.typing as npt
 
 from didp import _gvs
-from didp.sim._inputs import F64, _f64, _f64_opt, _int, _real, _threads
+from didp.sim._inputs import F64, _f64, _f64_opt, _int, _kernels, _real, _threads
 from didp.sim.model import WhipModel, _native_model
 from didp.sim.rollouts import _duration_or_last_knot, _knot_times
 
@@ -85,6 +85,7 @@ def rollout_jacobian(
     duration: float = 0.5,
     threads: int | None = None,
     ropes: npt.ArrayLike | None = None,
+    kernels: str = "auto",
 ) -> tuple[F64, F64]:
     """tip(T) of θ-driven rollouts and its exact derivative d tip(T)/dθ.
 
@@ -99,6 +100,9 @@ def rollout_jacobian(
         threads: thread count.
         ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
             :func:`simulate` (the derivative is taken on each sample's own rope).
+        kernels: one of :data:`KERNELS`, as in :func:`simulate`: ``"auto"`` runs the tangents
+            on the batch path (several samples per instruction) where it applies; each sample's
+            results are the same bits on either path.
 
     Returns:
         ``(tip, jac)``: tip(T) (B, 3) [m] and d tip(T)/dθ (B, 3, m, S) [m/rad].
@@ -110,6 +114,7 @@ def rollout_jacobian(
         _real(duration, "duration"),
         _threads(threads),
         _f64_opt(ropes, "ropes"),
+        _kernels(kernels),
     )
     return tip, jac
 
@@ -171,6 +176,7 @@ def rollout_jacobian_joints(
     duration: float | None = None,
     threads: int | None = None,
     ropes: npt.ArrayLike | None = None,
+    kernels: str = "auto",
 ) -> tuple[F64, F64]:
     """tip(T) of knot-driven rollouts and its exact derivative with respect to the joint knots.
 
@@ -183,6 +189,7 @@ def rollout_jacobian_joints(
         threads: thread count.
         ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
             :func:`simulate`.
+        kernels: one of :data:`KERNELS`, as in :func:`rollout_jacobian`.
 
     Returns:
         ``(tip, jac)``: tip(T) (B, 3) [m] and d tip(T)/d joint_knots (B, 3, K, m) [m/rad].
@@ -196,6 +203,7 @@ def rollout_jacobian_joints(
         _duration_or_last_knot(duration, kt),
         _threads(threads),
         _f64_opt(ropes, "ropes"),
+        _kernels(kernels),
     )
     return tip, jac
 

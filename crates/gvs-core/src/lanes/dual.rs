@@ -15,8 +15,8 @@ use std::ops::{Add, AddAssign, Mul, MulAssign, Neg, Sub, SubAssign};
 
 use pulp::Simd;
 
-use crate::lanes::pack::{Coeffs, Lane, Pack, MAX_LANES};
-use crate::lie::ExpCoeffs;
+use crate::lanes::pack::{Coeffs, Lane, Pack, PackNumber, MAX_LANES};
+use crate::lie::{ExpCoeffs, SERIES_BELOW};
 use crate::scalar::Dual;
 
 /// A [`Dual<N>`] per lane: the values and each tangent as packs.
@@ -155,6 +155,26 @@ impl<S: Simd, const N: usize> Sub<f64> for DualPack<S, N> {
     }
 }
 
+impl<S: Simd, const N: usize> PackNumber<S> for DualPack<S, N> {
+    type Scalar = Dual<N>;
+    #[inline(always)]
+    fn times(self, a: Pack<S>) -> Self {
+        self.scale(a)
+    }
+    #[inline(always)]
+    fn simd(&self) -> S {
+        self.re.simd()
+    }
+    #[inline(always)]
+    fn lane(&self, l: usize) -> Dual<N> {
+        DualPack::lane(self, l)
+    }
+    #[inline(always)]
+    fn from_scalars(simd: S, x: &[Dual<N>]) -> Self {
+        Self::from_duals(simd, x)
+    }
+}
+
 impl<S: Simd, const N: usize> Lane for DualPack<S, N> {
     #[inline(always)]
     fn like(self, v: f64) -> Self {
@@ -164,8 +184,22 @@ impl<S: Simd, const N: usize> Lane for DualPack<S, N> {
     /// `Real::lift` on every lane: each lane's coefficients and their derivatives by `s` from
     /// the generic code on a one-tangent dual at the lane's value, then every tangent of `s`
     /// times the derivative (`Dual::chain`).
+    ///
+    /// When every lane takes the series branch, the one-tangent duals are the lanes of a
+    /// `DualPack<S, 1>`, which mirrors `Dual<1>`, so that branch runs on packs.
     #[inline(always)]
     fn exp_coeffs(s: Self) -> Coeffs<Self> {
+        if s.re.lanes().iter().all(|&x| x < SERIES_BELOW) {
+            let c = Coeffs::series(DualPack { re: s.re, eps: [s.re.like(1.0)] });
+            let lift = |d: DualPack<S, 1>| {
+                let mut eps = s.eps;
+                for e in &mut eps {
+                    *e *= d.eps[0];
+                }
+                DualPack { re: d.re, eps }
+            };
+            return Coeffs { s, exp: c.exp.map(lift), f: c.f.map(lift), df: c.df.map(lift) };
+        }
         let mut value = [[0.0; MAX_LANES]; 11];
         let mut slope = [[0.0; MAX_LANES]; 11];
         for (l, &sl) in s.re.lanes().iter().enumerate() {

@@ -12,7 +12,7 @@
 
 use crate::gram::CHUNK;
 use crate::kinematics::MAGNUS_C;
-use crate::lanes::pack::{MAX_LANES, ad, ad_col, add6, coadj, dexp_dot_apply, exp_and_dexp, identity, mul_mtv, scale6, splat3, splat_pose, sub6, unit6, Pack, Pose, Tw};
+use crate::lanes::pack::{MAX_LANES, PackNumber, ad, ad_col, add6, coadj, dexp_dot_apply, exp_and_dexp, identity, mul_mtv, scale6, splat3, splat_pose, sub6, unit6, Pack, Pose, Tw};
 use crate::lie::exp_so3;
 use crate::model::{MagnusStep, WhipModel};
 use pulp::Simd;
@@ -51,30 +51,30 @@ impl<S: Simd> LaneWorkspace<S> {
 #[derive(Debug, Clone)]
 pub struct LaneRopes<S: Simd> {
     /// The rope steps of the dynamics grid that end at a mass point, in order.
-    steps: Vec<RopeStepLanes<S>>,
+    pub(super) steps: Vec<RopeStepLanes<S>>,
     /// `K` (r × r, row-major).
-    stiffness: Vec<Pack<S>>,
+    pub(super) stiffness: Vec<Pack<S>>,
     /// `D` (r × r, row-major).
-    damping: Vec<Pack<S>>,
+    pub(super) damping: Vec<Pack<S>>,
 }
 
 /// One rope step of [`LaneRopes`], per lane.
 #[derive(Debug, Clone)]
-struct RopeStepLanes<S: Simd> {
+pub(super) struct RopeStepLanes<S: Simd> {
     /// `h / 2` \[m\].
-    half_h: Pack<S>,
+    pub(super) half_h: Pack<S>,
     /// `c h²` (`c` = [`MAGNUS_C`]).
-    ch2: Pack<S>,
+    pub(super) ch2: Pack<S>,
     /// `2 c h²`.
-    two_ch2: Pack<S>,
+    pub(super) two_ch2: Pack<S>,
     /// `Φ` at the two Zanna points, one pack per rope column.
-    phi1: Vec<Pack<S>>,
-    phi2: Vec<Pack<S>>,
+    pub(super) phi1: Vec<Pack<S>>,
+    pub(super) phi2: Vec<Pack<S>>,
     /// The same on each strain group's chunks of Jacobian columns (`MagnusStep::spread`).
     spread_phi1: Vec<Vec<Pack<S>>>,
     spread_phi2: Vec<Vec<Pack<S>>>,
     /// The diagonal spatial inertia of the mass point at its end, and its square root.
-    inertia: [Pack<S>; 6],
+    pub(super) inertia: [Pack<S>; 6],
     sqrt_inertia: [Pack<S>; 6],
 }
 
@@ -194,16 +194,17 @@ fn advance_fixed<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usiz
     frame.g = frame.g.compose(g_off);
 }
 
-/// `kinematics::zanna_strains`: `Φ₁ x`, `Φ₂ x` of rope coordinates x (packs).
+/// `kinematics::zanna_strains`: `Φ₁ x`, `Φ₂ x` of rope coordinates x (f64 or dual packs), each
+/// lane with its rope's basis values.
 #[inline(always)]
-fn zanna_strains<S: Simd>(model: &WhipModel, step: &RopeStepLanes<S>, x: &[Pack<S>]) -> [Tw<Pack<S>>; 2] {
+pub(super) fn zanna_strains<S: Simd, P: PackNumber<S>>(model: &WhipModel, step: &RopeStepLanes<S>, x: &[P]) -> [Tw<P>; 2] {
     let z = x[0].like(0.0);
     let mut out = [[z; 6]; 2];
     for g in &model.rope.basis.groups {
         let (mut a, mut b) = (z, z);
         for c in g.cols.clone() {
-            a += x[c] * step.phi1[c];
-            b += x[c] * step.phi2[c];
+            a += x[c].times(step.phi1[c]);
+            b += x[c].times(step.phi2[c]);
         }
         out[0][g.row] += a;
         out[1][g.row] += b;

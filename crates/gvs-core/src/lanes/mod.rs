@@ -16,6 +16,8 @@
 pub mod dual;
 pub mod dynamics;
 pub mod pack;
+pub(crate) mod rnea;
+pub(crate) mod tangent;
 pub(crate) mod rollout;
 
 pub use rollout::MAX_JOINTS;

@@ -16,6 +16,7 @@ use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 use pulp::Simd;
 
 use crate::lie::{ExpCoeffs, H4, H5, SERIES_BELOW};
+use crate::scalar::Real;
 
 /// The 3 × 3 matrix with entries `$e` for `($i, $j)` = (0, 0) … (2, 2), written out: closures
 /// in the kernels may be called outlined, outside the target-feature region.
@@ -201,6 +202,55 @@ impl<S: Simd> Lane for Pack<S> {
     }
 }
 
+/// A [`Lane`] number on the packs of `S` whose lanes are the generic code's scalars: `f64` for
+/// [`Pack`], `Dual<N>` for [`crate::lanes::dual::DualPack`]. What the kernels need beside the
+/// operators: the per-lane f64 scaling (the generic `T * f64` with a constant of each lane's
+/// rope) and lane-by-lane access for the steps that run the generic code per lane.
+pub trait PackNumber<S: Simd>: Lane {
+    /// The generic scalar of one lane.
+    type Scalar: Real;
+    /// `self · a` for an f64 per lane, as the generic `T * f64` on every lane.
+    fn times(self, a: Pack<S>) -> Self;
+    /// The instruction set.
+    fn simd(&self) -> S;
+    /// Lane `l`.
+    fn lane(&self, l: usize) -> Self::Scalar;
+    /// Lane `l` holds `x[l]` (`x.len()` = [`Pack::LANES`]).
+    fn from_scalars(simd: S, x: &[Self::Scalar]) -> Self;
+}
+
+impl<S: Simd> PackNumber<S> for Pack<S> {
+    type Scalar = f64;
+    #[inline(always)]
+    fn times(self, a: Pack<S>) -> Self {
+        self * a
+    }
+    #[inline(always)]
+    fn simd(&self) -> S {
+        self.simd
+    }
+    #[inline(always)]
+    fn lane(&self, l: usize) -> f64 {
+        self.lanes()[l]
+    }
+    #[inline(always)]
+    fn from_scalars(simd: S, x: &[f64]) -> Self {
+        Pack::from_lanes(simd, x)
+    }
+}
+
+/// `x a`, component by component, for an f64 per lane ([`PackNumber::times`]; `lie::scale`).
+#[inline(always)]
+pub fn times6<S: Simd, P: PackNumber<S>>(x: &Tw<P>, a: Pack<S>) -> Tw<P> {
+    [x[0].times(a), x[1].times(a), x[2].times(a), x[3].times(a), x[4].times(a), x[5].times(a)]
+}
+
+/// The constant pose `g` on the lanes of `x` (`kinematics`' `pose_cst`: constant entries).
+#[inline(always)]
+pub fn const_pose<P: Lane>(x: P, g: &crate::lie::Se3<f64>) -> Pose<P> {
+    Pose { r: matrix!(|i, j| x.like(g.r[(i, j)])), p: like3(x, [g.p[0], g.p[1], g.p[2]]) }
+}
+
 /// A 3-vector of lane numbers.
 pub type V3<P> = [P; 3];
 /// A twist or wrench of lane numbers, `[ω; v]`.
@@ -252,8 +302,9 @@ fn scale3<P: Lane>(a: &V3<P>, s: P) -> V3<P> {
     [a[0] * s, a[1] * s, a[2] * s]
 }
 
+/// The angular part `ω` of a twist.
 #[inline(always)]
-fn ang<P: Lane>(x: &Tw<P>) -> V3<P> {
+pub fn ang<P: Lane>(x: &Tw<P>) -> V3<P> {
     [x[0], x[1], x[2]]
 }
 
@@ -374,6 +425,15 @@ impl<P: Lane> Pose<P> {
         Pose { r: mul_mm(&self.r, &other.r), p: add3(&mul_mv(&self.r, &other.p), &self.p) }
     }
 
+    /// [`crate::lie::Se3::adj_inv_transpose`]: `(Ad_{g⁻¹})ᵀ w`, a wrench carried to the parent
+    /// frame.
+    #[inline(always)]
+    pub fn adj_inv_transpose(&self, w: &Tw<P>) -> Tw<P> {
+        let rm = mul_mv(&self.r, &ang(w));
+        let rf = mul_mv(&self.r, &lin(w));
+        tw(&add3(&rm, &cross(&self.p, &rf)), &rf)
+    }
+
     /// [`crate::lie::Se3::adj_inv`]: `Ad_{g⁻¹} x`.
     #[inline(always)]
     pub fn adj_inv(&self, x: &Tw<P>) -> Tw<P> {
@@ -459,6 +519,13 @@ impl<P: Lane> Dexp<P> {
     pub fn apply(&self, z: &Tw<P>) -> Tw<P> {
         let zw = ang(z);
         tw(&mul_mv(&self.a, &zw), &add3(&mul_mv(&self.b, &zw), &mul_mv(&self.a, &lin(z))))
+    }
+
+    /// [`crate::lie::dexp_transpose_apply`]: `T(Ω)ᵀ w`.
+    #[inline(always)]
+    pub fn apply_transpose(&self, w: &Tw<P>) -> Tw<P> {
+        let wv = lin(w);
+        tw(&add3(&mul_mtv(&self.a, &ang(w)), &mul_mtv(&self.b, &wv)), &mul_mtv(&self.a, &wv))
     }
 }
 

@@ -13,7 +13,7 @@ use pulp::Simd;
 use crate::actuation::JointPath;
 use crate::integrate::divergence_of;
 use crate::lanes::dynamics::{assemble_lanes, LaneRopes, LaneWorkspace};
-use crate::lanes::pack::{Pack, MAX_LANES};
+use crate::lanes::pack::{Lane, Pack, PackNumber, MAX_LANES};
 use crate::model::WhipModel;
 use crate::rollout::{RolloutOptions, Status};
 
@@ -22,22 +22,23 @@ use crate::rollout::{RolloutOptions, Status};
 pub const MAX_JOINTS: usize = 8;
 
 /// Per-lane flags, bit l for lane l.
-type LaneMask = u32;
+pub(crate) type LaneMask = u32;
 
-/// Scratch buffers of a group's right-hand side; one per group.
-struct LaneSystem<'r, S: Simd> {
+/// The f64 forward dynamics of a group ([`crate::dynamics::prescribed_accelerations`] of every
+/// lane): its buffers, and the joints and rope state it reads.
+pub(crate) struct LaneValues<'r, S: Simd> {
     ws: LaneWorkspace<S>,
     ropes: &'r LaneRopes<S>,
     /// `M_rr`, then its Cholesky factor (r × r).
     a: Vec<Pack<S>>,
     /// The right-hand side, then `q̈_r` (r).
     b: Vec<Pack<S>>,
-    q: Vec<Pack<S>>,
-    qd: Vec<Pack<S>>,
-    qdd_joints: Vec<Pack<S>>,
+    /// `q`, `q̇` (n) and `q̈_j` (m) of every lane, set by the caller.
+    pub(crate) q: Vec<Pack<S>>,
+    pub(crate) qd: Vec<Pack<S>>,
+    pub(crate) qdd_joints: Vec<Pack<S>>,
 }
 
-/// The lanes where `x > 0` fails (NaN included), as in `scalar::cholesky_in_place`.
 #[inline(always)]
 fn not_positive<S: Simd>(x: Pack<S>) -> LaneMask {
     let mut mask = 0;
@@ -95,46 +96,28 @@ fn cholesky_solve_lanes<S: Simd>(l: &[Pack<S>], n: usize, b: &mut [Pack<S>]) {
     }
 }
 
-impl<'r, S: Simd> LaneSystem<'r, S> {
-    fn new(simd: S, model: &WhipModel, ropes: &'r LaneRopes<S>) -> Self {
+impl<'r, S: Simd> LaneValues<'r, S> {
+    pub(crate) fn new(simd: S, model: &WhipModel, ropes: &'r LaneRopes<S>) -> Self {
         let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
         let z = Pack::zero(simd);
-        LaneSystem { ws: LaneWorkspace::new(simd, model), ropes, a: vec![z; r * r], b: vec![z; r], q: vec![z; n], qd: vec![z; n], qdd_joints: vec![z; m] }
+        LaneValues { ws: LaneWorkspace::new(simd, model), ropes, a: vec![z; r * r], b: vec![z; r], q: vec![z; n], qd: vec![z; n], qdd_joints: vec![z; m] }
     }
 
-    /// The joints of every lane at `t` into `q[..m]`, `qd[..m]` and `qdd_joints`.
-    #[inline(always)]
-    fn joints_at<P: JointPath<f64>>(&mut self, paths: &[&P], t: f64) {
-        let m = self.qdd_joints.len();
-        let simd = self.q[0].simd();
-        let mut values = [[[0.0; MAX_LANES]; MAX_JOINTS]; 3];
-        for (l, path) in paths.iter().enumerate() {
-            let (mut q, mut qd, mut qdd) = ([0.0; MAX_JOINTS], [0.0; MAX_JOINTS], [0.0; MAX_JOINTS]);
-            path.eval(t, &mut q[..m], &mut qd[..m], &mut qdd[..m]);
-            for j in 0..m {
-                values[0][j][l] = q[j];
-                values[1][j][l] = qd[j];
-                values[2][j][l] = qdd[j];
-            }
-        }
-        let lanes = Pack::<S>::LANES;
-        for j in 0..m {
-            self.q[j] = Pack::from_lanes(simd, &values[0][j][..lanes]);
-            self.qd[j] = Pack::from_lanes(simd, &values[1][j][..lanes]);
-            self.qdd_joints[j] = Pack::from_lanes(simd, &values[2][j][..lanes]);
-        }
+    /// `M(q)` of every lane after [`Self::prescribed`] (n × n).
+    pub(crate) fn mass(&self) -> &[Pack<S>] {
+        &self.ws.mass
     }
 
-    /// `Prescribed::rhs` of every lane: `ẋ` and the joint torques at `(t, x)`; returns the lanes
-    /// whose `M_rr` was not positive definite.
+    /// The Cholesky factor of `M_rr` after [`Self::prescribed`] (r × r, lower triangle).
+    pub(crate) fn rope_factor(&self) -> &[Pack<S>] {
+        &self.a
+    }
+
+    /// `dynamics::prescribed_accelerations` of every lane at `q`, `qd`, `qdd_joints`: `q̈_r`
+    /// (r) and the joint torques (m); returns the lanes whose `M_rr` was not positive definite.
     #[inline(always)]
-    fn rhs<P: JointPath<f64>, const FMA: bool>(&mut self, model: &WhipModel, paths: &[&P], t: f64, x: &[Pack<S>], xdot: &mut [Pack<S>], torque: &mut [Pack<S>]) -> LaneMask {
+    pub(crate) fn prescribed<const FMA: bool>(&mut self, model: &WhipModel, qdd_rope: &mut [Pack<S>], torque: &mut [Pack<S>]) -> LaneMask {
         let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
-        self.joints_at(paths, t);
-        self.q[m..].copy_from_slice(&x[..r]);
-        self.qd[m..].copy_from_slice(&x[r..]);
-        xdot[..r].copy_from_slice(&x[r..]);
-        // dynamics::prescribed_accelerations
         assemble_lanes::<S, FMA>(model, self.ropes, &mut self.ws, &self.q, &self.qd);
         let (mass, force) = (&self.ws.mass, &self.ws.force);
         for i in 0..r {
@@ -148,7 +131,6 @@ impl<'r, S: Simd> LaneSystem<'r, S> {
         }
         let failed = cholesky_lanes(&mut self.a, r);
         cholesky_solve_lanes(&self.a, r, &mut self.b);
-        let qdd_rope = &mut xdot[r..];
         qdd_rope.copy_from_slice(&self.b);
         for j in 0..m {
             let row = &mass[j * n..(j + 1) * n];
@@ -162,6 +144,62 @@ impl<'r, S: Simd> LaneSystem<'r, S> {
             torque[j] = s;
         }
         failed
+    }
+}
+
+/// `q_j(t)`, `q̇_j(t)`, `q̈_j(t)` of every lane (each path on its lane's scalars) into the
+/// first m entries of `q`, `qd` and into `qdd` (m).
+#[inline(always)]
+pub(crate) fn joints_at<S: Simd, P: PackNumber<S>, J: JointPath<P::Scalar>>(paths: &[&J], t: f64, q: &mut [P], qd: &mut [P], qdd: &mut [P]) {
+    let m = qdd.len();
+    let simd = q[0].simd();
+    let zero = <P::Scalar as num_traits::Zero>::zero();
+    let mut values = [[[zero; MAX_LANES]; MAX_JOINTS]; 3];
+    for (l, path) in paths.iter().enumerate() {
+        let (mut q, mut qd, mut qdd) = ([zero; MAX_JOINTS], [zero; MAX_JOINTS], [zero; MAX_JOINTS]);
+        path.eval(t, &mut q[..m], &mut qd[..m], &mut qdd[..m]);
+        for j in 0..m {
+            values[0][j][l] = q[j];
+            values[1][j][l] = qd[j];
+            values[2][j][l] = qdd[j];
+        }
+    }
+    let lanes = Pack::<S>::LANES;
+    for j in 0..m {
+        q[j] = P::from_scalars(simd, &values[0][j][..lanes]);
+        qd[j] = P::from_scalars(simd, &values[1][j][..lanes]);
+        qdd[j] = P::from_scalars(simd, &values[2][j][..lanes]);
+    }
+}
+
+/// The right-hand side `ẋ = f(t, x)` of a group's RK4 rollout, on lane numbers `Number`: what
+/// [`rk4_lanes`] integrates (as `integrate::System::rhs` for `integrate::rollout`).
+pub(crate) trait LaneRhs<S: Simd> {
+    /// The numbers of the state: [`Pack`], or dual packs for tangents.
+    type Number: PackNumber<S>;
+    /// `ẋ` and the joint torques of every lane at `(t, x)`; returns the lanes whose `M_rr` was
+    /// not positive definite.
+    fn rhs(&mut self, model: &WhipModel, t: f64, x: &[Self::Number], xdot: &mut [Self::Number], torque: &mut [Self::Number]) -> LaneMask;
+}
+
+/// `integrate::Prescribed` of every lane on the f64 forward dynamics, the joints following
+/// `paths` (one per lane).
+struct PathLanes<'a, S: Simd, J, const FMA: bool> {
+    values: LaneValues<'a, S>,
+    paths: Vec<&'a J>,
+}
+
+impl<S: Simd, J: JointPath<f64>, const FMA: bool> LaneRhs<S> for PathLanes<'_, S, J, FMA> {
+    type Number = Pack<S>;
+    #[inline(always)]
+    fn rhs(&mut self, model: &WhipModel, t: f64, x: &[Pack<S>], xdot: &mut [Pack<S>], torque: &mut [Pack<S>]) -> LaneMask {
+        let (m, r) = (model.n_joints(), model.n_rope());
+        let v = &mut self.values;
+        joints_at(&self.paths, t, &mut v.q, &mut v.qd, &mut v.qdd_joints);
+        v.q[m..].copy_from_slice(&x[..r]);
+        v.qd[m..].copy_from_slice(&x[r..]);
+        xdot[..r].copy_from_slice(&x[r..]);
+        v.prescribed::<FMA>(model, &mut xdot[r..], torque)
     }
 }
 
@@ -188,17 +226,53 @@ pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(
     let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
     let lanes = Pack::<S>::LANES;
     let reported = paths.len().min(lanes);
-    let d = 2 * r;
     assert!(
-        reported >= 1 && m <= MAX_JOINTS && x0.len() == paths.len() && x0.iter().all(|x| x.len() == d),
+        reported >= 1 && m <= MAX_JOINTS && x0.len() == paths.len() && x0.iter().all(|x| x.len() == 2 * r),
         "rollout_lanes: expected 1 to {lanes} paths, at most {MAX_JOINTS} joints and an x0 of 2 × {r} per path"
     );
-    let lane_paths: Vec<&P> = (0..lanes).map(|l| &paths[l.min(reported - 1)]).collect();
-    let dt = opts.dt;
-    let z = Pack::zero(simd);
-    let mut sys = LaneSystem::new(simd, model, ropes);
-    let mut x = vec![z; d];
+    let paths: Vec<&P> = (0..lanes).map(|l| &paths[l.min(reported - 1)]).collect();
+    let mut x = vec![Pack::zero(simd); 2 * r];
     crate::lanes::gather(x0, &mut x);
+    let mut sys = PathLanes::<S, P, FMA> { values: LaneValues::new(simd, model, ropes), paths: paths.clone() };
+    let (mut q_l, mut qd_l, mut tau_l) = (vec![0.0; n], vec![0.0; n], vec![0.0; m]);
+    rk4_lanes(model, &mut sys, x, reported, opts, |status, frame, t, x, torque| {
+        for (l, path) in paths.iter().enumerate().take(reported) {
+            if status[l].is_some() {
+                continue;
+            }
+            // Prescribed::full_state
+            let mut qdd = [0.0; MAX_JOINTS];
+            path.eval(t, &mut q_l[..m], &mut qd_l[..m], &mut qdd[..m]);
+            for i in 0..r {
+                q_l[m + i] = x[i].lanes()[l];
+                qd_l[m + i] = x[r + i].lanes()[l];
+            }
+            for (t, p) in tau_l.iter_mut().zip(torque) {
+                *t = p.lanes()[l];
+            }
+            on_frame((l, frame, t, &q_l, &qd_l, &tau_l));
+        }
+    })
+}
+
+/// [`crate::integrate::rollout`] of `sys` for every lane at once from the state `x` (2r
+/// numbers), the first `reported` lanes reported: calls `on_frame(status, frame, t, x,
+/// torque)` at every recorded frame (a lane is live where its `status` is still `None`), and
+/// returns each reported lane's status. Each lane stops where the generic rollout would have
+/// stopped its sample, and records nothing after.
+#[inline(always)]
+pub(crate) fn rk4_lanes<S: Simd, R: LaneRhs<S>>(
+    model: &WhipModel,
+    sys: &mut R,
+    mut x: Vec<R::Number>,
+    reported: usize,
+    opts: &RolloutOptions,
+    mut on_frame: impl FnMut(&[Option<Status>], usize, f64, &[R::Number], &[R::Number]),
+) -> Vec<Status> {
+    let (m, r) = (model.n_joints(), model.n_rope());
+    let d = 2 * r;
+    let dt = opts.dt;
+    let z = x[0].like(0.0);
     let mut k = [vec![z; d], vec![z; d], vec![z; d], vec![z; d]];
     let mut stage = vec![z; d];
     let (mut torque, mut scratch_torque) = (vec![z; m], vec![z; m]);
@@ -213,58 +287,44 @@ pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(
             }
         }
     };
-    let lane_of = |xs: &[Pack<S>], l: usize, out: &mut Vec<f64>| {
-        out.clear();
-        out.extend(xs.iter().map(|p| p.lanes()[l]));
-    };
-    let (mut q_l, mut qd_l, mut tau_l, mut x_l) = (vec![0.0; n], vec![0.0; n], Vec::new(), Vec::new());
-    let mut record = |status: &[Option<Status>], frame: usize, t: f64, x: &[Pack<S>], torque: &[Pack<S>]| {
-        for (l, path) in lane_paths.iter().enumerate().take(reported) {
-            if status[l].is_some() {
-                continue;
-            }
-            // Prescribed::full_state
-            let mut qdd = [0.0; MAX_JOINTS];
-            path.eval(t, &mut q_l[..m], &mut qd_l[..m], &mut qdd[..m]);
-            for i in 0..r {
-                q_l[m + i] = x[i].lanes()[l];
-                qd_l[m + i] = x[r + i].lanes()[l];
-            }
-            lane_of(torque, l, &mut tau_l);
-            on_frame((l, frame, t, &q_l, &qd_l, &tau_l));
-        }
-    };
+    let mut x_l = Vec::with_capacity(d);
     let half = 0.5 * dt;
-    for step in 0..opts.steps {
+    // The steps, and a last pass at t = T for the final frame; the stages go through one call
+    // site of `rhs`, whose body (inlined) is large: stage s evaluates at `x + k_{s−1} h_s`.
+    for step in 0..=opts.steps {
         let t = step as f64 * dt;
-        let [k1, k2, k3, k4] = &mut k;
-        let failed = sys.rhs::<P, FMA>(model, &lane_paths, t, &x, k1, &mut torque);
-        stop(&mut status, failed, &|| not_pd(step));
-        if step % opts.record_every == 0 {
-            record(&status, step / opts.record_every, t, &x, &torque);
+        let last = step == opts.steps;
+        for s in 0..if last { 1 } else { 4 } {
+            let (t_s, h_s) = [(t, 0.0), (t + 0.5 * dt, half), (t + 0.5 * dt, half), (t + dt, dt)][s];
+            let (done, rest) = k.split_at_mut(s);
+            let input: &[R::Number] = if s == 0 {
+                &x
+            } else {
+                let previous = &done[s - 1];
+                for i in 0..d {
+                    stage[i] = x[i] + previous[i] * h_s;
+                }
+                &stage
+            };
+            let out = if s == 0 { &mut torque } else { &mut scratch_torque };
+            let failed = sys.rhs(model, t_s, input, &mut rest[0], out);
+            stop(&mut status, failed, &|| not_pd(if s == 0 { step } else { step + 1 }));
+            if s == 0 && (last || step % opts.record_every == 0) {
+                on_frame(&status, step / opts.record_every, t, &x, &torque);
+            }
         }
-        for i in 0..d {
-            stage[i] = x[i] + k1[i] * half;
+        if last {
+            break;
         }
-        let failed = sys.rhs::<P, FMA>(model, &lane_paths, t + 0.5 * dt, &stage, k2, &mut scratch_torque);
-        stop(&mut status, failed, &|| not_pd(step + 1));
-        for i in 0..d {
-            stage[i] = x[i] + k2[i] * half;
-        }
-        let failed = sys.rhs::<P, FMA>(model, &lane_paths, t + 0.5 * dt, &stage, k3, &mut scratch_torque);
-        stop(&mut status, failed, &|| not_pd(step + 1));
-        for i in 0..d {
-            stage[i] = x[i] + k3[i] * dt;
-        }
-        let failed = sys.rhs::<P, FMA>(model, &lane_paths, t + dt, &stage, k4, &mut scratch_torque);
-        stop(&mut status, failed, &|| not_pd(step + 1));
+        let [k1, k2, k3, k4] = &k;
         let sixth = dt / 6.0;
         for i in 0..d {
             x[i] += (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * sixth;
         }
         for (l, s) in status.iter_mut().enumerate() {
             if s.is_none() {
-                lane_of(&x, l, &mut x_l);
+                x_l.clear();
+                x_l.extend(x.iter().map(|p| p.lane(l)));
                 if let Some(reason) = divergence_of(model, &x_l, 0..r, r..2 * r) {
                     *s = Some(Status::Diverged { step: step + 1, time: (step + 1) as f64 * dt, reason });
                 }
@@ -273,13 +333,6 @@ pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(
         if all_stopped(&status) {
             break;
         }
-    }
-    if !all_stopped(&status) {
-        let t_end = opts.steps as f64 * dt;
-        let [k1, ..] = &mut k;
-        let failed = sys.rhs::<P, FMA>(model, &lane_paths, t_end, &x, k1, &mut torque);
-        stop(&mut status, failed, &|| not_pd(opts.steps));
-        record(&status, opts.steps / opts.record_every, t_end, &x, &torque);
     }
     status.into_iter().map(|s| s.unwrap_or(Status::Ok)).collect()
 }

@@ -1,0 +1,293 @@
+//! [`crate::rnea::rnea`] for L samples at once, on f64 packs or dual packs: the inverse
+//! dynamics `τ = M(q) q̈ − F(q, q̇) + K q + D q̇` of every lane, each lane bit for bit what the
+//! generic code gives its sample on the lane's scalar (`f64` or `Dual<N>`).
+//!
+//! The generic `rnea` records the walk's events (sites, moves, subspaces) and replays them
+//! backwards. On the batch path the chain's shape is the model's, the same for every lane, so
+//! both passes are written out in chain order: per joint its rotation and its link's wrench,
+//! per rope mass point its step's pose, `T(Ω)`, strains and wrench; the backward pass visits
+//! them in reverse with the operations the event replay performs. Constants of the chain
+//! (axes, offsets, gravity) are constant lane numbers, as the generic code's `T::cst`; the
+//! constants of each lane's rope are f64 scalings ([`PackNumber::times`]), as its `T * f64`.
+
+use pulp::Simd;
+
+use crate::lanes::dynamics::{zanna_strains, LaneRopes};
+use crate::lanes::pack::{ad, add6, ang, coadj, const_pose, dexp_dot_apply, dot3, exp_and_dexp, mul_mtv, times6, Dexp, Pack, PackNumber, Pose, Tw, MAX_LANES, M3};
+use crate::lie::{exp_so3, Se3};
+use crate::model::WhipModel;
+use crate::scalar::Real;
+
+/// Pose, twist and acceleration of the walk's current site (as [`crate::kinematics::Frame`]).
+#[derive(Clone, Copy)]
+struct Frame<P> {
+    g: Pose<P>,
+    eta: Tw<P>,
+    psi: Tw<P>,
+}
+
+/// What the forward pass of a rope step keeps: the step's pose and `T(Ω)`, its Zanna strains,
+/// and the wrench of the mass point at its end.
+#[derive(Debug, Clone, Copy)]
+struct RopeRecord<P: PackNumber<S>, S: Simd> {
+    gs: Pose<P>,
+    dexp: Dexp<P>,
+    xi1: Tw<P>,
+    xi2: Tw<P>,
+    wrench: Tw<P>,
+    _simd: std::marker::PhantomData<S>,
+}
+
+/// Scratch buffers of [`rnea_lanes`]; one per group.
+#[derive(Debug, Clone)]
+pub(crate) struct RneaLanes<S: Simd, P: PackNumber<S>> {
+    /// Per joint: its rotation and the wrench of its link's centre of mass.
+    joints: Vec<(Pose<P>, Tw<P>)>,
+    /// Per rope step with a mass point, in order.
+    rope: Vec<RopeRecord<P, S>>,
+}
+
+impl<S: Simd, P: PackNumber<S>> RneaLanes<S, P> {
+    /// Empty buffers (they grow to the model's size on first use).
+    pub(crate) fn new() -> Self {
+        RneaLanes { joints: Vec::new(), rope: Vec::new() }
+    }
+}
+
+/// The rotation `exp(axis q)` of a revolute joint, lane by lane by the generic code (whose
+/// exponential branches on the angle): `exp_so3(axis.map(T::cst) · q)`.
+#[inline(always)]
+fn joint_rotation<S: Simd, P: PackNumber<S>>(axis: &nalgebra::Vector3<f64>, angle: P) -> M3<P> {
+    let zero = <P::Scalar as num_traits::Zero>::zero();
+    let mut entries = [[[zero; MAX_LANES]; 3]; 3];
+    let lanes = Pack::<S>::LANES;
+    for l in 0..lanes {
+        let rotation = exp_so3(&(axis.map(P::Scalar::cst) * angle.lane(l)));
+        for (a, row) in entries.iter_mut().enumerate() {
+            for (b, x) in row.iter_mut().enumerate() {
+                x[l] = rotation[(a, b)];
+            }
+        }
+    }
+    let simd = angle.simd();
+    let at = |a: usize, b: usize| P::from_scalars(simd, &entries[a][b][..lanes]);
+    [[at(0, 0), at(0, 1), at(0, 2)], [at(1, 0), at(1, 1), at(1, 2)], [at(2, 0), at(2, 1), at(2, 2)]]
+}
+
+/// `kinematics::advance_joint_common` without a Jacobian: `S q̇` = `s_qd`, `S q̈ + Ṡ q̇` =
+/// `sd_qd`.
+#[inline(always)]
+fn advance<P: crate::lanes::pack::Lane>(frame: &mut Frame<P>, gs: &Pose<P>, s_qd: &Tw<P>, sd_qd: &Tw<P>) {
+    frame.psi = gs.adj_inv(&add6(&add6(&frame.psi, sd_qd), &ad(&frame.eta, s_qd)));
+    frame.eta = gs.adj_inv(&add6(&frame.eta, s_qd));
+    frame.g = frame.g.compose(gs);
+}
+
+/// `kinematics::advance_fixed` without a Jacobian: across a constant offset.
+#[inline(always)]
+fn advance_fixed<P: crate::lanes::pack::Lane>(frame: &mut Frame<P>, g_off: &Pose<P>) {
+    frame.psi = g_off.adj_inv(&frame.psi);
+    frame.eta = g_off.adj_inv(&frame.eta);
+    frame.g = frame.g.compose(g_off);
+}
+
+/// The site wrench of `rnea`'s forward pass, `f = M_p (ψ − a_g) + coadj(η) M_p η` with
+/// `a_g = [0; Rᵀ g]`, for the diagonal inertia `inertia` of each lane.
+#[inline(always)]
+fn site_wrench<S: Simd, P: PackNumber<S>>(frame: &Frame<P>, gravity: &[P; 3], inertia: &[Pack<S>; 6]) -> Tw<P> {
+    let a_g = mul_mtv(&frame.g.r, gravity);
+    let mut acc = frame.psi;
+    let mut m_eta = frame.eta;
+    for k in 0..3 {
+        acc[3 + k] -= a_g[k];
+    }
+    for k in 0..6 {
+        acc[k] = acc[k].times(inertia[k]);
+        m_eta[k] = m_eta[k].times(inertia[k]);
+    }
+    add6(&acc, &coadj(&frame.eta, &m_eta))
+}
+
+/// Writes `τ = M(q) q̈ − F(q, q̇) + K q + D q̇` (n) of every lane for `q`, `qd`, `qdd` (n each),
+/// lane l on its rope of `ropes` and everything else from `model`: [`crate::rnea::rnea`] of
+/// each lane on its scalar (no rope scales).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &LaneRopes<S>, ws: &mut RneaLanes<S, P>, q: &[P], qd: &[P], qdd: &[P], tau: &mut [P]) {
+    let (n, m) = (model.ndof(), model.n_joints());
+    assert!(q.len() == n && qd.len() == n && qdd.len() == n && tau.len() == n, "rnea_lanes: expected q, qd, qdd and tau of {n} numbers");
+    let zero = q[0].like(0.0);
+    let c = |v: f64| zero.like(v);
+    let gravity = [c(model.gravity[0]), c(model.gravity[1]), c(model.gravity[2])];
+    let mut frame = Frame { g: const_pose(zero, &Se3::identity()), eta: [zero; 6], psi: [zero; 6] };
+    ws.joints.clear();
+    ws.rope.clear();
+    let half_link = |i: usize| const_pose(zero, &Se3::translation(nalgebra::Vector3::new(0.5 * model.joints[i].link.length, 0.0, 0.0)));
+    let axis_of = |i: usize| {
+        let a = &model.joints[i].axis;
+        [c(a[0]), c(a[1]), c(a[2])]
+    };
+    for (i, joint) in model.joints.iter().enumerate() {
+        let axis = axis_of(i);
+        let s = [axis[0], axis[1], axis[2], zero, zero, zero];
+        let gs = Pose { r: joint_rotation::<S, P>(&joint.axis, q[i]), p: [zero; 3] };
+        let times = |a: P| [s[0] * a, s[1] * a, s[2] * a, s[3] * a, s[4] * a, s[5] * a];
+        advance(&mut frame, &gs, &times(qd[i]), &times(qdd[i]));
+        let half = half_link(i);
+        advance_fixed(&mut frame, &half);
+        let inertia = joint.link.inertia.map(|x| Pack::splat(zero.simd(), x));
+        ws.joints.push((gs, site_wrench(&frame, &gravity, &inertia)));
+        advance_fixed(&mut frame, &half);
+    }
+    let attachment = const_pose(zero, &model.rope_attachment);
+    advance_fixed(&mut frame, &attachment);
+    let (qr, qdr, qddr) = (&q[m..], &qd[m..], &qdd[m..]);
+    let x = &model.rope.xi_star;
+    let reference: Tw<P> = [c(x[0]), c(x[1]), c(x[2]), c(x[3]), c(x[4]), c(x[5])];
+    for lanes in &ropes.steps {
+        // kinematics::advance_rope with accelerations, without a Jacobian.
+        let (half_h, ch2) = (lanes.half_h, lanes.ch2);
+        let [phi1_q, phi2_q] = zanna_strains(model, lanes, qr);
+        let (xi1, xi2) = (add6(&phi1_q, &reference), add6(&phi2_q, &reference));
+        let [xid1, xid2] = zanna_strains(model, lanes, qdr);
+        let omega = add6(&times6(&add6(&xi1, &xi2), half_h), &times6(&ad(&xi1, &xi2), ch2));
+        let omega_dot = add6(&times6(&add6(&xid1, &xid2), half_h), &times6(&add6(&ad(&xid1, &xi2), &ad(&xi1, &xid2)), ch2));
+        let [xidd1, xidd2] = zanna_strains(model, lanes, qddr);
+        let z_acc = add6(
+            &times6(&ad(&xid1, &xid2), lanes.two_ch2),
+            &add6(&times6(&add6(&xidd1, &xidd2), half_h), &times6(&add6(&ad(&xidd1, &xi2), &ad(&xi1, &xidd2)), ch2)),
+        );
+        let (gs, dexp, coeffs) = exp_and_dexp(&omega);
+        let s_qd = dexp.apply(&omega_dot);
+        let sd_qd = add6(&dexp_dot_apply(&omega, &omega_dot, &coeffs, &omega_dot), &dexp.apply(&z_acc));
+        advance(&mut frame, &gs, &s_qd, &sd_qd);
+        let wrench = site_wrench(&frame, &gravity, &lanes.inertia);
+        ws.rope.push(RopeRecord { gs, dexp, xi1, xi2, wrench, _simd: std::marker::PhantomData });
+    }
+    // The backward pass: the composite wrench of everything beyond, carried to the base.
+    tau.fill(zero);
+    let mut w = [zero; 6];
+    let groups = &model.rope.basis.groups;
+    for (record, lanes) in ws.rope.iter().zip(&ropes.steps).rev() {
+        w = add6(&w, &record.wrench);
+        w = record.gs.adj_inv_transpose(&w);
+        // Sᵀ W = Zᵀ T(Ω)ᵀ W, as in `rnea`.
+        let y = record.dexp.apply_transpose(&w);
+        let (c1, c2) = (coadj(&record.xi1, &y), coadj(&record.xi2, &y));
+        for g in groups {
+            let half = y[g.row].times(lanes.half_h);
+            let (alpha, beta) = (half + c2[g.row].times(lanes.ch2), half - c1[g.row].times(lanes.ch2));
+            for col in g.cols.clone() {
+                tau[m + col] += alpha.times(lanes.phi1[col]) + beta.times(lanes.phi2[col]);
+            }
+        }
+    }
+    w = attachment.adj_inv_transpose(&w);
+    for (i, (gs, wrench)) in ws.joints.iter().enumerate().rev() {
+        let half = half_link(i);
+        w = half.adj_inv_transpose(&w);
+        w = add6(&w, wrench);
+        w = half.adj_inv_transpose(&w);
+        w = gs.adj_inv_transpose(&w);
+        tau[i] += dot3(&axis_of(i), &ang(&w));
+    }
+    let r = model.n_rope();
+    for ((t, k_row), d_row) in tau[m..].iter_mut().zip(ropes.stiffness.chunks_exact(r)).zip(ropes.damping.chunks_exact(r)) {
+        for (((&x, &xd), &k), &d) in qr.iter().zip(qdr).zip(k_row).zip(d_row) {
+            *t += x.times(k) + xd.times(d);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lanes::dual::DualPack;
+    use crate::lanes::{LaneJob, WithFma};
+    use crate::rnea::{rnea, RneaWorkspace};
+    use crate::ropes::SampleModels;
+    use crate::scalar::Dual;
+    use crate::testing::uniform;
+
+    /// Tangents per dual: every tangent is computed apart from the others, so two of them check
+    /// the code that the rollouts run on any number.
+    const N: usize = 2;
+
+    /// Duals with values `re` and tangents drawn from `seed`.
+    fn seeded(re: &[f64], seed: u64) -> Vec<Dual<N>> {
+        let eps = uniform(re.len() * N, seed, 1.0);
+        re.iter().enumerate().map(|(i, &v)| Dual { re: v, eps: std::array::from_fn(|e| eps[i * N + e]) }).collect()
+    }
+
+    fn dual_bits(d: Dual<N>) -> Vec<u64> {
+        std::iter::once(d.re).chain(d.eps).map(f64::to_bits).collect()
+    }
+
+    /// `rnea_lanes` of lane l on `models[l]` at `(q, qd, qdd)[l]`, on f64 packs and on dual
+    /// packs with the tangents of `duals`: `(τ on f64, τ on duals)` of every lane.
+    struct Rnea<'a> {
+        structure: &'a WhipModel,
+        models: &'a [&'a WhipModel],
+        states: &'a [[Vec<f64>; 3]],
+        duals: &'a [[Vec<Dual<N>>; 3]],
+    }
+
+    impl LaneJob for Rnea<'_> {
+        type Output = Vec<(Vec<f64>, Vec<Dual<N>>)>;
+        fn run<S: Simd, const FMA: bool>(self, simd: S) -> Self::Output {
+            let Rnea { structure, models, states, duals } = self;
+            let n = structure.ndof();
+            let ropes = LaneRopes::of(simd, structure, models).unwrap();
+            let lanes = Pack::<S>::LANES;
+            let f64s = |k: usize| (0..n).map(|i| Pack::from_lanes(simd, &(0..lanes).map(|l| states[l][k][i]).collect::<Vec<_>>())).collect::<Vec<_>>();
+            let mut tau = vec![Pack::zero(simd); n];
+            rnea_lanes(structure, &ropes, &mut RneaLanes::new(), &f64s(0), &f64s(1), &f64s(2), &mut tau);
+            let dual_packs = |k: usize| (0..n).map(|i| DualPack::from_duals(simd, &(0..lanes).map(|l| duals[l][k][i]).collect::<Vec<_>>())).collect::<Vec<_>>();
+            let mut tau_d = vec![DualPack::<S, N>::constant(Pack::zero(simd)); n];
+            rnea_lanes(structure, &ropes, &mut RneaLanes::new(), &dual_packs(0), &dual_packs(1), &dual_packs(2), &mut tau_d);
+            (0..lanes).map(|l| (tau.iter().map(|t| t.lanes()[l]).collect(), tau_d.iter().map(|t| t.lane(l)).collect())).collect()
+        }
+    }
+
+    /// `rnea_lanes` on f64 and on dual packs against the generic `rnea` of every lane on its own
+    /// rope, bit for bit, at configurations whose rope steps take either branch of the
+    /// exponential's coefficients.
+    fn check(lanes: usize, run: &dyn Fn(Rnea<'_>) -> Vec<(Vec<f64>, Vec<Dual<N>>)>) {
+        let model = WhipModel::whip20();
+        let rows = [[1.0, 1100.0, 1e6, 1e3], [0.8, 1400.0, 2e6, 5e2], [1.3, 900.0, 6e5, 2e3], [1.1, 1100.0, 1e6, 0.0]];
+        let ropes: Vec<f64> = (0..lanes).flat_map(|l| rows[l % rows.len()]).collect();
+        let models = SampleModels::with_ropes(&model, Some(&ropes), lanes).unwrap();
+        let owned: Vec<_> = (0..lanes).map(|l| models.get(l)).collect();
+        let refs: Vec<&WhipModel> = owned.iter().map(|m| &**m).collect();
+        let n = model.ndof();
+        for scale in [0.05, 1.0, 4.0] {
+            let states: Vec<[Vec<f64>; 3]> = (0..lanes as u64).map(|l| [uniform(n, 1 + 31 * l, scale), uniform(n, 2 + 31 * l, 2.0 * scale), uniform(n, 3 + 31 * l, 5.0)]).collect();
+            let duals: Vec<[Vec<Dual<N>>; 3]> = states.iter().enumerate().map(|(l, s)| std::array::from_fn(|k| seeded(&s[k], (10 * (k + 1) + l) as u64))).collect();
+            let got = run(Rnea { structure: models.structure(), models: &refs, states: &states, duals: &duals });
+            for (l, (tau, tau_d)) in got.iter().enumerate() {
+                let mut want = vec![0.0; n];
+                rnea(refs[l], &mut RneaWorkspace::new(), &states[l][0], &states[l][1], &states[l][2], &mut want);
+                assert_eq!(tau.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), want.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), "f64, lane {l}, scale {scale}");
+                let mut want = vec![Dual::constant(0.0); n];
+                rnea(refs[l], &mut RneaWorkspace::new(), &duals[l][0], &duals[l][1], &duals[l][2], &mut want);
+                for i in 0..n {
+                    assert_eq!(dual_bits(tau_d[i]), dual_bits(want[i]), "Dual<{N}>, lane {l}, τ[{i}], scale {scale}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rnea_on_lanes_gives_the_generic_bits_of_every_lane_on_every_instruction_set() {
+        check(1, &|job| job.run::<_, false>(pulp::Scalar::new()));
+        #[cfg(target_arch = "x86_64")]
+        {
+            if let Some(simd) = pulp::x86::V3::try_new() {
+                check(4, &|job| pulp::Simd::vectorize(simd, WithFma(job)));
+            }
+            if let Some(simd) = pulp::x86::V4::try_new() {
+                check(8, &|job| pulp::Simd::vectorize(simd, WithFma(job)));
+            }
+        }
+    }
+}

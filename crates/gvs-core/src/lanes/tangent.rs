@@ -1,0 +1,308 @@
+//! Exact tangents on the batch path: [`crate::tangent::rollout_tip_jacobian`] for L samples at
+//! once, each lane bit for bit what the generic code gives its sample.
+//!
+//! The state is a dual pack per rope coordinate and rate ([`DualPack`]: a pack of values and
+//! `N` packs of tangents), integrated by the same RK4 loop as the plain batch path
+//! ([`rk4_lanes`]). Each right-hand side is [`crate::tangent::TangentWorkspace`]'s on every
+//! lane: the f64 forward dynamics of the values ([`LaneValues`], the plain batch path's), one
+//! inverse-dynamics pass on dual packs ([`rnea_lanes`]) for `dID`, and the solves
+//! `M_rr dq̈_r = −dID_r`, `dτ = dID_j + M_jr dq̈_r` with the f64 factor. The joint paths and
+//! the final tip pose run the generic code lane by lane, on `Dual<N>`.
+
+use pulp::Simd;
+
+use crate::actuation::JointPath;
+use crate::kinematics::tip_pose;
+use crate::lanes::dual::DualPack;
+use crate::lanes::dynamics::LaneRopes;
+use crate::lanes::pack::{Pack, PackNumber};
+use crate::lanes::rnea::{rnea_lanes, RneaLanes};
+use crate::lanes::rollout::{joints_at, rk4_lanes, LaneMask, LaneRhs, LaneValues, MAX_JOINTS};
+use crate::model::WhipModel;
+use crate::rollout::RolloutOptions;
+use crate::scalar::Dual;
+use crate::tangent::{PathParams, SeededPath, TipJacobianOfSample, CHUNK};
+
+/// The tangents each inverse-dynamics pass carries ([`TangentLanes`]).
+const PASS: usize = 4;
+
+/// `integrate::Prescribed` with a [`crate::tangent::TangentWorkspace`] on every lane, the
+/// joints following `paths` (one per lane) with their seeded tangents.
+struct TangentLanes<'a, S: Simd, J, const N: usize, const FMA: bool> {
+    values: LaneValues<'a, S>,
+    ropes: &'a LaneRopes<S>,
+    paths: Vec<&'a J>,
+    /// `q`, `q̇` (n) and `q̈_j` (m) as dual packs.
+    q: Vec<DualPack<S, N>>,
+    qd: Vec<DualPack<S, N>>,
+    qdd_joints: Vec<DualPack<S, N>>,
+    /// `q̈` with the tangents of `q̈_j` and the value of `q̈_r` (n).
+    qdd: Vec<DualPack<S, N>>,
+    /// The inverse dynamics on [`PASS`] tangents at a time: its buffers, its inputs `q`, `q̇`,
+    /// `q̈` and its output `ID` (n each).
+    rnea: RneaLanes<S, DualPack<S, PASS>>,
+    pass_in: [Vec<DualPack<S, PASS>>; 3],
+    pass_tau: Vec<DualPack<S, PASS>>,
+    /// The tangents of `ID` (n).
+    tau: Vec<[Pack<S>; N]>,
+    /// The f64 `q̈_r` (r) and torques (m).
+    qdd_rope: Vec<Pack<S>>,
+    torque: Vec<Pack<S>>,
+    /// `−dID_r`, then `dq̈_r`: one pack per tangent (r).
+    rhs: Vec<[Pack<S>; N]>,
+}
+
+impl<'a, S: Simd, J, const N: usize, const FMA: bool> TangentLanes<'a, S, J, N, FMA> {
+    fn new(simd: S, model: &WhipModel, ropes: &'a LaneRopes<S>, paths: Vec<&'a J>) -> Self {
+        let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
+        let z = Pack::zero(simd);
+        let d = DualPack::constant(z);
+        TangentLanes {
+            values: LaneValues::new(simd, model, ropes),
+            ropes,
+            paths,
+            q: vec![d; n],
+            qd: vec![d; n],
+            qdd_joints: vec![d; m],
+            qdd: vec![d; n],
+            rnea: RneaLanes::new(),
+            pass_in: std::array::from_fn(|_| vec![DualPack::constant(z); n]),
+            pass_tau: vec![DualPack::constant(z); n],
+            tau: vec![[z; N]; n],
+            qdd_rope: vec![z; r],
+            torque: vec![z; m],
+            rhs: vec![[z; N]; r],
+        }
+    }
+}
+
+/// `scalar::cholesky_solve` of the `N` right-hand sides of `b` with the factor `l` (n × n) on
+/// every lane: the operations of `Columns<N>` there.
+#[inline(always)]
+fn cholesky_solve_columns<S: Simd, const N: usize>(l: &[Pack<S>], n: usize, b: &mut [[Pack<S>; N]]) {
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            let lik = l[i * n + k];
+            for e in 0..N {
+                s[e] -= b[k][e] * lik;
+            }
+        }
+        let d = l[i * n + i];
+        b[i] = s.map(|x| x / d);
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            let lki = l[k * n + i];
+            for e in 0..N {
+                s[e] -= b[k][e] * lki;
+            }
+        }
+        let d = l[i * n + i];
+        b[i] = s.map(|x| x / d);
+    }
+}
+
+impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S> for TangentLanes<'_, S, J, N, FMA> {
+    type Number = DualPack<S, N>;
+
+    /// `Prescribed::rhs` with `TangentWorkspace::accelerations` on every lane.
+    #[inline(always)]
+    fn rhs(&mut self, model: &WhipModel, t: f64, x: &[DualPack<S, N>], xdot: &mut [DualPack<S, N>], torque: &mut [DualPack<S, N>]) -> LaneMask {
+        let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
+        joints_at(&self.paths, t, &mut self.q, &mut self.qd, &mut self.qdd_joints);
+        self.q[m..].copy_from_slice(&x[..r]);
+        self.qd[m..].copy_from_slice(&x[r..]);
+        xdot[..r].copy_from_slice(&x[r..]);
+        let values = &mut self.values;
+        for (v, d) in values.q.iter_mut().zip(&self.q) {
+            *v = d.re;
+        }
+        for (v, d) in values.qd.iter_mut().zip(&self.qd) {
+            *v = d.re;
+        }
+        for (v, d) in values.qdd_joints.iter_mut().zip(&self.qdd_joints) {
+            *v = d.re;
+        }
+        let failed = values.prescribed::<FMA>(model, &mut self.qdd_rope, &mut self.torque);
+        self.qdd[..m].copy_from_slice(&self.qdd_joints);
+        for (a, &v) in self.qdd[m..].iter_mut().zip(&self.qdd_rope) {
+            *a = DualPack::constant(v);
+        }
+        // Every tangent of a dual is computed apart from the others, so passes over a few
+        // tangents at a time give the bits of one pass over all of them, with a fraction of the
+        // live registers (and of the code, inlined, to compile).
+        for first in (0..N).step_by(PASS) {
+            for (dst, src) in self.pass_in.iter_mut().zip([&self.q, &self.qd, &self.qdd]) {
+                for (a, b) in dst.iter_mut().zip(src) {
+                    *a = DualPack { re: b.re, eps: std::array::from_fn(|e| b.eps[first + e]) };
+                }
+            }
+            let [q, qd, qdd] = &self.pass_in;
+            rnea_lanes(model, self.ropes, &mut self.rnea, q, qd, qdd, &mut self.pass_tau);
+            for (t, p) in self.tau.iter_mut().zip(&self.pass_tau) {
+                t[first..first + PASS].copy_from_slice(&p.eps);
+            }
+        }
+        for (b, t) in self.rhs.iter_mut().zip(&self.tau[m..]) {
+            *b = t.map(|x| -x);
+        }
+        cholesky_solve_columns(values.rope_factor(), r, &mut self.rhs);
+        for ((a, &v), d) in xdot[r..].iter_mut().zip(&self.qdd_rope).zip(&self.rhs) {
+            *a = DualPack { re: v, eps: *d };
+        }
+        let mass = values.mass();
+        for (j, t) in torque.iter_mut().enumerate() {
+            let row = &mass[j * n + m..(j + 1) * n];
+            let mut eps = self.tau[j];
+            for (e, te) in eps.iter_mut().enumerate() {
+                // `Iterator::sum` of f64 starts from −0.0.
+                let mut s = te.like(-0.0);
+                for (a, b) in row.iter().zip(&self.rhs) {
+                    s += *a * b[e];
+                }
+                *te += s;
+            }
+            *t = DualPack { re: self.torque[j], eps };
+        }
+        failed
+    }
+}
+
+/// [`crate::tangent::rollout_tip_jacobian`] of a group of samples: lane l on `models[l]` (its
+/// rope; `structure` gives what the lanes share) with the joint path of `params[l]`, at most
+/// [`Pack::LANES`] samples; `None` when the models cannot share the kernels.
+#[derive(Debug)]
+pub(crate) struct TipJacobianGroup<'a> {
+    pub(crate) structure: &'a WhipModel,
+    pub(crate) models: &'a [&'a WhipModel],
+    pub(crate) params: &'a [PathParams<'a>],
+    pub(crate) opts: &'a RolloutOptions,
+}
+
+impl crate::lanes::LaneJob for TipJacobianGroup<'_> {
+    type Output = Option<Vec<TipJacobianOfSample>>;
+
+    #[inline(always)]
+    fn run<S: Simd, const FMA: bool>(self, simd: S) -> Self::Output {
+        let TipJacobianGroup { structure, models, params, opts } = self;
+        let ropes = LaneRopes::of(simd, structure, models)?;
+        let (m, r) = (structure.n_joints(), structure.n_rope());
+        let lanes = Pack::<S>::LANES;
+        let reported = params.len().min(lanes);
+        let p = params[0].len();
+        assert!(
+            reported >= 1 && m <= MAX_JOINTS && models.len() == params.len() && params.iter().all(|x| x.len() == p),
+            "TipJacobianGroup: expected 1 to {lanes} samples of {p} parameters, at most {MAX_JOINTS} joints, a model per sample"
+        );
+        let lane = |l: usize| l.min(reported - 1);
+        let horizon = opts.steps as f64 * opts.dt;
+        let mut out: Vec<TipJacobianOfSample> = (0..reported).map(|_| TipJacobianOfSample::unfinished(p)).collect();
+        let last = opts.n_frames() - 1;
+        for first in (0..p).step_by(CHUNK) {
+            let paths: Vec<SeededPath> = (0..lanes).map(|l| SeededPath::new(models[lane(l)], params[lane(l)], first, horizon)).collect();
+            let mut sys = TangentLanes::<S, SeededPath, CHUNK, FMA>::new(simd, structure, &ropes, paths.iter().collect());
+            let x0 = vec![DualPack::constant(Pack::zero(simd)); 2 * r];
+            let zero = Dual::constant(0.0);
+            let mut q_end = vec![vec![zero; structure.ndof()]; reported];
+            let status = rk4_lanes(structure, &mut sys, x0, reported, opts, |status, frame, t, x, _| {
+                if frame != last {
+                    return;
+                }
+                for (l, q) in q_end.iter_mut().enumerate() {
+                    if status[l].is_none() {
+                        // Prescribed::full_state
+                        let (mut qd, mut qdd) = ([zero; MAX_JOINTS], [zero; MAX_JOINTS]);
+                        paths[l].eval(t, &mut q[..m], &mut qd[..m], &mut qdd[..m]);
+                        for i in 0..r {
+                            q[m + i] = PackNumber::lane(&x[i], l);
+                        }
+                    }
+                }
+            });
+            for (l, (sample, st)) in out.iter_mut().zip(status).enumerate() {
+                sample.record(first, st, || tip_pose(models[l], &q_end[l]).p);
+            }
+        }
+        Some(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lanes::{LaneJob, WithFma};
+    use crate::ropes::SampleModels;
+    use crate::simd::{simd_level, SimdLevel};
+    use crate::tangent::rollout_tip_jacobian;
+    use crate::testing::uniform;
+
+    fn bits(x: &[f64]) -> Vec<u64> {
+        x.iter().map(|v| v.to_bits()).collect()
+    }
+
+    /// Every group of `lanes` samples through `run` against the generic Jacobian of each sample:
+    /// the same status and bits.
+    fn assert_generic_bits(models: &SampleModels<'_>, params: &[PathParams<'_>], opts: &RolloutOptions, lanes: usize, run: &dyn Fn(TipJacobianGroup<'_>) -> Option<Vec<TipJacobianOfSample>>) {
+        let structure = models.structure();
+        for (g, group) in params.chunks(lanes).enumerate() {
+            let owned: Vec<_> = (0..group.len()).map(|l| models.get(g * lanes + l)).collect();
+            let refs: Vec<&WhipModel> = owned.iter().map(|m| &**m).collect();
+            let got = run(TipJacobianGroup { structure, models: &refs, params: group, opts }).expect("one structure");
+            for (l, sample) in got.into_iter().enumerate() {
+                let (status, tip, jac) = sample.into_parts();
+                let (want_status, want_tip, want_jac) = rollout_tip_jacobian(refs[l], group[l], opts);
+                let i = g * lanes + l;
+                assert_eq!(status, want_status, "sample {i}");
+                assert_eq!(bits(&tip), bits(&want_tip), "tip of sample {i}");
+                assert_eq!(bits(&jac), bits(&want_jac), "Jacobian of sample {i}");
+            }
+        }
+    }
+
+    /// θ of 6 segments (12 parameters: a full chunk of tangents and a partial one) and spline
+    /// knots, on a ragged batch of mixed ropes where fast samples stop early at different steps:
+    /// each lane's tip, Jacobian and status are the generic ones bit for bit, on every
+    /// instruction set the CPU has and the scalar fallback.
+    #[test]
+    fn tip_jacobians_on_the_batch_path_are_the_generic_ones_on_every_instruction_set() {
+        let description = crate::ModelDescription::from_json(r#"{"limits": {"max_abs_qd": 35.0}}"#).unwrap();
+        let model = WhipModel::new(description).unwrap();
+        let rows = [[1.0, 1100.0, 1e6, 1e3], [0.8, 1400.0, 2e6, 5e2], [1.3, 900.0, 6e5, 2e3]];
+        let batch = 9;
+        let ropes: Vec<f64> = (0..batch).flat_map(|i| rows[i % rows.len()]).collect();
+        let models = SampleModels::with_ropes(&model, Some(&ropes), batch).unwrap();
+        let opts = RolloutOptions::new(1e-3, 0.1, 100).unwrap();
+        let segments = 6;
+        let theta = uniform(batch * 2 * segments, 41, 1.5);
+        let thetas: Vec<PathParams<'_>> = theta.chunks(2 * segments).map(|t| PathParams::Theta { theta: t, segments }).collect();
+        let times = [0.0, 0.05, 0.1];
+        let mut knots = uniform(batch * 6, 42, 0.8);
+        for row in knots.chunks_mut(6) {
+            row[..2].fill(0.0);
+        }
+        let splines: Vec<PathParams<'_>> = knots.chunks(6).map(|v| PathParams::Knots { times: &times, values: v }).collect();
+        let stopped = thetas.iter().enumerate().filter(|(i, p)| !rollout_tip_jacobian(&models.get(*i), **p, &opts).0.is_ok()).count();
+        assert!(0 < stopped && stopped < batch, "{stopped} of {batch} θ rollouts stopped early");
+        let check = |lanes: usize, run: &dyn Fn(TipJacobianGroup<'_>) -> Option<Vec<TipJacobianOfSample>>| {
+            assert_generic_bits(&models, &thetas, &opts, lanes, run);
+            assert_generic_bits(&models, &splines, &opts, lanes, run);
+        };
+        #[cfg(target_arch = "x86_64")]
+        {
+            if let Some(simd) = pulp::x86::V4::try_new() {
+                check(8, &|job| pulp::Simd::vectorize(simd, WithFma(job)));
+            }
+            if let Some(simd) = pulp::x86::V3::try_new() {
+                check(4, &|job| pulp::Simd::vectorize(simd, WithFma(job)));
+            }
+        }
+        // The Gram's FMA as the generic path on this CPU.
+        if matches!(simd_level(), SimdLevel::Baseline) {
+            check(1, &|job| job.run::<_, false>(pulp::Scalar::new()));
+        } else {
+            check(1, &|job| job.run::<_, true>(pulp::Scalar::new()));
+        }
+    }
+}
