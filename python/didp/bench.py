@@ -99,24 +99,25 @@ def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
         generic = results["paths"]["generic"]
         results["batch_path_speedup"] = {t: generic[t]["seconds_per_batch"] / default[t]["seconds_per_batch"]
                                          for t in ("threads_1", "threads_2")}
-    # Exact d tip(T)/dθ (8 forward-mode tangents) on one thread, on each path: the best of
-    # `repeat` timings of a batch of 8 (two groups of lanes on AVX2, one on AVX-512).
+    # Exact d tip(T)/dθ (8 forward-mode tangents) on one thread, on each path: a batch of 8 (two
+    # groups of lanes on AVX2, one on AVX-512), the paths alternated in each of `repeat` rounds so
+    # that a shared machine's changing speed meets both; the best time of each, and the median
+    # of the rounds' ratios.
     jacobian_batch = theta[:8]
-    results["jacobian_paths"] = {}
-    for kernels in paths:
-        best = float("inf")
-        for _ in range(repeat):
+    seconds: dict[str, list[float]] = {kernels: [] for kernels in paths}
+    for _ in range(repeat):
+        for kernels in paths:
             t0 = time.perf_counter()
             sim.rollout_jacobian(jacobian_batch, threads=1, kernels=kernels)
-            best = min(best, time.perf_counter() - t0)
-        results["jacobian_paths"][kernels] = {"ms_per_jacobian": 1e3 * best / len(jacobian_batch),
-                                              "jacobians_per_second": len(jacobian_batch) / best}
+            seconds[kernels].append(time.perf_counter() - t0)
+    results["jacobian_paths"] = {k: {"ms_per_jacobian": 1e3 * min(t) / len(jacobian_batch),
+                                     "jacobians_per_second": len(jacobian_batch) / min(t)} for k, t in seconds.items()}
     tj = results["jacobian_paths"][paths[0]]["ms_per_jacobian"] / 1e3
     results["rollout_jacobian_ms"] = 1e3 * tj
     results["tangent_cost_ratio"] = tj / (default["threads_1"]["seconds_per_batch"] / batch)
-    if "batch" in results["jacobian_paths"]:
-        j = results["jacobian_paths"]
-        results["jacobian_batch_path_speedup"] = j["generic"]["ms_per_jacobian"] / j["batch"]["ms_per_jacobian"]
+    if "batch" in seconds:
+        ratios = [g / b for g, b in zip(seconds["generic"], seconds["batch"], strict=True)]
+        results["jacobian_batch_path_speedup"] = float(np.median(ratios))
     return results
 
 
@@ -142,7 +143,7 @@ def print_sim(r: dict[str, Any]) -> None:
     for kernels, x in r["jacobian_paths"].items():
         print(f"  {kernels + ' path,':14s} {x['jacobians_per_second']:8.2f} Jacobians/s  ({x['ms_per_jacobian']:.1f} ms each)")
     if "jacobian_batch_path_speedup" in r:
-        print(f"  batch path against the generic path: {r['jacobian_batch_path_speedup']:.2f}x")
+        print(f"  batch path against the generic path: {r['jacobian_batch_path_speedup']:.2f}x (median of the alternated rounds)")
     print(f"  a Jacobian costs {r['tangent_cost_ratio']:.1f}x a plain rollout ({r['rollout_jacobian_ms']:.1f} ms)")
 
 

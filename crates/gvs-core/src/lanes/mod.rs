@@ -1,17 +1,22 @@
-//! The batch path: f64 kernels that advance L samples per instruction, structure of arrays
-//! across samples ([`pack::Pack`]: lane l of every number is sample l).
+//! The batch path: kernels that advance L samples per instruction, structure of arrays across
+//! samples ([`pack::Pack`]: lane l of every number is sample l), on f64 or, for exact tangents,
+//! on dual numbers ([`dual::DualPack`]).
 //!
 //! Every lane performs the operations that the generic kernels perform for its sample, in the
-//! same order, so its results are the generic f64 results bit for bit; the generic kernels stay
-//! the reference (and the tangent path). The lane count follows the instruction set of
-//! [`crate::simd`]: 8 on AVX-512, 4 on AVX2, 1 on the baseline (the scalar fallback).
+//! same order, so its results are the generic results bit for bit; the generic kernels stay the
+//! reference. The lane count follows the instruction set of [`crate::simd`]: 8 on AVX-512, 4 on
+//! AVX2, 1 on the baseline (the scalar fallback).
 //!
-//! - [`pack`]: the lane type and the Lie-group helpers on it;
+//! - [`pack`]: the lane types and the Lie-group helpers on them;
+//! - [`dual`]: a `Dual<N>` per lane;
 //! - [`dynamics`]: `M(q)` and `F(q, q̇)` of L samples ([`dynamics::assemble_lanes`]), each
 //!   lane on its own rope ([`dynamics::LaneRopes`]);
+//! - `rnea`: the inverse dynamics of L samples, on f64 or dual packs;
 //! - `rollout`: RK4 rollouts of L samples with prescribed joints, which
 //!   [`crate::batch::simulate_theta`] and [`crate::batch::simulate_joints`] run
-//!   ([`crate::batch::Kernels`]).
+//!   ([`crate::batch::Kernels`]);
+//! - `tangent`: the same rollouts with exact tangents, which the rollout Jacobians
+//!   ([`crate::batch::rollout_jacobian_theta`], [`crate::batch::rollout_jacobian_joints`]) run.
 
 pub mod dual;
 pub mod dynamics;
