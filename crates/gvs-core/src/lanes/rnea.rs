@@ -13,7 +13,7 @@
 use pulp::Simd;
 
 use crate::lanes::dynamics::{zanna_strains, LaneRopes};
-use crate::lanes::pack::{ad, add6, ang, coadj, const_pose, dexp_dot_apply, dot3, exp_and_dexp, mul_mtv, times6, Dexp, Pack, PackNumber, Pose, Tw, MAX_LANES, M3};
+use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, dexp_dot_apply, dot3, exp_and_dexp, mul_mtv, times6, Dexp, Pack, PackNumber, Pose, Tw, MAX_LANES, M3};
 use crate::lie::{exp_so3, Se3};
 use crate::model::WhipModel;
 use crate::scalar::Real;
@@ -29,25 +29,24 @@ struct Frame<P> {
 /// What the forward pass of a rope step keeps: the step's pose and `T(Ω)`, its Zanna strains,
 /// and the wrench of the mass point at its end.
 #[derive(Debug, Clone, Copy)]
-struct RopeRecord<P: PackNumber<S>, S: Simd> {
+struct RopeRecord<P: Lane> {
     gs: Pose<P>,
     dexp: Dexp<P>,
     xi1: Tw<P>,
     xi2: Tw<P>,
     wrench: Tw<P>,
-    _simd: std::marker::PhantomData<S>,
 }
 
 /// Scratch buffers of [`rnea_lanes`]; one per group.
 #[derive(Debug, Clone)]
-pub(crate) struct RneaLanes<S: Simd, P: PackNumber<S>> {
+pub(crate) struct RneaLanes<P: Lane> {
     /// Per joint: its rotation and the wrench of its link's centre of mass.
     joints: Vec<(Pose<P>, Tw<P>)>,
     /// Per rope step with a mass point, in order.
-    rope: Vec<RopeRecord<P, S>>,
+    rope: Vec<RopeRecord<P>>,
 }
 
-impl<S: Simd, P: PackNumber<S>> RneaLanes<S, P> {
+impl<P: Lane> RneaLanes<P> {
     /// Empty buffers (they grow to the model's size on first use).
     pub(crate) fn new() -> Self {
         RneaLanes { joints: Vec::new(), rope: Vec::new() }
@@ -77,7 +76,7 @@ fn joint_rotation<S: Simd, P: PackNumber<S>>(axis: &nalgebra::Vector3<f64>, angl
 /// `kinematics::advance_joint_common` without a Jacobian: `S q̇` = `s_qd`, `S q̈ + Ṡ q̇` =
 /// `sd_qd`.
 #[inline(always)]
-fn advance<P: crate::lanes::pack::Lane>(frame: &mut Frame<P>, gs: &Pose<P>, s_qd: &Tw<P>, sd_qd: &Tw<P>) {
+fn advance<P: Lane>(frame: &mut Frame<P>, gs: &Pose<P>, s_qd: &Tw<P>, sd_qd: &Tw<P>) {
     frame.psi = gs.adj_inv(&add6(&add6(&frame.psi, sd_qd), &ad(&frame.eta, s_qd)));
     frame.eta = gs.adj_inv(&add6(&frame.eta, s_qd));
     frame.g = frame.g.compose(gs);
@@ -85,7 +84,7 @@ fn advance<P: crate::lanes::pack::Lane>(frame: &mut Frame<P>, gs: &Pose<P>, s_qd
 
 /// `kinematics::advance_fixed` without a Jacobian: across a constant offset.
 #[inline(always)]
-fn advance_fixed<P: crate::lanes::pack::Lane>(frame: &mut Frame<P>, g_off: &Pose<P>) {
+fn advance_fixed<P: Lane>(frame: &mut Frame<P>, g_off: &Pose<P>) {
     frame.psi = g_off.adj_inv(&frame.psi);
     frame.eta = g_off.adj_inv(&frame.eta);
     frame.g = frame.g.compose(g_off);
@@ -113,7 +112,7 @@ fn site_wrench<S: Simd, P: PackNumber<S>>(frame: &Frame<P>, gravity: &[P; 3], in
 /// each lane on its scalar (no rope scales).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &LaneRopes<S>, ws: &mut RneaLanes<S, P>, q: &[P], qd: &[P], qdd: &[P], tau: &mut [P]) {
+pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &LaneRopes<S>, ws: &mut RneaLanes<P>, q: &[P], qd: &[P], qdd: &[P], tau: &mut [P]) {
     let (n, m) = (model.ndof(), model.n_joints());
     assert!(q.len() == n && qd.len() == n && qdd.len() == n && tau.len() == n, "rnea_lanes: expected q, qd, qdd and tau of {n} numbers");
     let zero = q[0].like(0.0);
@@ -162,7 +161,7 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
         let sd_qd = add6(&dexp_dot_apply(&omega, &omega_dot, &coeffs, &omega_dot), &dexp.apply(&z_acc));
         advance(&mut frame, &gs, &s_qd, &sd_qd);
         let wrench = site_wrench(&frame, &gravity, &lanes.inertia);
-        ws.rope.push(RopeRecord { gs, dexp, xi1, xi2, wrench, _simd: std::marker::PhantomData });
+        ws.rope.push(RopeRecord { gs, dexp, xi1, xi2, wrench });
     }
     // The backward pass: the composite wrench of everything beyond, carried to the base.
     tau.fill(zero);

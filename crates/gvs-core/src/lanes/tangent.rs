@@ -40,7 +40,7 @@ struct TangentLanes<'a, S: Simd, J, const N: usize, const FMA: bool> {
     qdd: Vec<DualPack<S, N>>,
     /// The inverse dynamics on [`PASS`] tangents at a time: its buffers, its inputs `q`, `q̇`,
     /// `q̈` and its output `ID` (n each).
-    rnea: RneaLanes<S, DualPack<S, PASS>>,
+    rnea: RneaLanes<DualPack<S, PASS>>,
     pass_in: [Vec<DualPack<S, PASS>>; 3],
     pass_tau: Vec<DualPack<S, PASS>>,
     /// The tangents of `ID` (n).
