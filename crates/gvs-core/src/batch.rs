@@ -282,7 +282,6 @@ fn prescribed_batch<P: JointPath<f64>>(
     opts: RolloutOptions,
     threads: Option<usize>,
 ) -> Result<RolloutBatch> {
-    use crate::lanes::lane_count;
     models.check_batch(b)?;
     let structure = models.structure();
     let batch_path = kernels.batch_path(structure)?;
@@ -290,27 +289,41 @@ fn prescribed_batch<P: JointPath<f64>>(
     if !batch_path {
         return per_sample(models, b, &opts, threads, generic);
     }
-    let lanes = lane_count();
-    let groups: Vec<Vec<SampleFrames>> = with_threads(threads, || {
+    let samples = per_group(models, b, threads, |members, lane_models| {
+        let paths: Vec<P> = members.clone().zip(lane_models).map(|(i, model)| path(i, model)).collect();
+        let states: Vec<Vec<f64>> = members.clone().map(&x0).collect();
+        let job = PrescribedGroup { structure, models: lane_models, paths: &paths, x0: &states, opts: &opts };
+        on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten().unwrap_or_else(|| {
+            // A lone sample, or models the kernels cannot mix with the structure (never from
+            // `SampleModels`).
+            let mut ws = Workspace::new(structure);
+            members.zip(lane_models).map(|(i, model)| generic(&mut ws, model, i)).collect()
+        })
+    })?;
+    Ok(gather(b, &opts, samples))
+}
+
+/// `run(members, their models)` for every group of [`crate::lanes::lane_count`] consecutive
+/// samples of a batch of `b` (the last one partial), in parallel; the groups' results in order.
+fn per_group<R: Send>(
+    models: &SampleModels<'_>,
+    b: usize,
+    threads: Option<usize>,
+    run: impl Fn(std::ops::Range<usize>, &[&WhipModel]) -> Vec<R> + Sync,
+) -> Result<Vec<R>> {
+    let lanes = crate::lanes::lane_count();
+    let groups: Vec<Vec<R>> = with_threads(threads, || {
         (0..b.div_ceil(lanes))
             .into_par_iter()
             .map(|g| {
                 let members = g * lanes..((g + 1) * lanes).min(b);
-                let group_models: Vec<_> = members.clone().map(|i| models.get(i)).collect();
-                let paths: Vec<P> = members.clone().zip(&group_models).map(|(i, model)| path(i, model)).collect();
-                let states: Vec<Vec<f64>> = members.clone().map(&x0).collect();
-                let lane_models: Vec<&WhipModel> = group_models.iter().map(|m| &**m).collect();
-                let job = PrescribedGroup { structure, models: &lane_models, paths: &paths, x0: &states, opts: &opts };
-                on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten().unwrap_or_else(|| {
-                    // A lone sample, or models the kernels cannot mix with the structure (never
-                    // from `SampleModels`).
-                    let mut ws = Workspace::new(structure);
-                    members.zip(&group_models).map(|(i, model)| generic(&mut ws, model, i)).collect()
-                })
+                let owned: Vec<_> = members.clone().map(|i| models.get(i)).collect();
+                let lane_models: Vec<&WhipModel> = owned.iter().map(|m| &**m).collect();
+                run(members, &lane_models)
             })
             .collect()
     })?;
-    Ok(gather(b, &opts, groups.into_iter().flatten().collect()))
+    Ok(groups.into_iter().flatten().collect())
 }
 
 /// Whether a group of `members` samples runs on the batch path: always on [`Kernels::Batch`]; on
@@ -667,26 +680,16 @@ fn tip_jacobian_batch<'p>(
     let results: Vec<(Status, [f64; 3], Vec<f64>)> = if !kernels.batch_path(structure)? {
         with_threads(threads, || (0..b).into_par_iter().map(generic).collect())?
     } else {
-        let lanes = crate::lanes::lane_count();
-        let groups: Vec<Vec<_>> = with_threads(threads, || {
-            (0..b.div_ceil(lanes))
-                .into_par_iter()
-                .map(|g| {
-                    let members = g * lanes..((g + 1) * lanes).min(b);
-                    let group_models: Vec<_> = members.clone().map(|i| models.get(i)).collect();
-                    let lane_models: Vec<&WhipModel> = group_models.iter().map(|m| &**m).collect();
-                    let group_params: Vec<PathParams<'_>> = members.clone().map(&params).collect();
-                    let job = crate::lanes::tangent::TipJacobianGroup { structure, models: &lane_models, params: &group_params, opts };
-                    match on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten() {
-                        Some(samples) => samples.into_iter().map(tangent::TipJacobianOfSample::into_parts).collect(),
-                        // A lone sample, or models the kernels cannot mix with the structure
-                        // (never from `SampleModels`).
-                        None => members.map(generic).collect(),
-                    }
-                })
-                .collect()
-        })?;
-        groups.into_iter().flatten().collect()
+        per_group(models, b, threads, |members, lane_models| {
+            let group_params: Vec<PathParams<'_>> = members.clone().map(&params).collect();
+            let job = crate::lanes::tangent::TipJacobianGroup { structure, models: lane_models, params: &group_params, opts };
+            match on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten() {
+                Some(samples) => samples.into_iter().map(tangent::TipJacobianOfSample::into_parts).collect(),
+                // A lone sample, or models the kernels cannot mix with the structure (never
+                // from `SampleModels`).
+                None => members.map(generic).collect(),
+            }
+        })?
     };
     Ok(tip_jacobians(b, results))
 }

@@ -28,7 +28,8 @@ pub(crate) type LaneMask = u32;
 /// lane): its buffers, and the joints and rope state it reads.
 pub(crate) struct LaneValues<'r, S: Simd> {
     ws: LaneWorkspace<S>,
-    ropes: &'r LaneRopes<S>,
+    /// Each lane's rope.
+    pub(crate) ropes: &'r LaneRopes<S>,
     /// `M_rr`, then its Cholesky factor (r × r).
     a: Vec<Pack<S>>,
     /// The right-hand side, then `q̈_r` (r).

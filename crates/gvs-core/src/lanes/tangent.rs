@@ -30,7 +30,6 @@ const PASS: usize = 4;
 /// joints following `paths` (one per lane) with their seeded tangents.
 struct TangentLanes<'a, S: Simd, J, const N: usize, const FMA: bool> {
     values: LaneValues<'a, S>,
-    ropes: &'a LaneRopes<S>,
     paths: Vec<&'a J>,
     /// `q`, `q̇` (n) and `q̈_j` (m) as dual packs.
     q: Vec<DualPack<S, N>>,
@@ -59,7 +58,6 @@ impl<'a, S: Simd, J, const N: usize, const FMA: bool> TangentLanes<'a, S, J, N, 
         let d = DualPack::constant(z);
         TangentLanes {
             values: LaneValues::new(simd, model, ropes),
-            ropes,
             paths,
             q: vec![d; n],
             qd: vec![d; n],
@@ -140,7 +138,7 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S>
                 }
             }
             let [q, qd, qdd] = &self.pass_in;
-            rnea_lanes(model, self.ropes, &mut self.rnea, q, qd, qdd, &mut self.pass_tau);
+            rnea_lanes(model, values.ropes, &mut self.rnea, q, qd, qdd, &mut self.pass_tau);
             for (t, p) in self.tau.iter_mut().zip(&self.pass_tau) {
                 t[first..first + PASS].copy_from_slice(&p.eps);
             }
