@@ -205,8 +205,9 @@ fn gather(batch: usize, opts: &RolloutOptions, samples: Vec<SampleFrames>) -> Ro
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernels {
     /// The batch path where it applies (a model of at most [`crate::lanes::MAX_JOINTS`]
-    /// joints, a CPU with more than one lane, a group of more than one sample), else the generic
-    /// path: what [`simulate_theta`], [`simulate_joints`] and the rollout Jacobians use.
+    /// joints, a CPU with more than one lane, a batch of more samples than threads, a group of
+    /// more than one sample), else the generic path: what [`simulate_theta`],
+    /// [`simulate_joints`] and the rollout Jacobians use.
     Auto,
     /// The generic kernels, one sample at a time per thread: the reference of the batch path.
     Generic,
@@ -221,14 +222,17 @@ impl Kernels {
     /// The names [`Kernels::from_name`] takes, in variant order.
     pub const NAMES: [&'static str; 3] = ["auto", "generic", "batch"];
 
-    /// Whether these kernels run `structure`'s rollouts on the batch path; an error for
-    /// [`Kernels::Batch`] on a model the batch path does not take.
-    fn batch_path(self, structure: &WhipModel) -> Result<bool> {
+    /// Whether these kernels run a batch of `b` rollouts of `structure` on the batch path with
+    /// `threads` threads; an error for [`Kernels::Batch`] on a model the batch path does not
+    /// take. On [`Kernels::Auto`], a batch of no more samples than threads runs on the generic
+    /// path: each sample has a thread of its own there, where a group of lanes costs its thread
+    /// more than one sample does (the tail of a refinement, a lone goal).
+    fn batch_path(self, structure: &WhipModel, b: usize, threads: usize) -> Result<bool> {
         use crate::lanes::{lane_count, MAX_JOINTS};
         let fits = structure.n_joints() <= MAX_JOINTS;
         match self {
             Kernels::Generic => Ok(false),
-            Kernels::Auto => Ok(fits && lane_count() > 1),
+            Kernels::Auto => Ok(fits && lane_count() > 1 && b > threads),
             Kernels::Batch if fits => Ok(true),
             Kernels::Batch => Err(Error::value("kernels", format!("'auto' or 'generic' for a model of {} joints (the batch path takes at most {MAX_JOINTS})", structure.n_joints()), "'batch'")),
         }
@@ -284,12 +288,12 @@ fn prescribed_batch<P: JointPath<f64>>(
 ) -> Result<RolloutBatch> {
     models.check_batch(b)?;
     let structure = models.structure();
-    let batch_path = kernels.batch_path(structure)?;
+    let batch_path = kernels.batch_path(structure, b, pool_threads(threads)?)?;
     let generic = |ws: &mut Workspace<f64>, model: &WhipModel, i: usize| record(model, &mut Prescribed::new(model, ws, &path(i, model)), &x0(i), &opts);
     if !batch_path {
         return per_sample(models, b, &opts, threads, generic);
     }
-    let samples = per_group(models, b, threads, |members, lane_models| {
+    let groups = per_group(models, b, 1, threads, |members, lane_models, _| {
         let paths: Vec<P> = members.clone().zip(lane_models).map(|(i, model)| path(i, model)).collect();
         let states: Vec<Vec<f64>> = members.clone().map(&x0).collect();
         let job = PrescribedGroup { structure, models: lane_models, paths: &paths, x0: &states, opts: &opts };
@@ -300,30 +304,41 @@ fn prescribed_batch<P: JointPath<f64>>(
             members.zip(lane_models).map(|(i, model)| generic(&mut ws, model, i)).collect()
         })
     })?;
-    Ok(gather(b, &opts, samples))
+    Ok(gather(b, &opts, groups.into_iter().flatten().collect()))
 }
 
-/// `run(members, their models)` for every group of [`crate::lanes::lane_count`] consecutive
-/// samples of a batch of `b` (the last one partial), in parallel; the groups' results in order.
+/// `run(members, their models, part)` for every group of [`crate::lanes::lane_count`]
+/// consecutive samples of a batch of `b` (the last one partial) and every `part < parts`, in
+/// parallel; the results in the order of the groups, then the parts.
 fn per_group<R: Send>(
     models: &SampleModels<'_>,
     b: usize,
+    parts: usize,
     threads: Option<usize>,
-    run: impl Fn(std::ops::Range<usize>, &[&WhipModel]) -> Vec<R> + Sync,
-) -> Result<Vec<R>> {
+    run: impl Fn(std::ops::Range<usize>, &[&WhipModel], usize) -> Vec<R> + Sync,
+) -> Result<Vec<Vec<R>>> {
     let lanes = crate::lanes::lane_count();
-    let groups: Vec<Vec<R>> = with_threads(threads, || {
-        (0..b.div_ceil(lanes))
+    with_threads(threads, || {
+        (0..b.div_ceil(lanes) * parts)
             .into_par_iter()
-            .map(|g| {
+            .map(|task| {
+                let (g, part) = (task / parts, task % parts);
                 let members = g * lanes..((g + 1) * lanes).min(b);
                 let owned: Vec<_> = members.clone().map(|i| models.get(i)).collect();
                 let lane_models: Vec<&WhipModel> = owned.iter().map(|m| &**m).collect();
-                run(members, &lane_models)
+                run(members, &lane_models, part)
             })
             .collect()
-    })?;
-    Ok(groups.into_iter().flatten().collect())
+    })
+}
+
+/// The number of threads that [`with_threads`]`(threads, …)` runs on.
+fn pool_threads(threads: Option<usize>) -> Result<usize> {
+    match threads {
+        Some(n) => Ok(n),
+        None if rayon::current_thread_index().is_some() => Ok(rayon::current_num_threads()),
+        None => Ok(process_pool()?.current_num_threads()),
+    }
 }
 
 /// Whether a group of `members` samples runs on the batch path: always on [`Kernels::Batch`]; on
@@ -666,6 +681,12 @@ fn tip_jacobians(batch: usize, results: Vec<(Status, [f64; 3], Vec<f64>)>) -> Ti
 /// [`tangent::rollout_tip_jacobian`] of `b` samples, sample `i` on `models.get(i)` along
 /// `params(i)`, on `kernels`: on the batch path a group of [`crate::lanes::lane_count`]
 /// samples per task ([`crate::lanes::tangent`]), each with the generic bits.
+///
+/// Each task is one tangent rollout of its group (or sample, on the generic path) for a chunk
+/// of its parameters: [`tangent::CHUNK`] of them, or [`tangent::HALF`] when there are fewer
+/// groups than threads (the tail of a refinement, a lone goal), which then share each group's
+/// tangents. A dual's tangents are computed apart from each other, so the chunks give the same
+/// bits whatever their width, and the thread count changes no result.
 fn tip_jacobian_batch<'p>(
     kernels: Kernels,
     models: &SampleModels<'_>,
@@ -674,24 +695,44 @@ fn tip_jacobian_batch<'p>(
     opts: &RolloutOptions,
     threads: Option<usize>,
 ) -> Result<TipJacobian> {
+    use tangent::{chunks, rollout_jacobian_chunk, JacobianChunk, TipJacobianOfSample, CHUNK, HALF};
     models.check_batch(b)?;
     let structure = models.structure();
-    let generic = |i: usize| tangent::rollout_tip_jacobian(&models.get(i), params(i), opts);
-    let results: Vec<(Status, [f64; 3], Vec<f64>)> = if !kernels.batch_path(structure)? {
-        with_threads(threads, || (0..b).into_par_iter().map(generic).collect())?
+    let p = if b == 0 { 0 } else { params(0).len() };
+    let pool = pool_threads(threads)?;
+    let batch_path = kernels.batch_path(structure, b, pool)?;
+    let groups = if batch_path { b.div_ceil(crate::lanes::lane_count()) } else { b };
+    let width = if groups < pool { HALF } else { CHUNK };
+    let cols: Vec<std::ops::Range<usize>> = chunks(p, width).collect();
+    let generic = |i: usize, cols: std::ops::Range<usize>| {
+        if cols.len() <= HALF {
+            rollout_jacobian_chunk::<HALF>(&models.get(i), params(i), cols, opts)
+        } else {
+            rollout_jacobian_chunk::<CHUNK>(&models.get(i), params(i), cols, opts)
+        }
+    };
+    // Per task, the chunk of each of its samples; tasks in the order of their samples, then of
+    // their chunks.
+    let tasks: Vec<Vec<JacobianChunk>> = if !batch_path {
+        with_threads(threads, || (0..b * cols.len()).into_par_iter().map(|t| vec![generic(t / cols.len(), cols[t % cols.len()].clone())]).collect())?
     } else {
-        per_group(models, b, threads, |members, lane_models| {
+        per_group(models, b, cols.len(), threads, |members, lane_models, part| {
             let group_params: Vec<PathParams<'_>> = members.clone().map(&params).collect();
-            let job = crate::lanes::tangent::TipJacobianGroup { structure, models: lane_models, params: &group_params, opts };
-            match on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten() {
-                Some(samples) => samples.into_iter().map(tangent::TipJacobianOfSample::into_parts).collect(),
-                // A lone sample, or models the kernels cannot mix with the structure (never
-                // from `SampleModels`).
-                None => members.map(generic).collect(),
-            }
+            let job = crate::lanes::tangent::JacobianChunkGroup { structure, models: lane_models, params: &group_params, cols: cols[part].clone(), opts };
+            // A lone sample, or models the kernels cannot mix with the structure (never from
+            // `SampleModels`), on the generic path.
+            on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten().unwrap_or_else(|| members.map(|i| generic(i, cols[part].clone())).collect())
         })?
     };
-    Ok(tip_jacobians(b, results))
+    let mut samples: Vec<TipJacobianOfSample> = (0..b).map(|_| TipJacobianOfSample::unfinished(p)).collect();
+    let (mut tasks, mut first) = (tasks.into_iter().peekable(), 0);
+    while let Some(members) = tasks.peek().map(Vec::len) {
+        for part in tasks.by_ref().take(cols.len()) {
+            samples[first..first + members].iter_mut().zip(part).for_each(|(sample, chunk)| sample.record(chunk));
+        }
+        first += members;
+    }
+    Ok(tip_jacobians(b, samples.into_iter().map(TipJacobianOfSample::into_parts).collect()))
 }
 
 /// tip(T) (B, 3) and d tip(T)/dθ (B, 3, m, S) of θ-driven rollouts (exact, forward mode).

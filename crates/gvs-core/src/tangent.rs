@@ -27,6 +27,8 @@
 //!   the explicit terms are `ID_r − K q − D q̇`, `K q_r` and `D q̇_r`; L enters every table
 //!   (crate::ropes).
 
+use std::ops::Range;
+
 use nalgebra::{Matrix6, Vector3};
 
 use crate::actuation::{CubicSpline, FilteredSteps, JointPath};
@@ -42,6 +44,10 @@ use crate::scalar::{cholesky_solve, Columns, Dual, Real};
 
 /// Number of tangent directions carried per pass.
 pub const CHUNK: usize = 8;
+
+/// The narrower chunk of a batch that has fewer samples than threads (`crate::batch`): each
+/// sample's tangents then run as two rollouts of `HALF` in parallel.
+pub(crate) const HALF: usize = CHUNK / 2;
 
 /// Tip pose, `δ = log(goal⁻¹ g_tip(q))` and `dδ/dq` (6 × n, row-major):
 /// `dδ = T(−δ)⁻¹ J_body dq`, since `log(exp(δ) exp(ε)) = δ + T(−δ)⁻¹ ε + O(ε²)`.
@@ -184,26 +190,29 @@ impl PathParams<'_> {
     }
 }
 
-/// The joint path of `PathParams` with the parameters `first .. first + CHUNK` seeded as the
-/// tangents (the others constant).
-#[derive(Debug, Clone)]
-pub(crate) enum SeededPath {
-    /// θ through the filter.
-    Theta(FilteredSteps<Dual<CHUNK>>),
-    /// Spline knots.
-    Knots(CubicSpline<Dual<CHUNK>>),
+/// The columns of a Jacobian of `p` parameters that one tangent rollout computes, `width` at a
+/// time (the last chunk may be narrower).
+pub(crate) fn chunks(p: usize, width: usize) -> impl Iterator<Item = Range<usize>> {
+    (0..p).step_by(width.max(1)).map(move |first| first..(first + width).min(p))
 }
 
-impl SeededPath {
-    /// The path of `params` for `model` over `horizon` seconds, parameters `first ..` seeded.
-    pub(crate) fn new(model: &WhipModel, params: PathParams<'_>, first: usize, horizon: f64) -> Self {
+/// The joint path of `PathParams` with the parameters `cols` seeded as the tangents `0 ..
+/// cols.len()` of `Dual<N>` (the others constant, the remaining tangents zero).
+#[derive(Debug, Clone)]
+pub(crate) enum SeededPath<const N: usize> {
+    /// θ through the filter.
+    Theta(FilteredSteps<Dual<N>>),
+    /// Spline knots.
+    Knots(CubicSpline<Dual<N>>),
+}
+
+impl<const N: usize> SeededPath<N> {
+    /// The path of `params` for `model` over `horizon` seconds, parameters `cols` seeded.
+    pub(crate) fn new(model: &WhipModel, params: PathParams<'_>, cols: Range<usize>, horizon: f64) -> Self {
+        assert!(cols.len() <= N, "SeededPath: expected at most {N} seeded parameters, got {}", cols.len());
         let m = model.n_joints();
-        let seed = |values: &[f64]| -> Vec<Dual<CHUNK>> {
-            values
-                .iter()
-                .enumerate()
-                .map(|(i, &v)| if i >= first && i < first + CHUNK { Dual::variable(v, i - first) } else { Dual::constant(v) })
-                .collect()
+        let seed = |values: &[f64]| -> Vec<Dual<N>> {
+            values.iter().enumerate().map(|(i, &v)| if cols.contains(&i) { Dual::variable(v, i - cols.start) } else { Dual::constant(v) }).collect()
         };
         match params {
             PathParams::Theta { theta, segments } => SeededPath::Theta(FilteredSteps::new(&seed(theta), m, segments, horizon, model.description.actuation.filter_bandwidth)),
@@ -212,12 +221,35 @@ impl SeededPath {
     }
 }
 
-impl JointPath<Dual<CHUNK>> for SeededPath {
-    fn eval(&self, t: f64, q: &mut [Dual<CHUNK>], qd: &mut [Dual<CHUNK>], qdd: &mut [Dual<CHUNK>]) {
+impl<const N: usize> JointPath<Dual<N>> for SeededPath<N> {
+    fn eval(&self, t: f64, q: &mut [Dual<N>], qd: &mut [Dual<N>], qdd: &mut [Dual<N>]) {
         match self {
             SeededPath::Theta(path) => path.eval(t, q, qd, qdd),
             SeededPath::Knots(path) => path.eval(t, q, qd, qdd),
         }
+    }
+}
+
+/// What one tangent rollout gives of a sample's Jacobian: how it ended, `tip(T)` and the
+/// columns `cols` of `d tip(T) / d params` (3 × cols.len(), row-major); NaN if it failed.
+#[derive(Debug, Clone)]
+pub(crate) struct JacobianChunk {
+    cols: Range<usize>,
+    status: Status,
+    tip: [f64; 3],
+    jac: Vec<f64>,
+}
+
+impl JacobianChunk {
+    /// The chunk of the parameters `cols`, seeded as the first tangents of `tip`, from a rollout
+    /// that ended with `status` (`tip` is read only if it is ok).
+    pub(crate) fn new<const N: usize>(cols: Range<usize>, status: Status, tip: &Vector3<Dual<N>>) -> Self {
+        let w = cols.len();
+        if !status.is_ok() {
+            return JacobianChunk { cols, status, tip: [f64::NAN; 3], jac: vec![f64::NAN; 3 * w] };
+        }
+        let jac = (0..3).flat_map(|k| tip[k].eps[..w].iter().copied()).collect();
+        JacobianChunk { cols, status, tip: [tip[0].re(), tip[1].re(), tip[2].re()], jac }
     }
 }
 
@@ -236,25 +268,26 @@ impl TipJacobianOfSample {
         TipJacobianOfSample { status: Status::Ok, tip: [f64::NAN; 3], jac: vec![f64::NAN; 3 * p] }
     }
 
-    /// The rollout with the parameters `first ..` seeded ended with `status` and, if it is ok,
-    /// the tip position `tip()`: its tangents are those parameters' columns. A failed rollout
-    /// makes the whole sample NaN with its status, and later chunks change nothing.
-    pub(crate) fn record(&mut self, first: usize, status: Status, tip: impl FnOnce() -> Vector3<Dual<CHUNK>>) {
+    /// Whether every chunk recorded so far ended well (later chunks would change nothing else).
+    pub(crate) fn is_ok(&self) -> bool {
+        self.status.is_ok()
+    }
+
+    /// Adds a chunk's columns. Chunks are recorded in the order of their columns: a failed
+    /// rollout makes the whole sample NaN with its status, and later chunks change nothing.
+    pub(crate) fn record(&mut self, chunk: JacobianChunk) {
         if !self.status.is_ok() {
             return;
         }
         let p = self.jac.len() / 3;
-        if !status.is_ok() {
-            *self = TipJacobianOfSample { status, tip: [f64::NAN; 3], jac: vec![f64::NAN; 3 * p] };
+        if !chunk.status.is_ok() {
+            *self = TipJacobianOfSample { status: chunk.status, tip: [f64::NAN; 3], jac: vec![f64::NAN; 3 * p] };
             return;
         }
-        let tip_dual = tip();
-        self.status = status;
+        let w = chunk.cols.len();
+        self.tip = chunk.tip;
         for k in 0..3 {
-            self.tip[k] = tip_dual[k].re();
-            for i in first..p.min(first + CHUNK) {
-                self.jac[k * p + i] = tip_dual[k].eps[i - first];
-            }
+            self.jac[k * p + chunk.cols.start..k * p + chunk.cols.end].copy_from_slice(&chunk.jac[k * w..(k + 1) * w]);
         }
     }
 
@@ -264,11 +297,13 @@ impl TipJacobianOfSample {
     }
 }
 
-/// Runs one rollout along `path` (with its seeded tangents); returns how it ended and the final
-/// tip position as duals.
-fn tip_with_tangents<P: JointPath<Dual<CHUNK>>>(model: &WhipModel, path: &P, opts: &RolloutOptions) -> (Status, Vector3<Dual<CHUNK>>) {
-    let mut ws = TangentWorkspace::<CHUNK>::new(model);
-    let mut sys = Prescribed::new(model, &mut ws, path);
+/// One rollout with the parameters `cols` of `params` seeded as the tangents of `Dual<N>`:
+/// those columns of the sample's Jacobian.
+pub(crate) fn rollout_jacobian_chunk<const N: usize>(model: &WhipModel, params: PathParams<'_>, cols: Range<usize>, opts: &RolloutOptions) -> JacobianChunk {
+    let horizon = opts.steps as f64 * opts.dt;
+    let path = SeededPath::<N>::new(model, params, cols.clone(), horizon);
+    let mut ws = TangentWorkspace::<N>::new(model);
+    let mut sys = Prescribed::new(model, &mut ws, &path);
     let x0 = vec![Dual::constant(0.0); 2 * model.n_rope()];
     let mut q_end = Vec::new();
     let last = opts.n_frames() - 1;
@@ -277,22 +312,17 @@ fn tip_with_tangents<P: JointPath<Dual<CHUNK>>>(model: &WhipModel, path: &P, opt
             q_end = q.to_vec();
         }
     });
-    if !status.is_ok() {
-        return (status, Vector3::repeat(Dual::constant(f64::NAN)));
-    }
-    (status, tip_pose(model, &q_end).p)
+    let tip = if status.is_ok() { tip_pose(model, &q_end).p } else { Vector3::repeat(Dual::constant(f64::NAN)) };
+    JacobianChunk::new(cols, status, &tip)
 }
 
 /// `tip(T)` (3) and `d tip(T) / d params` (3 × P, row-major) of a prescribed-joint rollout
 /// from the hanging rest state. NaN where the rollout diverged.
 pub fn rollout_tip_jacobian(model: &WhipModel, params: PathParams<'_>, opts: &RolloutOptions) -> (Status, [f64; 3], Vec<f64>) {
-    let p = params.len();
-    let horizon = opts.steps as f64 * opts.dt;
-    let mut out = TipJacobianOfSample::unfinished(p);
-    for first in (0..p).step_by(CHUNK) {
-        let (status, tip) = tip_with_tangents(model, &SeededPath::new(model, params, first, horizon), opts);
-        out.record(first, status, || tip);
-        if !out.status.is_ok() {
+    let mut out = TipJacobianOfSample::unfinished(params.len());
+    for cols in chunks(params.len(), CHUNK) {
+        out.record(rollout_jacobian_chunk::<CHUNK>(model, params, cols, opts));
+        if !out.is_ok() {
             break;
         }
     }

@@ -18,6 +18,31 @@ fn results_are_identical_on_one_and_two_threads() {
     assert_eq!(ja, jb);
 }
 
+/// A Jacobian batch with fewer groups of samples than threads splits each group's tangents
+/// into two rollouts (`tangent::HALF` columns each): batches of 1 to 9 samples, every path and
+/// 1 to 3 threads, all the bits of the generic path on one thread (whole chunks of tangents).
+#[test]
+fn jacobians_split_across_threads_keep_their_bits() {
+    use gvs_core::batch::Kernels;
+    use gvs_core::ropes::SampleModels;
+    let model = WhipModel::whip20();
+    let models = SampleModels::shared(&model);
+    let theta = common::thetas(9, 5);
+    for b in [1, 2, 5, 9] {
+        let theta = &theta[..8 * b];
+        let want = batch::rollout_jacobian_theta_on(Kernels::Generic, &models, theta, 4, 1e-3, 120, Some(1)).unwrap();
+        for kernels in [Kernels::Generic, Kernels::Auto, Kernels::Batch] {
+            for threads in [1, 2, 3] {
+                let got = batch::rollout_jacobian_theta_on(kernels, &models, theta, 4, 1e-3, 120, Some(threads)).unwrap();
+                assert_eq!(got.status, want.status, "B = {b}, {kernels:?}, {threads} threads");
+                let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got.tip), bits(&want.tip), "tips, B = {b}, {kernels:?}, {threads} threads");
+                assert_eq!(bits(&got.jac), bits(&want.jac), "Jacobians, B = {b}, {kernels:?}, {threads} threads");
+            }
+        }
+    }
+}
+
 #[test]
 fn shapes_and_frames() {
     let model = WhipModel::whip20();

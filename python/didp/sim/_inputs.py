@@ -16,7 +16,8 @@ from didp._gvs import InvalidValueError
 F64 = npt.NDArray[np.float64]
 
 #: The values of ``kernels=`` (:func:`simulate`, :func:`simulate_joints`): ``"auto"`` (the batch
-#: path where the CPU has more than one lane, else the generic path), ``"generic"``, ``"batch"``.
+#: path where the CPU has more than one lane and the batch more samples than threads, else the
+#: generic path), ``"generic"``, ``"batch"``.
 KERNELS: tuple[str, ...] = _gvs.KERNELS
 
 

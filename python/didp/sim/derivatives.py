@@ -101,8 +101,10 @@ def rollout_jacobian(
         ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
             :func:`simulate` (the derivative is taken on each sample's own rope).
         kernels: one of :data:`KERNELS`, as in :func:`simulate`: ``"auto"`` runs the tangents
-            on the batch path (several samples per instruction) where it applies; each sample's
-            results are the same bits on either path.
+            on the batch path (several samples per instruction) where it applies; a batch of
+            fewer groups of samples than threads shares each group's tangents between two
+            rollouts. Each sample's results are the same bits on either path and any thread
+            count.
 
     Returns:
         ``(tip, jac)``: tip(T) (B, 3) [m] and d tip(T)/dθ (B, 3, m, S) [m/rad].

@@ -149,7 +149,8 @@ def simulate(
             sample. A row equal to the model's own parameters gives the same bits as None.
         kernels: one of :data:`KERNELS`. ``"auto"``: the batch path (several samples per
             instruction, :func:`lane_count`, each on its own rope) where the CPU has more than
-            one lane, else the generic path; ``"generic"`` or ``"batch"`` force one (the batch
+            one lane and the batch more samples than ``threads`` (fewer run faster one per
+            thread), else the generic path; ``"generic"`` or ``"batch"`` force one (the batch
             path takes models of at most 8 joints). Each sample's results are the same bits on
             both.
 

@@ -21,7 +21,7 @@ use crate::lanes::rollout::{joints_at, rk4_lanes, LaneMask, LaneRhs, LaneValues,
 use crate::model::WhipModel;
 use crate::rollout::RolloutOptions;
 use crate::scalar::Dual;
-use crate::tangent::{PathParams, SeededPath, TipJacobianOfSample, CHUNK};
+use crate::tangent::{JacobianChunk, PathParams, SeededPath, CHUNK};
 
 /// The tangents each inverse-dynamics pass carries ([`TangentLanes`]).
 const PASS: usize = 4;
@@ -31,6 +31,8 @@ const PASS: usize = 4;
 struct TangentLanes<'a, S: Simd, J, const N: usize, const FMA: bool> {
     values: LaneValues<'a, S>,
     paths: Vec<&'a J>,
+    /// The tangents that the paths seed (the first ones; the others stay zero).
+    seeded: usize,
     /// `q`, `q̇` (n) and `q̈_j` (m) as dual packs.
     q: Vec<DualPack<S, N>>,
     qd: Vec<DualPack<S, N>>,
@@ -52,13 +54,14 @@ struct TangentLanes<'a, S: Simd, J, const N: usize, const FMA: bool> {
 }
 
 impl<'a, S: Simd, J, const N: usize, const FMA: bool> TangentLanes<'a, S, J, N, FMA> {
-    fn new(simd: S, model: &WhipModel, ropes: &'a LaneRopes<S>, paths: Vec<&'a J>) -> Self {
+    fn new(simd: S, model: &WhipModel, ropes: &'a LaneRopes<S>, paths: Vec<&'a J>, seeded: usize) -> Self {
         let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
         let z = Pack::zero(simd);
         let d = DualPack::constant(z);
         TangentLanes {
             values: LaneValues::new(simd, model, ropes),
             paths,
+            seeded,
             q: vec![d; n],
             qd: vec![d; n],
             qdd_joints: vec![d; m],
@@ -130,8 +133,9 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S>
         }
         // Every tangent of a dual is computed apart from the others, so passes over a few
         // tangents at a time give the bits of one pass over all of them, with a fraction of the
-        // live registers (and of the code, inlined, to compile).
-        for first in (0..N).step_by(PASS) {
+        // live registers (and of the code, inlined, to compile). Tangents no path seeds are
+        // zero throughout: their passes are skipped (their `dID` stays zero).
+        for first in (0..self.seeded.min(N)).step_by(PASS) {
             for (dst, src) in self.pass_in.iter_mut().zip([&self.q, &self.qd, &self.qdd]) {
                 for (a, b) in dst.iter_mut().zip(src) {
                     *a = DualPack { re: b.re, eps: std::array::from_fn(|e| b.eps[first + e]) };
@@ -168,62 +172,61 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S>
     }
 }
 
-/// [`crate::tangent::rollout_tip_jacobian`] of a group of samples: lane l on `models[l]` (its
-/// rope; `structure` gives what the lanes share) with the joint path of `params[l]`, at most
-/// [`Pack::LANES`] samples; `None` when the models cannot share the kernels.
+/// [`crate::tangent::rollout_jacobian_chunk`] of a group of samples: lane l on `models[l]` (its
+/// rope; `structure` gives what the lanes share) with the joint path of `params[l]` and its
+/// parameters `cols` (at most [`CHUNK`]) seeded, at most [`Pack::LANES`] samples; `None` when
+/// the models cannot share the kernels.
 #[derive(Debug)]
-pub(crate) struct TipJacobianGroup<'a> {
+pub(crate) struct JacobianChunkGroup<'a> {
     pub(crate) structure: &'a WhipModel,
     pub(crate) models: &'a [&'a WhipModel],
     pub(crate) params: &'a [PathParams<'a>],
+    pub(crate) cols: std::ops::Range<usize>,
     pub(crate) opts: &'a RolloutOptions,
 }
 
-impl crate::lanes::LaneJob for TipJacobianGroup<'_> {
-    type Output = Option<Vec<TipJacobianOfSample>>;
+impl crate::lanes::LaneJob for JacobianChunkGroup<'_> {
+    type Output = Option<Vec<JacobianChunk>>;
 
     #[inline(always)]
     fn run<S: Simd, const FMA: bool>(self, simd: S) -> Self::Output {
-        let TipJacobianGroup { structure, models, params, opts } = self;
+        let JacobianChunkGroup { structure, models, params, cols, opts } = self;
         let ropes = LaneRopes::of(simd, structure, models)?;
         let (m, r) = (structure.n_joints(), structure.n_rope());
         let lanes = Pack::<S>::LANES;
         let reported = params.len().min(lanes);
         let p = params[0].len();
         assert!(
-            reported >= 1 && m <= MAX_JOINTS && models.len() == params.len() && params.iter().all(|x| x.len() == p),
-            "TipJacobianGroup: expected 1 to {lanes} samples of {p} parameters, at most {MAX_JOINTS} joints, a model per sample"
+            reported >= 1 && m <= MAX_JOINTS && models.len() == params.len() && params.iter().all(|x| x.len() == p) && cols.end <= p && cols.len() <= CHUNK,
+            "JacobianChunkGroup: expected 1 to {lanes} samples of {p} parameters, at most {CHUNK} of them seeded, at most {MAX_JOINTS} joints, a model per sample"
         );
         let lane = |l: usize| l.min(reported - 1);
         let horizon = opts.steps as f64 * opts.dt;
-        let mut out: Vec<TipJacobianOfSample> = (0..reported).map(|_| TipJacobianOfSample::unfinished(p)).collect();
         let last = opts.n_frames() - 1;
-        for first in (0..p).step_by(CHUNK) {
-            let paths: Vec<SeededPath> = (0..lanes).map(|l| SeededPath::new(models[lane(l)], params[lane(l)], first, horizon)).collect();
-            let mut sys = TangentLanes::<S, SeededPath, CHUNK, FMA>::new(simd, structure, &ropes, paths.iter().collect());
-            let x0 = vec![DualPack::constant(Pack::zero(simd)); 2 * r];
-            let zero = Dual::constant(0.0);
-            let mut q_end = vec![vec![zero; structure.ndof()]; reported];
-            let status = rk4_lanes(structure, &mut sys, x0, reported, opts, |status, frame, t, x, _| {
-                if frame != last {
-                    return;
-                }
-                for (l, q) in q_end.iter_mut().enumerate() {
-                    if status[l].is_none() {
-                        // Prescribed::full_state
-                        let (mut qd, mut qdd) = ([zero; MAX_JOINTS], [zero; MAX_JOINTS]);
-                        paths[l].eval(t, &mut q[..m], &mut qd[..m], &mut qdd[..m]);
-                        for i in 0..r {
-                            q[m + i] = PackNumber::lane(&x[i], l);
-                        }
+        let paths: Vec<SeededPath<CHUNK>> = (0..lanes).map(|l| SeededPath::new(models[lane(l)], params[lane(l)], cols.clone(), horizon)).collect();
+        let mut sys = TangentLanes::<S, SeededPath<CHUNK>, CHUNK, FMA>::new(simd, structure, &ropes, paths.iter().collect(), cols.len());
+        let x0 = vec![DualPack::constant(Pack::zero(simd)); 2 * r];
+        let zero = Dual::constant(0.0);
+        let mut q_end = vec![vec![zero; structure.ndof()]; reported];
+        let status = rk4_lanes(structure, &mut sys, x0, reported, opts, |status, frame, t, x, _| {
+            if frame != last {
+                return;
+            }
+            for (l, q) in q_end.iter_mut().enumerate() {
+                if status[l].is_none() {
+                    // Prescribed::full_state
+                    let (mut qd, mut qdd) = ([zero; MAX_JOINTS], [zero; MAX_JOINTS]);
+                    paths[l].eval(t, &mut q[..m], &mut qd[..m], &mut qdd[..m]);
+                    for i in 0..r {
+                        q[m + i] = PackNumber::lane(&x[i], l);
                     }
                 }
-            });
-            for (l, (sample, st)) in out.iter_mut().zip(status).enumerate() {
-                sample.record(first, st, || tip_pose(models[l], &q_end[l]).p);
             }
-        }
-        Some(out)
+        });
+        Some(status.into_iter().enumerate().map(|(l, st)| {
+            let tip = if st.is_ok() { tip_pose(models[l], &q_end[l]).p } else { nalgebra::Vector3::repeat(Dual::constant(f64::NAN)) };
+            JacobianChunk::new(cols.clone(), st, &tip)
+        }).collect())
     }
 }
 
@@ -233,34 +236,41 @@ mod tests {
     use crate::lanes::{LaneJob, WithFma};
     use crate::ropes::SampleModels;
     use crate::simd::{simd_level, SimdLevel};
-    use crate::tangent::rollout_tip_jacobian;
+    use crate::tangent::{chunks, rollout_tip_jacobian, TipJacobianOfSample, HALF};
     use crate::testing::uniform;
 
     fn bits(x: &[f64]) -> Vec<u64> {
         x.iter().map(|v| v.to_bits()).collect()
     }
 
-    /// Every group of `lanes` samples through `run` against the generic Jacobian of each sample:
-    /// the same status and bits.
-    fn assert_generic_bits(models: &SampleModels<'_>, params: &[PathParams<'_>], opts: &RolloutOptions, lanes: usize, run: &dyn Fn(TipJacobianGroup<'_>) -> Option<Vec<TipJacobianOfSample>>) {
+    /// Every group of `lanes` samples through `run`, its parameters in chunks of `CHUNK` and of
+    /// `HALF` columns, against the generic Jacobian of each sample: the same status and bits.
+    fn assert_generic_bits(models: &SampleModels<'_>, params: &[PathParams<'_>], opts: &RolloutOptions, lanes: usize, run: &dyn Fn(JacobianChunkGroup<'_>) -> Option<Vec<JacobianChunk>>) {
         let structure = models.structure();
+        let p = params[0].len();
         for (g, group) in params.chunks(lanes).enumerate() {
             let owned: Vec<_> = (0..group.len()).map(|l| models.get(g * lanes + l)).collect();
             let refs: Vec<&WhipModel> = owned.iter().map(|m| &**m).collect();
-            let got = run(TipJacobianGroup { structure, models: &refs, params: group, opts }).expect("one structure");
-            for (l, sample) in got.into_iter().enumerate() {
-                let (status, tip, jac) = sample.into_parts();
-                let (want_status, want_tip, want_jac) = rollout_tip_jacobian(refs[l], group[l], opts);
-                let i = g * lanes + l;
-                assert_eq!(status, want_status, "sample {i}");
-                assert_eq!(bits(&tip), bits(&want_tip), "tip of sample {i}");
-                assert_eq!(bits(&jac), bits(&want_jac), "Jacobian of sample {i}");
+            for width in [CHUNK, HALF] {
+                let mut got: Vec<TipJacobianOfSample> = (0..group.len()).map(|_| TipJacobianOfSample::unfinished(p)).collect();
+                for cols in chunks(p, width) {
+                    let chunk = run(JacobianChunkGroup { structure, models: &refs, params: group, cols, opts }).expect("one structure");
+                    got.iter_mut().zip(chunk).for_each(|(sample, c)| sample.record(c));
+                }
+                for (l, sample) in got.into_iter().enumerate() {
+                    let (status, tip, jac) = sample.into_parts();
+                    let (want_status, want_tip, want_jac) = rollout_tip_jacobian(refs[l], group[l], opts);
+                    let i = g * lanes + l;
+                    assert_eq!(status, want_status, "sample {i}, chunks of {width}");
+                    assert_eq!(bits(&tip), bits(&want_tip), "tip of sample {i}, chunks of {width}");
+                    assert_eq!(bits(&jac), bits(&want_jac), "Jacobian of sample {i}, chunks of {width}");
+                }
             }
         }
     }
 
-    /// θ of 6 segments (12 parameters: a full chunk of tangents and a partial one) and spline
-    /// knots, on a ragged batch of mixed ropes where fast samples stop early at different steps:
+    /// θ of 6 segments (12 parameters: a full chunk of tangents and a partial one, or three
+    /// half chunks) and spline knots, on a ragged batch of mixed ropes where fast samples stop early at different steps:
     /// each lane's tip, Jacobian and status are the generic ones bit for bit, on every
     /// instruction set the CPU has and the scalar fallback.
     #[test]
@@ -283,7 +293,7 @@ mod tests {
         let splines: Vec<PathParams<'_>> = knots.chunks(6).map(|v| PathParams::Knots { times: &times, values: v }).collect();
         let stopped = thetas.iter().enumerate().filter(|(i, p)| !rollout_tip_jacobian(&models.get(*i), **p, &opts).0.is_ok()).count();
         assert!(0 < stopped && stopped < batch, "{stopped} of {batch} θ rollouts stopped early");
-        let check = |lanes: usize, run: &dyn Fn(TipJacobianGroup<'_>) -> Option<Vec<TipJacobianOfSample>>| {
+        let check = |lanes: usize, run: &dyn Fn(JacobianChunkGroup<'_>) -> Option<Vec<JacobianChunk>>| {
             assert_generic_bits(&models, &thetas, &opts, lanes, run);
             assert_generic_bits(&models, &splines, &opts, lanes, run);
         };
