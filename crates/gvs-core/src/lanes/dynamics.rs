@@ -12,8 +12,7 @@
 
 use crate::gram::CHUNK;
 use crate::kinematics::MAGNUS_C;
-use crate::lanes::pack::{MAX_LANES, PackNumber, ad, ad_col, add6, coadj, dexp_dot_apply, exp_and_dexp, identity, mul_mtv, scale6, splat3, splat_pose, sub6, unit6, Pack, Pose, Tw};
-use crate::lie::exp_so3;
+use crate::lanes::pack::{MAX_LANES, PackNumber, ad, joint_rotation, ad_col, add6, coadj, dexp_dot_apply, exp_and_dexp, identity, mul_mtv, scale6, splat3, splat_pose, sub6, unit6, Pack, Pose, Tw};
 use crate::model::{MagnusStep, WhipModel};
 use pulp::Simd;
 
@@ -341,19 +340,7 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneR
     for (i, joint) in model.joints.iter().enumerate() {
         let axis = splat3(simd, [joint.axis[0], joint.axis[1], joint.axis[2]]);
         let s = [axis[0], axis[1], axis[2], z, z, z];
-        // exp_so3 branches on the angle, so each lane's rotation is the f64 code's.
-        let mut rotations = [[[0.0; MAX_LANES]; 3]; 3];
-        for (l, &angle) in q[i].lanes().iter().enumerate() {
-            let rotation = exp_so3(&(joint.axis * angle));
-            for (a, row) in rotations.iter_mut().enumerate() {
-                for (b, x) in row.iter_mut().enumerate() {
-                    x[l] = rotation[(a, b)];
-                }
-            }
-        }
-        let lanes = Pack::<S>::LANES;
-        let rot = |a: usize, b: usize| Pack::from_lanes(simd, &rotations[a][b][..lanes]);
-        let gs = Pose { r: [[rot(0, 0), rot(0, 1), rot(0, 2)], [rot(1, 0), rot(1, 1), rot(1, 2)], [rot(2, 0), rot(2, 1), rot(2, 2)]], p: [z; 3] };
+        let gs = Pose { r: joint_rotation::<S, Pack<S>>(&joint.axis, q[i]), p: [z; 3] };
         for (k, sk) in s.iter().enumerate() {
             ws.jac[k * n + i] += *sk;
         }

@@ -15,7 +15,7 @@ use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 
 use pulp::Simd;
 
-use crate::lie::{ExpCoeffs, H4, H5, SERIES_BELOW};
+use crate::lie::{exp_so3, ExpCoeffs, H4, H5, SERIES_BELOW};
 use crate::scalar::Real;
 
 /// The 3 × 3 matrix with entries `$e` for `($i, $j)` = (0, 0) … (2, 2), written out: closures
@@ -257,6 +257,26 @@ pub type V3<P> = [P; 3];
 pub type Tw<P> = [P; 6];
 /// A 3 × 3 matrix of lane numbers, row by row.
 pub type M3<P> = [[P; 3]; 3];
+
+/// The rotation `exp(axis q)` of a revolute joint, lane by lane by the generic code (whose
+/// exponential branches on the angle): `exp_so3(axis.map(T::cst) · q)`.
+#[inline(always)]
+pub(crate) fn joint_rotation<S: Simd, P: PackNumber<S>>(axis: &nalgebra::Vector3<f64>, angle: P) -> M3<P> {
+    let zero = <P::Scalar as num_traits::Zero>::zero();
+    let mut entries = [[[zero; MAX_LANES]; 3]; 3];
+    let lanes = Pack::<S>::LANES;
+    for l in 0..lanes {
+        let rotation = exp_so3(&(axis.map(P::Scalar::cst) * angle.lane(l)));
+        for (a, row) in entries.iter_mut().enumerate() {
+            for (b, x) in row.iter_mut().enumerate() {
+                x[l] = rotation[(a, b)];
+            }
+        }
+    }
+    let simd = angle.simd();
+    let at = |a: usize, b: usize| P::from_scalars(simd, &entries[a][b][..lanes]);
+    [[at(0, 0), at(0, 1), at(0, 2)], [at(1, 0), at(1, 1), at(1, 2)], [at(2, 0), at(2, 1), at(2, 2)]]
+}
 
 /// A pose of lane numbers: rotation and translation.
 #[derive(Debug, Clone, Copy)]

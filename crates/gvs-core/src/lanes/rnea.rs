@@ -13,10 +13,9 @@
 use pulp::Simd;
 
 use crate::lanes::dynamics::{zanna_strains, LaneRopes};
-use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, dexp_dot_apply, dot3, exp_and_dexp, mul_mtv, times6, Dexp, Pack, PackNumber, Pose, Tw, MAX_LANES, M3};
-use crate::lie::{exp_so3, Se3};
+use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, dexp_dot_apply, dot3, exp_and_dexp, joint_rotation, mul_mtv, times6, Dexp, Pack, PackNumber, Pose, Tw};
+use crate::lie::Se3;
 use crate::model::WhipModel;
-use crate::scalar::Real;
 
 /// Pose, twist and acceleration of the walk's current site (as [`crate::kinematics::Frame`]).
 #[derive(Clone, Copy)]
@@ -51,26 +50,6 @@ impl<P: Lane> RneaLanes<P> {
     pub(crate) fn new() -> Self {
         RneaLanes { joints: Vec::new(), rope: Vec::new() }
     }
-}
-
-/// The rotation `exp(axis q)` of a revolute joint, lane by lane by the generic code (whose
-/// exponential branches on the angle): `exp_so3(axis.map(T::cst) · q)`.
-#[inline(always)]
-fn joint_rotation<S: Simd, P: PackNumber<S>>(axis: &nalgebra::Vector3<f64>, angle: P) -> M3<P> {
-    let zero = <P::Scalar as num_traits::Zero>::zero();
-    let mut entries = [[[zero; MAX_LANES]; 3]; 3];
-    let lanes = Pack::<S>::LANES;
-    for l in 0..lanes {
-        let rotation = exp_so3(&(axis.map(P::Scalar::cst) * angle.lane(l)));
-        for (a, row) in entries.iter_mut().enumerate() {
-            for (b, x) in row.iter_mut().enumerate() {
-                x[l] = rotation[(a, b)];
-            }
-        }
-    }
-    let simd = angle.simd();
-    let at = |a: usize, b: usize| P::from_scalars(simd, &entries[a][b][..lanes]);
-    [[at(0, 0), at(0, 1), at(0, 2)], [at(1, 0), at(1, 1), at(1, 2)], [at(2, 0), at(2, 1), at(2, 2)]]
 }
 
 /// `kinematics::advance_joint_common` without a Jacobian: `S q̇` = `s_qd`, `S q̈ + Ṡ q̇` =
