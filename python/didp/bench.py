@@ -66,15 +66,10 @@ def _pct(x: np.ndarray, q: float) -> float:
 # sim: rollouts per second
 
 
-def _time_batch(theta: np.ndarray, repeat: int, threads: int, kernels: str) -> dict[str, float]:
-    """The best of ``repeat`` timings of one batch of rollouts."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        sim.simulate(theta, record_every=10, threads=threads, kernels=kernels)
-        best = min(best, time.perf_counter() - t0)
-    return {"seconds_per_batch": best, "rollouts_per_second": len(theta) / best,
-            "ms_per_rollout_per_thread": 1e3 * best * threads / len(theta)}
+def _rates(theta: np.ndarray, seconds: float, threads: int) -> dict[str, float]:
+    """A batch's timing as rates."""
+    return {"seconds_per_batch": seconds, "rollouts_per_second": len(theta) / seconds,
+            "ms_per_rollout_per_thread": 1e3 * seconds * threads / len(theta)}
 
 
 def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
@@ -83,27 +78,36 @@ def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
     one rollout with exact d tip(T)/dθ.
 
     ``threads_1`` and ``threads_2`` are what ``simulate`` runs by default (the batch path where
-    there is one); ``paths`` holds both paths' timings.
+    there is one); ``paths`` holds both paths' timings, the best of ``repeat`` rounds. Each round
+    runs every path and thread count once, so that a shared machine's changing speed meets both
+    paths; the batch path's speed-ups are the medians of the rounds' ratios.
     """
     theta = sim.sample_theta(batch, seed)
     sim.simulate(theta[:2], record_every=10)  # warm-up (page faults, thread pools)
     results: dict[str, Any] = {"batch": batch, "repeat": repeat, "machine": _machine(),
                                "simd": sim.simd_level(), "lanes": sim.lane_count(), "paths": {}}
     paths = ("batch", "generic") if sim.lane_count() > 1 else ("generic",)
+    runs: dict[tuple[str, int], list[float]] = {(k, t): [] for k in paths for t in (1, 2)}
+    for _ in range(repeat):
+        for (kernels, threads), times in runs.items():
+            t0 = time.perf_counter()
+            sim.simulate(theta, record_every=10, threads=threads, kernels=kernels)
+            times.append(time.perf_counter() - t0)
     for kernels in paths:
-        results["paths"][kernels] = {f"threads_{t}": _time_batch(theta, repeat, t, kernels) for t in (1, 2)}
+        results["paths"][kernels] = {f"threads_{t}": _rates(theta, min(runs[kernels, t]), t) for t in (1, 2)}
     default = results["paths"][paths[0]]
     results |= default
     results["speedup_2_threads"] = default["threads_1"]["seconds_per_batch"] / default["threads_2"]["seconds_per_batch"]
     if "batch" in results["paths"]:
-        generic = results["paths"]["generic"]
-        results["batch_path_speedup"] = {t: generic[t]["seconds_per_batch"] / default[t]["seconds_per_batch"]
-                                         for t in ("threads_1", "threads_2")}
+        results["batch_path_speedup"] = {
+            f"threads_{t}": float(np.median([g / b for g, b in zip(runs["generic", t], runs["batch", t], strict=True)]))
+            for t in (1, 2)}
     # Exact d tip(T)/dθ (8 forward-mode tangents) on one thread, on each path: a batch of 8 (two
     # groups of lanes on AVX2, one on AVX-512), the paths alternated in each of `repeat` rounds so
     # that a shared machine's changing speed meets both; the best time of each, and the median
     # of the rounds' ratios.
     jacobian_batch = theta[:8]
+    results["jacobian_batch"] = len(jacobian_batch)
     seconds: dict[str, list[float]] = {kernels: [] for kernels in paths}
     for _ in range(repeat):
         for kernels in paths:
@@ -138,8 +142,9 @@ def print_sim(r: dict[str, Any]) -> None:
     print(f"  speed-up on 2 threads: {r['speedup_2_threads']:.2f}x")
     if "batch_path_speedup" in r:
         s = r["batch_path_speedup"]
-        print(f"  batch path against the generic path: {s['threads_1']:.2f}x on 1 thread, {s['threads_2']:.2f}x on 2")
-    print("rollout + exact d tip(T)/dθ (8 tangents), 1 thread, batch of 8:")
+        print(f"  batch path against the generic path: {s['threads_1']:.2f}x on 1 thread, {s['threads_2']:.2f}x on 2 "
+              "(medians of the alternated rounds)")
+    print(f"rollout + exact d tip(T)/dθ (8 tangents), 1 thread, batch of {r['jacobian_batch']}:")
     for kernels, x in r["jacobian_paths"].items():
         print(f"  {kernels + ' path,':14s} {x['jacobians_per_second']:8.2f} Jacobians/s  ({x['ms_per_jacobian']:.1f} ms each)")
     if "jacobian_batch_path_speedup" in r:
