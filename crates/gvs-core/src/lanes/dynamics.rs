@@ -272,31 +272,48 @@ fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, site: usize, fr
 
 /// The upper triangle of `Σ_r a_rᵀ a_r` over the `m` rows of `rows` (m × n) into `gram`, each
 /// entry summed over the rows in order from +0 (as the SIMD Gram kernel, [`crate::gram`]), in
-/// 4 × 4 blocks of entries held in registers while the rows stream past.
+/// 4 × 4 blocks of entries held in registers while the rows stream past (on the diagonal, the
+/// block's upper triangle).
 #[inline(always)]
 fn gram_upper<S: Simd, const FMA: bool>(rows: &[Pack<S>], m: usize, n: usize, gram: &mut [Pack<S>]) {
     const B: usize = 4;
     let z = rows[0].like(0.0);
     let at = |row: &[Pack<S>], c: usize| if c < n { row[c] } else { z };
     for i0 in (0..n).step_by(B) {
-        for j0 in (i0..n).step_by(B) {
-            let mut acc = [[z; B]; B];
-            let mut add = |a: [Pack<S>; B], b: [Pack<S>; B]| {
-                for (acc_i, &ai) in acc.iter_mut().zip(&a) {
-                    for (x, &bj) in acc_i.iter_mut().zip(&b) {
-                        *x = gram_add::<S, FMA>(ai, bj, *x);
+        if i0 + B <= n {
+            // The whole block on the diagonal: its upper triangle only, 10 entries of 16.
+            const UPPER: usize = B * (B + 1) / 2;
+            let mut acc = [z; UPPER];
+            for row in rows.chunks_exact(n).take(m) {
+                let a = [row[i0], row[i0 + 1], row[i0 + 2], row[i0 + 3]];
+                let mut k = 0;
+                for ii in 0..B {
+                    for jj in ii..B {
+                        acc[k] = gram_add::<S, FMA>(a[ii], a[jj], acc[k]);
+                        k += 1;
                     }
                 }
-            };
+            }
+            let mut k = 0;
+            for ii in 0..B {
+                for jj in ii..B {
+                    gram[(i0 + ii) * n + i0 + jj] = acc[k];
+                    k += 1;
+                }
+            }
+        }
+        let first = if i0 + B <= n { i0 + B } else { i0 };
+        for j0 in (first..n).step_by(B) {
+            let mut acc = [[z; B]; B];
             if j0 + B <= n {
-                // A whole block (i0 ≤ j0): fixed-size slices, no checks per load.
+                // A whole block (i0 < j0): fixed-size slices, no checks per load.
                 for row in rows.chunks_exact(n).take(m) {
                     let (a, b) = (&row[i0..i0 + B], &row[j0..j0 + B]);
-                    add([a[0], a[1], a[2], a[3]], [b[0], b[1], b[2], b[3]]);
+                    gram_block_add::<S, FMA>(&mut acc, [a[0], a[1], a[2], a[3]], [b[0], b[1], b[2], b[3]]);
                 }
             } else {
                 for row in rows.chunks_exact(n).take(m) {
-                    add([at(row, i0), at(row, i0 + 1), at(row, i0 + 2), at(row, i0 + 3)], [at(row, j0), at(row, j0 + 1), at(row, j0 + 2), at(row, j0 + 3)]);
+                    gram_block_add::<S, FMA>(&mut acc, [at(row, i0), at(row, i0 + 1), at(row, i0 + 2), at(row, i0 + 3)], [at(row, j0), at(row, j0 + 1), at(row, j0 + 2), at(row, j0 + 3)]);
                 }
             }
             for (ii, acc_i) in acc.iter().enumerate() {
@@ -307,6 +324,17 @@ fn gram_upper<S: Simd, const FMA: bool>(rows: &[Pack<S>], m: usize, n: usize, gr
                     }
                 }
             }
+        }
+    }
+}
+
+/// One row's terms `acc[i][j] += a[i] b[j]` of a 4 × 4 block of the Gram. A function, not a
+/// closure: a closure this size may be called outlined, compiled without the target features.
+#[inline(always)]
+fn gram_block_add<S: Simd, const FMA: bool>(acc: &mut [[Pack<S>; 4]; 4], a: [Pack<S>; 4], b: [Pack<S>; 4]) {
+    for (acc_i, &ai) in acc.iter_mut().zip(&a) {
+        for (x, &bj) in acc_i.iter_mut().zip(&b) {
+            *x = gram_add::<S, FMA>(ai, bj, *x);
         }
     }
 }
