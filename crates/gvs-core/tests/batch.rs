@@ -20,24 +20,39 @@ fn results_are_identical_on_one_and_two_threads() {
 
 /// A Jacobian batch with fewer groups of samples than threads splits each group's tangents
 /// into two rollouts (`tangent::HALF` columns each): batches of 1 to 9 samples, every path and
-/// 1 to 3 threads, all the bits of the generic path on one thread (whole chunks of tangents).
+/// 1 to 3 threads, all the bits of `tangent::rollout_tip_jacobian` (each sample alone, in
+/// chunks of 8 tangents).
 #[test]
 fn jacobians_split_across_threads_keep_their_bits() {
     use gvs_core::batch::Kernels;
     use gvs_core::ropes::SampleModels;
+    use gvs_core::tangent::{rollout_tip_jacobian, PathParams};
     let model = WhipModel::whip20();
     let models = SampleModels::shared(&model);
-    let theta = common::thetas(9, 5);
-    for b in [1, 2, 5, 9] {
-        let theta = &theta[..8 * b];
-        let want = batch::rollout_jacobian_theta_on(Kernels::Generic, &models, theta, 4, 1e-3, 120, Some(1)).unwrap();
-        for kernels in [Kernels::Generic, Kernels::Auto, Kernels::Batch] {
-            for threads in [1, 2, 3] {
-                let got = batch::rollout_jacobian_theta_on(kernels, &models, theta, 4, 1e-3, 120, Some(threads)).unwrap();
-                assert_eq!(got.status, want.status, "B = {b}, {kernels:?}, {threads} threads");
-                let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&got.tip), bits(&want.tip), "tips, B = {b}, {kernels:?}, {threads} threads");
-                assert_eq!(bits(&got.jac), bits(&want.jac), "Jacobians, B = {b}, {kernels:?}, {threads} threads");
+    // θ of 4 segments (8 parameters: one chunk, or two halves) and of 6 (12: a chunk and a
+    // partial one of 4 columns, or three halves).
+    let theta4 = common::thetas(9, 5);
+    let theta6: Vec<f64> = common::uniform(9 * 12, 6).iter().map(|u| 1.5 * (2.0 * u - 1.0)).collect();
+    for (segments, theta) in [(4, &theta4), (6, &theta6)] {
+        for b in [1, 2, 5, 9] {
+            let theta = &theta[..2 * segments * b];
+            // The reference: each sample alone, its chunks of 8 tangents one after the other.
+            let opts = RolloutOptions::new(1e-3, 120.0 * 1e-3, 120).unwrap();
+            let per_sample: Vec<_> = theta.chunks(2 * segments).map(|t| rollout_tip_jacobian(&model, PathParams::Theta { theta: t, segments }, &opts)).collect();
+            let want = batch::TipJacobian {
+                tip: per_sample.iter().flat_map(|s| s.1).collect(),
+                jac: per_sample.iter().flat_map(|s| s.2.iter().copied()).collect(),
+                status: per_sample.iter().map(|s| s.0.clone()).collect(),
+            };
+            for kernels in [Kernels::Generic, Kernels::Auto, Kernels::Batch] {
+                for threads in [1, 2, 3] {
+                    let got = batch::rollout_jacobian_theta_on(kernels, &models, theta, segments, 1e-3, 120, Some(threads)).unwrap();
+                    let case = format!("{segments} segments, B = {b}, {kernels:?}, {threads} threads");
+                    assert_eq!(got.status, want.status, "{case}");
+                    let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&got.tip), bits(&want.tip), "tips, {case}");
+                    assert_eq!(bits(&got.jac), bits(&want.jac), "Jacobians, {case}");
+                }
             }
         }
     }
