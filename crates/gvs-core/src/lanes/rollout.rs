@@ -40,6 +40,7 @@ pub(crate) struct LaneValues<'r, S: Simd> {
     pub(crate) qdd_joints: Vec<Pack<S>>,
 }
 
+/// The lanes where `x > 0` fails (NaN included), as in `scalar::cholesky_in_place`.
 #[inline(always)]
 fn not_positive<S: Simd>(x: Pack<S>) -> LaneMask {
     let mut mask = 0;
