@@ -79,22 +79,31 @@ fn cholesky_lanes<S: Simd>(a: &mut [Pack<S>], n: usize) -> LaneMask {
     failed
 }
 
-/// `scalar::cholesky_solve` on every lane.
+/// `scalar::cholesky_solve` of the `N` right-hand sides of `b` with the factor `l` (n × n) on
+/// every lane: the operations of `Columns<N>` there (`N` = 1: of a plain vector).
 #[inline(always)]
-fn cholesky_solve_lanes<S: Simd>(l: &[Pack<S>], n: usize, b: &mut [Pack<S>]) {
+pub(crate) fn cholesky_solve_columns<S: Simd, const N: usize>(l: &[Pack<S>], n: usize, b: &mut [[Pack<S>; N]]) {
     for i in 0..n {
         let mut s = b[i];
         for k in 0..i {
-            s -= b[k] * l[i * n + k];
+            let lik = l[i * n + k];
+            for e in 0..N {
+                s[e] -= b[k][e] * lik;
+            }
         }
-        b[i] = s / l[i * n + i];
+        let d = l[i * n + i];
+        b[i] = s.map(|x| x / d);
     }
     for i in (0..n).rev() {
         let mut s = b[i];
         for k in i + 1..n {
-            s -= b[k] * l[k * n + i];
+            let lki = l[k * n + i];
+            for e in 0..N {
+                s[e] -= b[k][e] * lki;
+            }
         }
-        b[i] = s / l[i * n + i];
+        let d = l[i * n + i];
+        b[i] = s.map(|x| x / d);
     }
 }
 
@@ -132,7 +141,7 @@ impl<'r, S: Simd> LaneValues<'r, S> {
             self.a[i * r..(i + 1) * r].copy_from_slice(&row[m..]);
         }
         let failed = cholesky_lanes(&mut self.a, r);
-        cholesky_solve_lanes(&self.a, r, &mut self.b);
+        cholesky_solve_columns(&self.a, r, self.b.as_chunks_mut::<1>().0);
         qdd_rope.copy_from_slice(&self.b);
         for j in 0..m {
             let row = &mass[j * n..(j + 1) * n];
@@ -171,6 +180,20 @@ pub(crate) fn joints_at<S: Simd, P: PackNumber<S>, J: JointPath<P::Scalar>>(path
         q[j] = P::from_scalars(simd, &values[0][j][..lanes]);
         qd[j] = P::from_scalars(simd, &values[1][j][..lanes]);
         qdd[j] = P::from_scalars(simd, &values[2][j][..lanes]);
+    }
+}
+
+/// `integrate::Prescribed::full_state` of lane `l` at `t`: the joints from its `path`, the rope
+/// from its lane of the state `x` (2r), into `q` and `qd` (n each).
+#[inline(always)]
+pub(crate) fn lane_full_state<S: Simd, P: PackNumber<S>, J: JointPath<P::Scalar>>(path: &J, t: f64, x: &[P], l: usize, q: &mut [P::Scalar], qd: &mut [P::Scalar]) {
+    let r = x.len() / 2;
+    let m = q.len() - r;
+    let mut qdd = [<P::Scalar as num_traits::Zero>::zero(); MAX_JOINTS];
+    path.eval(t, &mut q[..m], &mut qd[..m], &mut qdd[..m]);
+    for i in 0..r {
+        q[m + i] = x[i].lane(l);
+        qd[m + i] = x[r + i].lane(l);
     }
 }
 
@@ -242,13 +265,7 @@ pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(
             if status[l].is_some() {
                 continue;
             }
-            // Prescribed::full_state
-            let mut qdd = [0.0; MAX_JOINTS];
-            path.eval(t, &mut q_l[..m], &mut qd_l[..m], &mut qdd[..m]);
-            for i in 0..r {
-                q_l[m + i] = x[i].lanes()[l];
-                qd_l[m + i] = x[r + i].lanes()[l];
-            }
+            lane_full_state(*path, t, x, l, &mut q_l, &mut qd_l);
             for (t, p) in tau_l.iter_mut().zip(torque) {
                 *t = p.lanes()[l];
             }

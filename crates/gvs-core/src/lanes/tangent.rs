@@ -15,9 +15,9 @@ use crate::actuation::JointPath;
 use crate::kinematics::tip_pose;
 use crate::lanes::dual::DualPack;
 use crate::lanes::dynamics::LaneRopes;
-use crate::lanes::pack::{Pack, PackNumber};
+use crate::lanes::pack::Pack;
 use crate::lanes::rnea::{rnea_lanes, RneaLanes};
-use crate::lanes::rollout::{joints_at, rk4_lanes, LaneMask, LaneRhs, LaneValues, MAX_JOINTS};
+use crate::lanes::rollout::{cholesky_solve_columns, joints_at, lane_full_state, rk4_lanes, LaneMask, LaneRhs, LaneValues, MAX_JOINTS};
 use crate::model::WhipModel;
 use crate::rollout::RolloutOptions;
 use crate::scalar::Dual;
@@ -74,34 +74,6 @@ impl<'a, S: Simd, J, const N: usize, const FMA: bool> TangentLanes<'a, S, J, N, 
             torque: vec![z; m],
             rhs: vec![[z; N]; r],
         }
-    }
-}
-
-/// `scalar::cholesky_solve` of the `N` right-hand sides of `b` with the factor `l` (n × n) on
-/// every lane: the operations of `Columns<N>` there.
-#[inline(always)]
-fn cholesky_solve_columns<S: Simd, const N: usize>(l: &[Pack<S>], n: usize, b: &mut [[Pack<S>; N]]) {
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            let lik = l[i * n + k];
-            for e in 0..N {
-                s[e] -= b[k][e] * lik;
-            }
-        }
-        let d = l[i * n + i];
-        b[i] = s.map(|x| x / d);
-    }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            let lki = l[k * n + i];
-            for e in 0..N {
-                s[e] -= b[k][e] * lki;
-            }
-        }
-        let d = l[i * n + i];
-        b[i] = s.map(|x| x / d);
     }
 }
 
@@ -208,18 +180,14 @@ impl crate::lanes::LaneJob for JacobianChunkGroup<'_> {
         let x0 = vec![DualPack::constant(Pack::zero(simd)); 2 * r];
         let zero = Dual::constant(0.0);
         let mut q_end = vec![vec![zero; structure.ndof()]; reported];
+        let mut qd = vec![zero; structure.ndof()];
         let status = rk4_lanes(structure, &mut sys, x0, reported, opts, |status, frame, t, x, _| {
             if frame != last {
                 return;
             }
             for (l, q) in q_end.iter_mut().enumerate() {
                 if status[l].is_none() {
-                    // Prescribed::full_state
-                    let (mut qd, mut qdd) = ([zero; MAX_JOINTS], [zero; MAX_JOINTS]);
-                    paths[l].eval(t, &mut q[..m], &mut qd[..m], &mut qdd[..m]);
-                    for i in 0..r {
-                        q[m + i] = PackNumber::lane(&x[i], l);
-                    }
+                    lane_full_state(&paths[l], t, x, l, q, &mut qd);
                 }
             }
         });
