@@ -17,8 +17,9 @@ import torch
 from didp import eval as didp_eval
 from didp import losses, refine, sim
 from didp.data import WhipDataset
-from didp.firstorder import (THETA_METRIC, FirstOrderConfig, first_order_candidates,
-                             first_order_thetas, fit_metric)
+from didp.firstorder import (THETA_METRIC, FirstOrderConfig, curvature_scores,
+                             first_order_candidates, first_order_thetas, fit_metric,
+                             local_hessians)
 
 from conftest import run_metrics, train_tiny
 
@@ -161,9 +162,67 @@ def test_consensus_prefers_the_candidate_another_model_confirms() -> None:
                                                metric=None)).choice[0] == 2
 
 
+def quadratic_map(rng: np.random.Generator) -> tuple[Any, Any, np.ndarray]:
+    """A goal map g(θ) = c + A θ + ½ H[θ, θ] (θ row by row, H (3, 8, 8) symmetric), its Jacobian
+    θ ↦ A + H[θ] and H."""
+    a, c = rng.normal(size=(3, 8)), rng.normal(size=3)
+    h = rng.normal(size=(3, 8, 8))
+    h = 0.5 * (h + h.transpose(0, 2, 1))
+
+    def g(theta: np.ndarray) -> np.ndarray:
+        t = theta.reshape(*theta.shape[:-2], 8)
+        return c + t @ a.T + 0.5 * np.einsum("cpq,...p,...q->...c", h, t, t)
+
+    def jac(theta: np.ndarray) -> np.ndarray:
+        t = theta.reshape(*theta.shape[:-2], 8)
+        return (a + np.einsum("cpq,...q->...cp", h, t)).reshape(*theta.shape[:-2], 3, 2, 4)
+
+    return g, jac, h
+
+
+def test_local_hessians_are_exact_on_a_quadratic_map() -> None:
+    rng = np.random.default_rng(4)
+    g, jac, h = quadratic_map(rng)
+    thetas = rng.uniform(-1.0, 1.0, size=(60, 2, 4))
+    rows = np.array([[0, 7], [7, 59]])
+    # 16 neighbours: 128 equations for 36 unknowns, well-conditioned enough that the fit's small
+    # ridge (1e-9) leaves no visible bias
+    fitted = local_hessians(thetas, jac(thetas), rows, neighbours=16)
+    assert fitted.shape == (2, 2, 3, 8, 8)
+    np.testing.assert_allclose(fitted, np.broadcast_to(h, fitted.shape), atol=1e-7)
+    # ... but not from too few neighbours, nor from more than the library holds
+    for bad in (4, 60):
+        with pytest.raises(ValueError, match="neighbours"):
+            local_hessians(thetas, jac(thetas), rows, neighbours=bad)
+
+
+def test_curvature_rule_predicts_the_miss_of_a_quadratic_map() -> None:
+    """On a quadratic map the second-order model is the map: its scores are the candidates'
+    true misses, so the rule picks the best candidate, where the smallest step need not."""
+    rng = np.random.default_rng(5)
+    g, jac, h = quadratic_map(rng)
+    b, k = 40, 6
+    thetas = rng.uniform(-0.3, 0.3, size=(b, k, 2, 4))
+    goals = g(rng.uniform(-0.3, 0.3, size=(b, 2, 4)))
+    near_h = np.broadcast_to(h, (b, k, 3, 8, 8))
+    cfg = FirstOrderConfig(rule="curvature", chart="cartesian", damping=0.0)
+    res = first_order_thetas(goals, g(thetas), thetas, jac(thetas), cfg, near_h)
+    miss = np.linalg.norm(g(res.candidates) - goals[:, None], axis=2)
+    np.testing.assert_allclose(res.scores, miss, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(res.choice, np.argmin(miss, axis=1))
+    steps = first_order_thetas(goals, g(thetas), thetas, jac(thetas),
+                               FirstOrderConfig(rule="step", chart="cartesian", damping=0.0))
+    assert (np.argmin(miss, axis=1) != steps.choice).any()  # the case the rule is for
+    np.testing.assert_allclose(curvature_scores(goals, g(thetas), thetas, jac(thetas), near_h,
+                                                res.candidates), res.scores)
+    with pytest.raises(ValueError, match="near_hessians"):
+        first_order_thetas(goals, g(thetas), thetas, jac(thetas), cfg)
+
+
 def test_config_is_checked() -> None:
     for bad in ({"neighbours": 0}, {"damping": -1.0}, {"rule": "best"}, {"curvature": 0.0},
-                {"chart": "polar"}, {"metric": (1.0,) * 7}, {"metric": (1.0,) * 7 + (0.0,)}):
+                {"chart": "polar"}, {"metric": (1.0,) * 7}, {"metric": (1.0,) * 7 + (0.0,)},
+                {"hessian_neighbours": 4}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             FirstOrderConfig(**bad)  # type: ignore[arg-type]
 
@@ -191,6 +250,29 @@ def test_first_order_policy_beats_the_nearest_theta(jacobian_dataset: Path, tmp_
 
     res = pl.read_parquet(tmp_path / "fo" / "results.parquet")
     np.testing.assert_allclose(tips, res.select("tip_x", "tip_y", "tip_z").to_numpy(), atol=1e-9)
+
+
+def test_curvature_rule_through_eval_is_the_library_fit(jacobian_dataset: Path, tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["--data", str(jacobian_dataset), "--n-goals", "8", "--no-figures", "--policy",
+            "first-order", "--first-order-rule", "curvature", "--hessian-neighbours", "12"]
+    assert didp_eval.main([*args, "--out", str(tmp_path / "fo")]) == 0
+    fo = json.loads((tmp_path / "fo" / "metrics.json").read_text())
+    assert fo["settings"]["first_order"]["rule"] == "curvature"
+    assert fo["settings"]["first_order"]["hessian_neighbours"] == 12
+    from safetensors.numpy import load_file
+
+    train = WhipDataset(jacobian_dataset, "train")
+    goals = WhipDataset(jacobian_dataset, "test").goals()[:8]
+    near = refine.nearest_indices(goals, train.goals(), k=FirstOrderConfig().neighbours)
+    cfg = FirstOrderConfig(rule="curvature", hessian_neighbours=12)
+    hess = local_hessians(train.thetas(), train.goal_jacobians(), near, 12)
+    expect = first_order_thetas(goals, train.goals()[near], train.thetas()[near],
+                                train.goal_jacobians()[near], cfg, hess)
+    got = load_file(str(tmp_path / "fo" / "paths.safetensors"))["theta"]
+    np.testing.assert_array_equal(got, expect.theta)
+    assert didp_eval.main([*args[:-1], "4", "--out", str(tmp_path / "bad")]) == 2
+    assert "hessian_neighbours: expected an integer >= 5" in capsys.readouterr().err
 
 
 def test_paper_tables_gain_the_first_order_row(jacobian_dataset: Path, tmp_path: Path) -> None:
@@ -359,6 +441,7 @@ def test_bench_executes_every_candidate(jacobian_dataset: Path,
     errs = print_first_order(jacobian_dataset, 6, 0, 4, 1)
     text = capsys.readouterr().out
     assert text.count("| best of K (executed) |") == 3 * 3  # K = 1, 2, 4 per chart and metric
+    assert text.count("| curvature |") == 3 * 3
     assert "fit_metric of these steps" in text
     for name, err in errs.items():
         assert err.shape == (6, 4)

@@ -613,13 +613,14 @@ def print_sensitivity(data: Path, n: int, threads: int | None) -> np.ndarray:
 def print_first_order(data: Path, n_goals: int, goal_offset: int, neighbours: int,
                       threads: int | None) -> dict[str, np.ndarray]:
     """The first-order lookup's candidates executed, all of them (K rollouts per goal): per chart,
-    metric, rule and K, the executed distance of the chosen candidate, and of the best of the K
+    metric, rule (step, consensus, curvature) and K, the executed distance of the chosen candidate, and of the best of the K
     (what a perfect rule would reach); and the metric `fit_metric` fits to the Euclidean steps.
     Needs DATA's Jacobian layer; returns {"chart, metric": errors (B, K)}."""
     from didp.data import WhipDataset
     from didp.execute import execute_thetas
     from didp.firstorder import (CHARTS, THETA_METRIC, FirstOrderConfig, consensus_scores,
-                                 first_order_candidates, fit_metric)
+                                 curvature_scores, first_order_candidates, fit_metric,
+                                 local_hessians)
     from didp.metrics import SUCCESS_THRESHOLDS_M
     from didp.refine import nearest_indices
 
@@ -641,6 +642,7 @@ def print_first_order(data: Path, n_goals: int, goal_offset: int, neighbours: in
 
     out = {}
     defaults = FirstOrderConfig()
+    hessians = local_hessians(th, jac, idx, defaults.hessian_neighbours, defaults.metric)
     for chart, metric in [(c, None) for c in CHARTS] + [("cylindrical", THETA_METRIC)]:
         name = f"{chart}, {'Euclidean' if metric is None else 'THETA_METRIC'}"
         cand, steps = first_order_candidates(goals, g[idx], th[idx], jac[idx], chart=chart,
@@ -655,6 +657,9 @@ def print_first_order(data: Path, n_goals: int, goal_offset: int, neighbours: in
             cons = consensus_scores(goals, g[idx[:, :k]], th[idx[:, :k]], jac[idx[:, :k]],
                                     cand[:, :k], defaults.curvature, defaults.floor)
             row(name, "consensus", k, err[rows, np.argmin(cons, axis=1)])
+            curv = curvature_scores(goals, g[idx[:, :k]], th[idx[:, :k]], jac[idx[:, :k]],
+                                    hessians[:, :k], cand[:, :k])
+            row(name, "curvature", k, err[rows, np.argmin(curv, axis=1)])
             row(name, "best of K (executed)", k, np.nan_to_num(err[:, :k], nan=np.inf).min(1))
             k *= 2
         if chart == "cylindrical" and metric is None:

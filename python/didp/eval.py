@@ -49,7 +49,8 @@ from didp import sim
 from didp.atomic import commit, tmp_name, write_json_atomic, write_text_atomic
 from didp.data import DatasetError
 from didp.execute import execute_joint_paths, execute_thetas
-from didp.firstorder import CHARTS, FIRST_ORDER_RULES, FirstOrderConfig, first_order_thetas
+from didp.firstorder import (CHARTS, FIRST_ORDER_RULES, FirstOrderConfig, first_order_thetas,
+                             local_hessians)
 from didp.metrics import SUCCESS_THRESHOLDS_M, distance_summary
 from didp.ropes import nominal_rope, rope_rows
 from didp.throws import THROW_METHODS
@@ -292,7 +293,16 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
             known = (train_goals[near], None if train_jac is None else train_jac[near])
         if base == "first-order":
             assert train_jac is not None
-            fo = first_order_thetas(goals, train_goals[near], theta, train_jac[near], fo_cfg)
+            hessians = None
+            if fo_cfg.rule == "curvature":
+                if ropes is not None:
+                    raise ValueError("--first-order-rule curvature: expected a dataset of one "
+                                     "rope (its curvature fit mixes the neighbours' ropes), got "
+                                     "a rope family")
+                hessians = local_hessians(train_thetas, train_jac, near,
+                                          fo_cfg.hessian_neighbours, fo_cfg.metric)
+            fo = first_order_thetas(goals, train_goals[near], theta, train_jac[near], fo_cfg,
+                                    hessians)
             theta = fo.theta[:, None]
             settings["first_order"] = asdict(fo_cfg)
         frame_dt = float(train.t[1] - train.t[0])
@@ -631,8 +641,13 @@ def _parser() -> argparse.ArgumentParser:
                         "stored Jacobian (default 8)")
     p.add_argument("--first-order-rule", choices=FIRST_ORDER_RULES, default=None,
                    help="first-order: how one of the steps is chosen without simulating: step "
-                        "(the smallest; default) or consensus (the one all the neighbours' "
-                        "linear models expect nearest the goal)")
+                        "(the smallest; default), consensus (the one all the neighbours' "
+                        "linear models expect nearest the goal) or curvature (the smallest miss "
+                        "of a second-order model, its curvature fitted from the Jacobians of the "
+                        "training θ nearest each neighbour)")
+    p.add_argument("--hessian-neighbours", type=int, default=None,
+                   help="first-order, rule curvature: training θ whose Jacobians fit each "
+                        "neighbour's curvature (default 32)")
     p.add_argument("--first-order-chart", choices=CHARTS, default=None,
                    help="first-order: the goal's coordinates in which each neighbour's map is "
                         "linear: cylindrical about joint 1's axis (default) or cartesian")
@@ -694,7 +709,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    ("refresh_above", args.refine_refresh_above)) if v is not None}
         fo_opts = {k: v for k, v in (("neighbours", args.neighbours),
                                      ("rule", args.first_order_rule),
-                                     ("chart", args.first_order_chart)) if v is not None}
+                                     ("chart", args.first_order_chart),
+                                     ("hessian_neighbours", args.hessian_neighbours))
+                   if v is not None}
         res = evaluate(goals, policy=args.policy, run=args.run, data=args.data, tta=args.tta,
                        priors=priors or ("ddp", "kbc"), ddim_steps=args.ddim_steps,
                        seed=args.seed, threads=args.threads, tta_options=opts,

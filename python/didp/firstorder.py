@@ -21,7 +21,11 @@ not stored), so the question is which candidate to trust. The rules (`FirstOrder
 
 - ``"step"``: the smallest step ‖δ_k‖_w [rad] (the second-order miss grows as its square);
 - ``"consensus"``: each candidate is scored by what *all* K linear models predict at it, each
-  trusted less the farther its θ_j is from the candidate (`consensus_scores`).
+  trusted less the farther its θ_j is from the candidate (`consensus_scores`);
+- ``"curvature"``: the smallest miss ‖g_k + J_k δ_k + ½ H_k[δ_k, δ_k] − g‖ [m] that a
+  second-order model predicts, with the goal map's curvature H_k at θ_k fitted from the
+  Jacobians of the training trajectories nearest θ_k in θ (`local_hessians`: J_j − J_k =
+  H_k (θ_j − θ_k) to first order in θ_j − θ_k). Still no rollout: the layer holds every J_j.
 
 docs/benchmark.md defines the policy; the README reports it on the benchmark's test goals, and
 docs/first-order.md what the alternatives measured (on tuning goals, test goals 2000 …).
@@ -35,13 +39,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from didp.refine import nearest_indices, theta_bounds
+from didp.refine import nearest_indices, nearest_rows, theta_bounds
 
 __all__ = ["CHARTS", "FIRST_ORDER_RULES", "THETA_METRIC", "FirstOrderConfig", "FirstOrderResult",
-           "bounded_step", "consensus_scores", "cylindrical", "first_order_candidates",
-           "first_order_thetas", "fit_metric"]
+           "bounded_step", "consensus_scores", "curvature_scores", "cylindrical",
+           "first_order_candidates", "first_order_thetas", "fit_metric", "local_hessians"]
 
-FIRST_ORDER_RULES = ("step", "consensus")
+FIRST_ORDER_RULES = ("step", "consensus", "curvature")
 # The step's metric on θ (θ[0, 0…3], θ[1, 0…3]): how much a radian of each entry bends the goal
 # map, fitted to the executed misses of Euclidean steps (`fit_metric`) on tuning goals (test goals
 # 2000 … 2299 of the benchmark) with the first 10,000 training trajectories as the library, and
@@ -65,6 +69,9 @@ class FirstOrderConfig:
     rule: str = "step"  # how one of the K candidates is chosen (module docstring)
     curvature: float = 0.05  # "consensus": the second-order miss per rad² of step [m/rad²]
     floor: float = 1e-4  # "consensus": a model's uncertainty at its own θ [m]
+    # "curvature": the training trajectories nearest each θ_k (in the metric) whose Jacobians fit
+    # its curvature H_k (36 unknowns per goal coordinate, 8 equations per neighbour)
+    hessian_neighbours: int = 32
 
     def __post_init__(self) -> None:
         if not isinstance(self.neighbours, int) or self.neighbours < 1:
@@ -77,6 +84,9 @@ class FirstOrderConfig:
                              f"{self.metric!r}")
         if self.chart not in CHARTS:
             raise ValueError(f"chart: expected one of {CHARTS}, got {self.chart!r}")
+        if not isinstance(self.hessian_neighbours, int) or self.hessian_neighbours < 5:
+            raise ValueError(f"hessian_neighbours: expected an integer >= 5 (36 unknowns, 8 "
+                             f"equations each), got {self.hessian_neighbours!r}")
         if self.rule not in FIRST_ORDER_RULES:
             raise ValueError(f"rule: expected one of {FIRST_ORDER_RULES}, got {self.rule!r}")
         for name in ("curvature", "floor"):
@@ -236,9 +246,80 @@ def consensus_scores(goals: np.ndarray, near_goals: np.ndarray, near_thetas: np.
     return np.sqrt(((tip - goals[:, None, :])**2).sum(-1) + 1.0 / w.sum(2))
 
 
+# The 36 symmetric 8 × 8 unit matrices: H = Σ_e h_e SYMMETRIC_BASIS[e] (upper triangle, row by row).
+_UPPER = np.triu_indices(8)
+SYMMETRIC_BASIS = np.zeros((36, 8, 8))
+SYMMETRIC_BASIS[np.arange(36), _UPPER[0], _UPPER[1]] = 1.0
+SYMMETRIC_BASIS[np.arange(36), _UPPER[1], _UPPER[0]] = 1.0
+
+
+def local_hessians(thetas: np.ndarray, jacobians: np.ndarray, rows: np.ndarray,
+                   neighbours: int = 32, metric: Sequence[float] | None = THETA_METRIC,
+                   chunk: int = 256) -> np.ndarray:
+    """The goal map's curvature at the library trajectories ``rows``, from the Jacobians of their
+    neighbours: for each row k, the H_k (3, 8, 8), symmetric in its last two axes, that minimises
+
+        Σ_j w_j ‖J_j − J_k − H_k[d_j]‖²_F,   d_j = θ_j − θ_k,   w_j = 1 / (10⁻³ + ‖d_j‖²_w),
+
+    over the ``neighbours`` library θ_j nearest θ_k in the metric ‖·‖_w (H[d] is the 3 × 8
+    matrix Σ_l H[:, :, l] d_l). J_j − J_k = H_k[d_j] + O(‖d_j‖²): the fit is exact for a
+    quadratic goal map (but for a ridge of 10⁻⁹ that keeps a fit of few neighbours solvable), and
+    the weights trust the near neighbours most.
+
+    Args:
+        thetas: the library's θ (N, 2, 4) [rad].
+        jacobians: its d goal/dθ (N, 3, 2, 4) [m/rad].
+        rows: indices into the library, any shape S.
+        neighbours: how many nearest θ_j fit each H_k (≥ 5: 36 unknowns per goal coordinate,
+            8 equations per neighbour).
+        metric: weights w (8,) of θ's entries (None: all 1).
+
+    Returns:
+        H (*S, 3, 8, 8) [m/rad²], θ row by row.
+    """
+    th = np.asarray(thetas, dtype=np.float64).reshape(-1, 8)
+    jac = np.asarray(jacobians, dtype=np.float64).reshape(-1, 3, 8)
+    rows = np.asarray(rows)
+    if neighbours < 5 or neighbours >= len(th):
+        raise ValueError(f"neighbours: expected 5 to {len(th) - 1} (the library's size − 1), "
+                         f"got {neighbours}")
+    scale = np.sqrt(np.ones(8) if metric is None else np.asarray(metric, dtype=np.float64))
+    unique, inverse = np.unique(rows.ravel(), return_inverse=True)
+    out = np.empty((len(unique), 3, 8, 8))
+    for lo in range(0, len(unique), chunk):
+        k = unique[lo:lo + chunk]
+        near = nearest_rows(th[k] * scale, th * scale, neighbours + 1)
+        # Drop each row itself (a duplicate θ elsewhere in the library has d = 0: harmless).
+        near = np.where(near[:, :1] == k[:, None], near[:, 1:], near[:, :-1])
+        d = th[near] - th[k, None]  # (n, M, 8)
+        dj = jac[near] - jac[k, None]  # (n, M, 3, 8)
+        w = 1.0 / (1e-3 + ((d * scale) ** 2).sum(-1))  # (n, M)
+        # H[d] row i = Σ_e h_e (SYMMETRIC_BASIS[e] d)_i: the design (n, M, 8, 36).
+        design = np.einsum("eil,nml->nmie", SYMMETRIC_BASIS, d)
+        a = (design * np.sqrt(w)[..., None, None]).reshape(len(k), -1, 36)
+        y = (dj.transpose(0, 1, 3, 2) * np.sqrt(w)[..., None, None]).reshape(len(k), -1, 3)
+        normal = a.transpose(0, 2, 1) @ a + 1e-9 * np.eye(36)
+        h = np.linalg.solve(normal, a.transpose(0, 2, 1) @ y)  # (n, 36, 3)
+        out[lo:lo + chunk] = np.einsum("nec,eil->ncil", h, SYMMETRIC_BASIS)
+    return out[inverse].reshape(*rows.shape, 3, 8, 8)
+
+
+def curvature_scores(goals: np.ndarray, near_goals: np.ndarray, near_thetas: np.ndarray,
+                     near_jacobians: np.ndarray, near_hessians: np.ndarray,
+                     candidates: np.ndarray) -> np.ndarray:
+    """The miss [m] of every candidate by its own neighbour's second-order model (B, K):
+    ‖g_k + J_k δ_k + ½ H_k[δ_k, δ_k] − g‖ with δ_k = θ̂_k − θ_k (``near_hessians`` (B, K, 3, 8, 8)
+    from `local_hessians`; the other arguments as in `first_order_thetas`)."""
+    b, k = near_goals.shape[:2]
+    delta = candidates.reshape(b, k, 8) - near_thetas.reshape(b, k, 8)
+    tip = (near_goals + np.einsum("bkcp,bkp->bkc", near_jacobians.reshape(b, k, 3, 8), delta)
+           + 0.5 * np.einsum("bkcpq,bkp,bkq->bkc", near_hessians, delta, delta))
+    return np.linalg.norm(tip - goals[:, None, :], axis=-1)
+
+
 def first_order_thetas(goals: np.ndarray, near_goals: np.ndarray, near_thetas: np.ndarray,
-                       near_jacobians: np.ndarray, cfg: FirstOrderConfig | None = None
-                       ) -> FirstOrderResult:
+                       near_jacobians: np.ndarray, cfg: FirstOrderConfig | None = None,
+                       near_hessians: np.ndarray | None = None) -> FirstOrderResult:
     """The first-order lookup's θ for each goal from its K nearest training trajectories.
 
     Args:
@@ -247,12 +328,24 @@ def first_order_thetas(goals: np.ndarray, near_goals: np.ndarray, near_thetas: n
             (B, K, 2, 4) [rad] and d goal/dθ (B, K, 3, 2, 4) [m/rad], nearest first
             (`didp.refine.nearest_indices` into a dataset with a Jacobian layer).
         cfg: the rule and its settings.
+        near_hessians: the rule "curvature"'s fitted curvature at each neighbour
+            (B, K, 3, 8, 8) [m/rad²] (`local_hessians` of the training set at the neighbours).
     """
     cfg = cfg or FirstOrderConfig()
+    b, k = near_goals.shape[:2]
+    if cfg.rule == "curvature" and (near_hessians is None
+                                    or np.shape(near_hessians) != (b, k, 3, 8, 8)):
+        raise ValueError(f"near_hessians: expected shape ({b}, {k}, 3, 8, 8) for the rule "
+                         f"'curvature' (local_hessians), got "
+                         f"{None if near_hessians is None else np.shape(near_hessians)}")
     cand, steps = first_order_candidates(goals, near_goals, near_thetas, near_jacobians,
                                          cfg.damping, cfg.chart, cfg.metric)
     if cfg.rule == "step":
         scores = steps
+    elif cfg.rule == "curvature":
+        assert near_hessians is not None
+        scores = curvature_scores(goals, near_goals, near_thetas, near_jacobians,
+                                  near_hessians, cand)
     else:
         scores = consensus_scores(goals, near_goals, near_thetas, near_jacobians, cand,
                                   cfg.curvature, cfg.floor)

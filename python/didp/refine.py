@@ -48,7 +48,7 @@ from didp.ropes import rope_rows
 from didp.execute import execute_thetas
 
 __all__ = ["RefineConfig", "RefineResult", "broyden_update", "damped_step", "joint_path_basis",
-           "nearest_indices", "nearest_thetas", "project_to_theta", "refine", "refine_joint_knots",
+           "nearest_indices", "nearest_rows", "nearest_thetas", "project_to_theta", "refine", "refine_joint_knots",
            "screen_order", "theta_bounds"]
 
 
@@ -452,11 +452,18 @@ def nearest_indices(goals: np.ndarray, train_goals: np.ndarray, k: int = 1, chun
                 raise ValueError(f"{name}: expected shape ({n}, 4), got {np.shape(r)}")
         keys = np.concatenate([goals, rope_key(ropes)], axis=1)
         train_keys = np.concatenate([train_keys, rope_key(train_ropes)], axis=1)
-    out = np.empty((goals.shape[0], k), dtype=np.int64)
-    g2 = (train_keys**2).sum(1)
-    for lo in range(0, goals.shape[0], chunk):
+    return nearest_rows(keys, train_keys, k, chunk)
+
+
+def nearest_rows(keys: np.ndarray, library: np.ndarray, k: int, chunk: int = 512) -> np.ndarray:
+    """The rows (n, k) of ``library`` (N, D) nearest to each of ``keys`` (n, D) in the Euclidean
+    distance, nearest first (all N rows where k ≥ N): a brute-force search in chunks of
+    ``chunk`` keys."""
+    out = np.empty((keys.shape[0], min(k, library.shape[0])), dtype=np.int64)
+    g2 = (library**2).sum(1)
+    for lo in range(0, keys.shape[0], chunk):
         g = keys[lo:lo + chunk]
-        d = g2[None, :] - 2.0 * g @ train_keys.T  # + ‖g‖², which does not change the order
+        d = g2[None, :] - 2.0 * g @ library.T  # + ‖g‖², which does not change the order
         part = np.argpartition(d, min(k, d.shape[1] - 1), axis=1)[:, :k] if k < d.shape[1] \
             else np.tile(np.arange(d.shape[1]), (len(g), 1))
         order = np.take_along_axis(d, part, 1).argsort(1)
