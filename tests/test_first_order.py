@@ -449,7 +449,7 @@ def test_bench_executes_every_candidate(jacobian_dataset: Path,
         # the best of K never loses to a rule among the same K
         res = first_order_thetas(WhipDataset(jacobian_dataset, "test").goals()[:6],
                                  *_neighbours(jacobian_dataset, 6, 4),
-                                 FirstOrderConfig(neighbours=4, chart=chart,
+                                 FirstOrderConfig(neighbours=4, chart=chart, rule="step",
                                                   metric=None if metric == "Euclidean"
                                                   else THETA_METRIC))
         tips, _ = sim.rollout_jacobian(res.theta, threads=1)

@@ -156,7 +156,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
 
     ``first-order`` (needs ``data`` with a Jacobian layer): one damped step from each of the
     nearest training θ with its stored Jacobian, one chosen without simulating
-    (:mod:`didp.firstorder`; ``first_order`` is its :class:`~didp.firstorder.FirstOrderConfig`).
+    (:mod:`didp.firstorder`; ``first_order`` is its :class:`~didp.firstorder.FirstOrderConfig`;
+    None: the defaults, but the rule "step" with ``ropes``).
     With ``stored_jacobians`` (the default), ``nearest+refine`` uses what the dataset stores at
     its proposals instead of simulating it: their tips (the training goals) order the starts, and
     on a dataset with a Jacobian layer their stored Jacobians are each start's first (the same
@@ -272,7 +273,8 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
             raise ValueError(f"--policy first-order: expected a dataset with a Jacobian layer, got "
                              f"{data} without one (add it with `python -m didp.datagen --out "
                              f"{data} --jacobians`)")
-        fo_cfg = first_order or FirstOrderConfig()
+        # the curvature fit would mix the neighbours' ropes: a rope family chooses by the step
+        fo_cfg = first_order or FirstOrderConfig(rule="step" if ropes is not None else "curvature")
         k = samples if refined else fo_cfg.neighbours if base == "first-order" else 1
         train_goals, train_thetas = train.goals(), train.thetas()
         train_ropes = train.ropes() if ropes is not None else None
@@ -640,11 +642,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="first-order: nearest training goals, each proposing one step with its "
                         "stored Jacobian (default 8)")
     p.add_argument("--first-order-rule", choices=FIRST_ORDER_RULES, default=None,
-                   help="first-order: how one of the steps is chosen without simulating: step "
-                        "(the smallest; default), consensus (the one all the neighbours' "
-                        "linear models expect nearest the goal) or curvature (the smallest miss "
-                        "of a second-order model, its curvature fitted from the Jacobians of the "
-                        "training θ nearest each neighbour)")
+                   help="first-order: how one of the steps is chosen without simulating: "
+                        "curvature (the smallest miss of a second-order model, its curvature "
+                        "fitted from the Jacobians of the training θ nearest each neighbour; "
+                        "default, but step on a rope family), step (the smallest) or consensus "
+                        "(the one all the neighbours' linear models expect nearest the goal)")
     p.add_argument("--hessian-neighbours", type=int, default=None,
                    help="first-order, rule curvature: training θ whose Jacobians fit each "
                         "neighbour's curvature (default 32)")
@@ -707,8 +709,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    ("jacobian", args.refine_jacobian),
                                    ("max_rollouts", args.refine_rollouts),
                                    ("refresh_above", args.refine_refresh_above)) if v is not None}
+        rule = args.first_order_rule
+        if rule is None and ropes is not None:
+            rule = "step"  # as evaluate's default on a rope family
         fo_opts = {k: v for k, v in (("neighbours", args.neighbours),
-                                     ("rule", args.first_order_rule),
+                                     ("rule", rule),
                                      ("chart", args.first_order_chart),
                                      ("hessian_neighbours", args.hessian_neighbours))
                    if v is not None}

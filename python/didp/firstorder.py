@@ -66,7 +66,7 @@ class FirstOrderConfig:
     chart: str = "cylindrical"  # the goal's coordinates of the linear models (first_order_candidates)
     # weights of θ's entries (row by row) in the step's norm; None: all 1 (THETA_METRIC: below)
     metric: tuple[float, ...] | None = THETA_METRIC
-    rule: str = "step"  # how one of the K candidates is chosen (module docstring)
+    rule: str = "curvature"  # how one of the K candidates is chosen (module docstring)
     curvature: float = 0.05  # "consensus": the second-order miss per rad² of step [m/rad²]
     floor: float = 1e-4  # "consensus": a model's uncertainty at its own θ [m]
     # "curvature": the training trajectories nearest each θ_k (in the metric) whose Jacobians fit
