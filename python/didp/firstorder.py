@@ -273,6 +273,7 @@ def local_hessians(thetas: np.ndarray, jacobians: np.ndarray, rows: np.ndarray,
         neighbours: how many nearest θ_j fit each H_k (≥ 5: 36 unknowns per goal coordinate,
             8 equations per neighbour).
         metric: weights w (8,) of θ's entries (None: all 1).
+        chunk: rows fitted at once (their designs take chunk · neighbours · 2.3 kB).
 
     Returns:
         H (*S, 3, 8, 8) [m/rad²], θ row by row.
