@@ -130,6 +130,14 @@ def sample_policy(goals: np.ndarray, policy: Any, tcfg: Any, ddim_steps: int, se
     return np.concatenate(parts)
 
 
+def first_order_config(ropes: np.ndarray | None, **options: Any) -> FirstOrderConfig:
+    """The first-order lookup's settings: ``options`` over the defaults, whose rule is
+    "curvature", but "step" for goals with their own ``ropes`` (a rope family), where the
+    curvature fit would mix the neighbours' ropes."""
+    options.setdefault("rule", "step" if ropes is not None else "curvature")
+    return FirstOrderConfig(**options)
+
+
 def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[str] | None = None,
              data: str | os.PathLike[str] | None = None, tta: str = "none",
              priors: Sequence[str] = ("ddp", "kbc"), ddim_steps: int = 10, seed: int = 0,
@@ -273,8 +281,7 @@ def evaluate(goals: np.ndarray, *, policy: str = "didp", run: str | os.PathLike[
             raise ValueError(f"--policy first-order: expected a dataset with a Jacobian layer, got "
                              f"{data} without one (add it with `python -m didp.datagen --out "
                              f"{data} --jacobians`)")
-        # the curvature fit would mix the neighbours' ropes: a rope family chooses by the step
-        fo_cfg = first_order or FirstOrderConfig(rule="step" if ropes is not None else "curvature")
+        fo_cfg = first_order or first_order_config(ropes)
         k = samples if refined else fo_cfg.neighbours if base == "first-order" else 1
         train_goals, train_thetas = train.goals(), train.thetas()
         train_ropes = train.ropes() if ropes is not None else None
@@ -709,11 +716,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    ("jacobian", args.refine_jacobian),
                                    ("max_rollouts", args.refine_rollouts),
                                    ("refresh_above", args.refine_refresh_above)) if v is not None}
-        rule = args.first_order_rule
-        if rule is None and ropes is not None:
-            rule = "step"  # as evaluate's default on a rope family
         fo_opts = {k: v for k, v in (("neighbours", args.neighbours),
-                                     ("rule", rule),
+                                     ("rule", args.first_order_rule),
                                      ("chart", args.first_order_chart),
                                      ("hessian_neighbours", args.hessian_neighbours))
                    if v is not None}
@@ -722,7 +726,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                        seed=args.seed, threads=args.threads, tta_options=opts,
                        refine_options=ropts, samples=args.samples,
                        starts=args.starts, rounds=args.rounds, refine_space=args.refine_space,
-                       ropes=ropes, first_order=FirstOrderConfig(**fo_opts),
+                       ropes=ropes, first_order=first_order_config(ropes, **fo_opts),
                        stored_jacobians=args.stored_jacobians == "on")
     except DatasetError as e:  # names its argument "path"; here that is --data
         print(f"error: --data: {str(e).removeprefix('path: ')}", file=sys.stderr)
