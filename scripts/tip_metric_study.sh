@@ -2,7 +2,9 @@
 # The tip-metric imitation loss against today's (docs/training.md): in each learning space SPACE
 # (default "theta full") two runs of the `cpu` preset side by side, one thread each, so they
 # train for equal time: today's ‖Q − Q̂0‖² (--lambda-q 1) and the tip metric ‖J (θ̂ − θ)‖² / σ_goal²
-# with a small ridge (--lambda-tip 1 --lambda-q RIDGE, default 0.01). Each run is then evaluated
+# with a small ridge (--lambda-tip 1 --lambda-q RIDGE, default 0.01; RIDGE may list several, each
+# trained beside the others: OUT/SPACE-tip for 0.01, OUT/SPACE-tip-rRIDGE otherwise; on 2 cores
+# each run then gets less than a core, equally). Each run is then evaluated
 # on the first N_GOALS test goals (default 1000), executed without refinement; ends with the
 # tables of `python -m didp.bench runs` and `evals`.
 #   scripts/tip_metric_study.sh [DATA] [OUT]        (defaults: data/whip-paper, runs/tip-metric)
@@ -14,7 +16,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DATA="${1:-data/whip-paper}"
 OUT="${2:-runs/tip-metric}"
 N="${N_GOALS:-1000}"
-RIDGE="${RIDGE:-0.01}"
+RIDGES=(${RIDGE:-0.01})
 STUDY=tip-metric
 COMMON=(--data "$DATA" --n-goals "$N" --threads 2 --no-figures)
 # shellcheck source=scripts/lib/study.sh
@@ -22,14 +24,23 @@ source "$ROOT/scripts/lib/study.sh"
 steps=()
 [ -n "${STEPS:-}" ] && steps=(--steps "$STEPS")
 TRAIN_RUNTIME=(--threads 1 --no-progress)
+# tip_name RIDGE: the name of the tip-metric run with that ridge.
+tip_name() { if [ "$1" = 0.01 ]; then echo tip; else echo "tip-r$1"; fi; }
+runs=()
 for space in ${SPACE:-theta full}; do
+    losses=(q)
     train "$OUT/$space-q" --data "$DATA" --space "$space" "${steps[@]}" &
-    train "$OUT/$space-tip" --data "$DATA" --space "$space" --lambda-tip 1 --lambda-q "$RIDGE" \
-        "${steps[@]}" &
+    for ridge in "${RIDGES[@]}"; do
+        name="$(tip_name "$ridge")"
+        losses+=("$name")
+        train "$OUT/$space-$name" --data "$DATA" --space "$space" --lambda-tip 1 \
+            --lambda-q "$ridge" "${steps[@]}" &
+    done
     wait
-    for loss in q tip; do
+    for loss in "${losses[@]}"; do
+        runs+=("$OUT/$space-$loss")
         study "eval-$space-$loss" --run "$OUT/$space-$loss"
     done
 done
-python -m didp.bench runs "$OUT"/*-q "$OUT"/*-tip
+python -m didp.bench runs "${runs[@]}"
 python -m didp.bench evals "$OUT"/eval-*
