@@ -414,6 +414,58 @@ def test_objective_measures_theta_errors_in_radians(jacobian_dataset: Path, spac
     np.testing.assert_allclose(err.numpy(), dtheta.reshape(4, 8), atol=2e-5)
 
 
+def test_tip_metric_weights_each_sample() -> None:
+    g = torch.Generator().manual_seed(3)
+    a = torch.randn(6, 3, 8, generator=g, dtype=torch.float64)
+    err = torch.randn(6, 8, generator=g, dtype=torch.float64)
+    w = torch.rand(6, generator=g, dtype=torch.float64)
+    per_sample = torch.einsum("bcp,bp->bc", a, err).square().sum(-1)
+    torch.testing.assert_close(losses.tip_metric_loss(err, a, w), (w * per_sample).mean())
+    torch.testing.assert_close(losses.tip_metric_loss(err, a, torch.ones(6, dtype=torch.float64)),
+                               losses.tip_metric_loss(err, a))
+
+
+def test_signal_weighted_tip_metric_fades_with_the_noise(jacobian_dataset: Path) -> None:
+    """--tip-signal-weighted 1: at the clean end (ᾱ ≈ 1) the tip term is the plain one, at pure
+    noise (ᾱ ≈ 0) it vanishes; the imitation terms do not change."""
+    from didp.train.config import config_from_preset
+    from didp.train.data import load_training_data
+    from didp.train.objective import Objective
+
+    plain_cfg = config_from_preset("tiny", space="full", lambda_tip=1.0)
+    td = load_training_data(jacobian_dataset, plain_cfg)
+    x0, qd, goal, jac = td.q[:4], td.qd[:4], td.goal[:4], td.jac[:4]
+    x_hat = x0 + 0.1 * torch.randn(x0.shape, generator=torch.Generator().manual_seed(4))
+    noise = torch.zeros_like(x0)
+
+    def model(x_t: torch.Tensor, t: torch.Tensor, g: torch.Tensor, drop: object) -> torch.Tensor:
+        return x_hat  # the same prediction at every noise level
+
+    terms = {}
+    for weighted in (False, True):
+        cfg = config_from_preset("tiny", space="full", lambda_tip=1.0,
+                                 tip_signal_weighted=weighted)
+        obj = Objective(cfg, td.normalizer, td.frame_dt, torch.device("cpu"))
+        for name, step in (("clean", 0), ("noise", obj.schedule.n_train_steps - 1)):
+            t = torch.full((4,), step, dtype=torch.int64)
+            terms[weighted, name] = obj(model, x0, qd, goal, t, noise, jac=jac)[1]
+    clean_bar = float(obj.schedule.alphas_cumprod[0])
+    assert terms[False, "clean"]["loss_tip"] > 1e-3
+    assert terms[True, "clean"]["loss_tip"] == pytest.approx(
+        clean_bar * terms[False, "clean"]["loss_tip"], rel=1e-5)
+    assert terms[True, "noise"]["loss_tip"] < 1e-3 * terms[False, "noise"]["loss_tip"]
+    assert terms[True, "noise"]["loss_q"] == terms[False, "noise"]["loss_q"]
+
+
+def test_signal_weighting_needs_the_tip_metric() -> None:
+    from didp.train.config import TrainError, config_from_preset
+
+    with pytest.raises(TrainError, match="--tip-signal-weighted 1: expected --lambda-tip > 0"):
+        config_from_preset("tiny", tip_signal_weighted=True)
+    with pytest.raises(TrainError, match="--tip-signal-weighted: expected 0 or 1"):
+        config_from_preset("tiny", lambda_tip=1.0, tip_signal_weighted=2)
+
+
 def test_tip_metric_training_runs_and_lowers_its_loss(jacobian_dataset: Path,
                                                       tmp_path_factory: pytest.TempPathFactory
                                                       ) -> None:

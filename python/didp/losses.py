@@ -51,12 +51,14 @@ def trajectory_loss(x0_hat: torch.Tensor, x0: torch.Tensor,
     return err.mean()
 
 
-def tip_metric_loss(theta_error: torch.Tensor, jac: torch.Tensor) -> torch.Tensor:
+def tip_metric_loss(theta_error: torch.Tensor, jac: torch.Tensor,
+                    weight: torch.Tensor | None = None) -> torch.Tensor:
     """Mean over the batch of ‖J_b e_b‖² [m²]: the first-order executed tip error of set points
     off by ``theta_error`` e (B, 8) [rad] (θ (2, 4) flattened row by row) at trajectories whose
-    exact d goal/dθ are ``jac`` (B, 3, 8) [m/rad]. Exact for a linear goal map; zero for errors
-    in J's null space."""
-    return torch.einsum("bcp,bp->bc", jac, theta_error).square().sum(-1).mean()
+    exact d goal/dθ are ``jac`` (B, 3, 8) [m/rad], each times ``weight`` (B,) if given. Exact
+    for a linear goal map; zero for errors in J's null space."""
+    per_sample = torch.einsum("bcp,bp->bc", jac, theta_error).square().sum(-1)
+    return (per_sample if weight is None else per_sample * weight).mean()
 
 
 def velocity_loss(q_hat: torch.Tensor, qd: torch.Tensor, h: float,

@@ -25,6 +25,8 @@ _CONFIG_FLAGS: _Flags = (  # TrainConfig's
     ("lambda_tip", float, "weight of the tip-metric loss ‖J (θ̂ − θ)‖² / σ_goal², J the stored "
                           "d goal/dθ (a dataset made with --jacobians; then --lambda-q is the "
                           "ridge; default 0)"),
+    ("tip_signal_weighted", bool, "weigh each sample's tip-metric term by ᾱ_t, the signal "
+                                  "fraction of its noise level (default 0)"),
     ("joint_weight", float, "relative weight of the joint rows (default 1)"),
     ("n_train", int, "use only the first N training trajectories"),
     ("val_size", int, None), ("val_goals", int, None), ("eval_every", int, None),

@@ -48,6 +48,10 @@ class TrainConfig:
     # dataset with a Jacobian layer (python -m didp.datagen … --jacobians) and --strategy il;
     # with it, lambda_q is the ridge that holds the directions the tip does not see.
     lambda_tip: float = 0.0
+    # weigh each sample's tip-metric term by ᾱ_t, its noise level's signal fraction (1 at the
+    # clean end, 0 at pure noise): the per-sample weights J of the tip metric move the optimal
+    # x̂0 off the posterior mean E[x0 | x_t] that DDIM assumes, most where the noise is large
+    tip_signal_weighted: bool = False
     joint_weight: float = 1.0  # relative weight of the joint rows in ‖Q − Q̂0‖² (1: all equal)
     n_train: int | None = None  # use only the first n training trajectories (None: all)
     val_size: int = 512  # held-out trajectories for the held-out loss (the last of the test split)
@@ -98,6 +102,11 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise bad(name, "a finite number > 0")
+        if not isinstance(self.tip_signal_weighted, bool):
+            raise bad("tip_signal_weighted", "0 or 1")
+        if self.tip_signal_weighted and not self.lambda_tip:
+            raise TrainError("--tip-signal-weighted 1: expected --lambda-tip > 0 (it weighs the "
+                             "tip-metric term), got --lambda-tip 0")
         if self.lambda_tip and self.strategy != "il":
             raise TrainError(f"--lambda-tip: expected --strategy il (an imitation loss), got "
                              f"--strategy {self.strategy}")

@@ -85,8 +85,9 @@ class Objective:
             if jac is None:
                 raise ValueError("jac: expected the batch's d goal/dθ (B, 3, 8) for the tip "
                                  "metric (lambda_tip > 0), got None")
-            terms["loss_tip"] = losses.tip_metric_loss(self.theta_error(x0_hat, x0),
-                                                       jac) / self.goal_var
+            weight = self.schedule.alpha_bar(t, x0_hat) if cfg.tip_signal_weighted else None
+            terms["loss_tip"] = losses.tip_metric_loss(self.theta_error(x0_hat, x0), jac,
+                                                       weight) / self.goal_var
         if cfg.strategy in ("to", "il+to"):
             q_final = self.physical(x0_hat[:, -1, :])
             dist = losses.tip_distance(q_final, goal)
