@@ -70,6 +70,25 @@ def test_tables_of_runs_and_evaluations(tiny_run: Path, dataset: Path, tmp_path:
     assert "| near | 2 |" in capsys.readouterr().out
 
 
+def test_noise_levels_table(tiny_run: Path, dataset: Path, jacobian_dataset: Path,
+                           capsys: pytest.CaptureFixture[str]) -> None:
+    """The loss terms by noise level; the tip metric only where the data has a Jacobian layer,
+    and the imitation terms the same with or without it (the same trajectories and noise)."""
+    plain = bench.print_noise_levels([tiny_run], dataset, 8)[str(tiny_run)]
+    out = capsys.readouterr().out
+    assert "| loss_q |" in out and "| loss_tip |" not in out
+    assert sorted(plain) == sorted(bench.NOISE_LEVEL_STEPS)
+    with_layer = bench.print_noise_levels([tiny_run], jacobian_dataset, 8)[str(tiny_run)]
+    assert "| loss_tip |" in capsys.readouterr().out
+    for step in bench.NOISE_LEVEL_STEPS:
+        assert with_layer[step]["loss_q"] == pytest.approx(plain[step]["loss_q"], rel=1e-6)
+        assert with_layer[step]["loss_tip"] > 0
+    # a 60-step model predicts x0 better from x_t at the clean end than from pure noise
+    assert plain[0]["loss_q"] < plain[99]["loss_q"]
+    with pytest.raises(SystemExit):
+        bench.main(["noise-levels", str(tiny_run), "--data", str(dataset), "--n-traj", "0"])
+
+
 def test_sampling_study_selects_among_the_same_samples(tiny_run: Path, dataset: Path,
                                                        tmp_path: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:

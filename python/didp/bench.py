@@ -6,6 +6,7 @@ Commands::
     python -m didp.bench wellposed  [--out runs/wellposed] [--n 2000] # the well-posedness study + ω_f sweep
     python -m didp.bench train-speed [--sizes 4x128 ...] [--batch 128]  # training samples/s per size
     python -m didp.bench runs RUN [RUN ...]                              # a table of training runs
+    python -m didp.bench noise-levels RUN [RUN ...] --data DIR           # their loss terms by noise level
     python -m didp.bench evals DIR [DIR ...]                             # a table of evaluations
     python -m didp.bench paper-tables --data DIR --runs DIR [--n-goals 1000]  # the paper's 4 tables
     python -m didp.bench sampling --run RUN --data DIR                   # DDIM steps, temperature, best of K
@@ -34,7 +35,7 @@ import os
 import platform
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -453,6 +454,64 @@ def print_runs(rows: list[dict[str, Any]]) -> None:
               "trajectories of the test split), 10 DDIM steps, no adaptation, EMA weights")
 
 
+# Diffusion steps of `noise-levels` (of the 100 training steps; ᾱ_t from 1 to 0).
+NOISE_LEVEL_STEPS = (0, 20, 50, 80, 99)
+
+
+def print_noise_levels(runs: list[Path], data: Path, n_traj: int, seed: int = 0
+                       ) -> dict[str, dict[int, dict[str, float]]]:
+    """Each run's loss terms on the first ``n_traj`` held-out trajectories of ``data`` at each of
+    `NOISE_LEVEL_STEPS` (the same noise for every run), with the EMA weights; the tip metric too
+    (``loss_tip``, in σ²_goal) when ``data`` has a Jacobian layer and the run imitates. Returns
+    {run: {step: terms}}."""
+    import torch
+
+    from didp.data import WhipDataset
+    from didp.diffusion import DiffusionSchedule
+    from didp.policy import Policy
+    from didp.train.config import TrainConfig
+    from didp.train.data import load_training_data
+    from didp.train.objective import Objective
+
+    has_jac = WhipDataset(data, split="test").has_jacobians
+    loaded: dict[tuple[str, int], Any] = {}
+    out: dict[str, dict[int, dict[str, float]]] = {}
+    print(f"{data}: the first {n_traj} held-out trajectories, EMA weights, x̂0 from x_t at each "
+          "diffusion step t (ᾱ_t); loss_tip in σ²_goal")
+    for run in runs:
+        cfg = TrainConfig.from_dict(json.loads((run / "config.json").read_text())["training"])
+        imitates = cfg.strategy == "il"
+        cfg = replace(cfg, val_size=max(n_traj, cfg.val_size),
+                      lambda_tip=1.0 if has_jac and imitates else 0.0, tip_signal_weighted=False)
+        key = (cfg.space, cfg.val_size, cfg.n_train)
+        if key not in loaded:
+            loaded[key] = load_training_data(data, cfg)
+        td = loaded[key]
+        policy = Policy.load(run)
+        objective = Objective(cfg, td.normalizer, td.frame_dt, torch.device("cpu"))
+        x0, qd, goal = td.val_q[:n_traj], td.val_qd[:n_traj], td.val_goal[:n_traj]
+        jac = None if td.val_jac is None else td.val_jac[:n_traj]
+        noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(seed))
+        out[str(run)] = {}
+        for step in NOISE_LEVEL_STEPS:
+            t = torch.full((len(x0),), step, dtype=torch.int64)
+            with torch.no_grad():
+                _, terms = objective(policy.model, x0, qd, goal, t, noise,
+                                     jac=jac if cfg.lambda_tip else None)
+            out[str(run)][step] = terms
+    names = sorted({k for r in out.values() for terms in r.values() for k in terms})
+    bars = [float(DiffusionSchedule(100).alphas_cumprod[s]) for s in NOISE_LEVEL_STEPS]
+    print("| run | term | " + " | ".join(f"t = {s} (ᾱ {a:.2f})" for s, a in
+                                           zip(NOISE_LEVEL_STEPS, bars)) + " |")
+    print("|---|---|" + "---|" * len(NOISE_LEVEL_STEPS))
+    for run, by_step in out.items():
+        for name in names:
+            if name in by_step[NOISE_LEVEL_STEPS[0]]:
+                print(f"| {run} | {name} | "
+                      + " | ".join(f"{by_step[s][name]:.3f}" for s in NOISE_LEVEL_STEPS) + " |")
+    return out
+
+
 # ----------------------------------------------------------------------------------------------
 # evals: a table of evaluations
 
@@ -742,6 +801,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dirs", type=Path, nargs="+")
     p = sub.add_parser("runs", help="a table of training runs (their metrics.jsonl)")
     p.add_argument("runs", type=Path, nargs="+")
+    p = sub.add_parser("noise-levels", help="training runs' held-out loss terms at a few "
+                                            "diffusion steps (the tip metric too, with --data's "
+                                            "Jacobian layer)")
+    p.add_argument("runs", type=Path, nargs="+")
+    p.add_argument("--data", type=Path, required=True, help="the dataset the runs trained on")
+    p.add_argument("--n-traj", type=int, default=256, help="held-out trajectories (default 256)")
     p = sub.add_parser("ropes", help="divergence of the rope family's box at dt = 1 ms")
     p.add_argument("--n-ropes", type=int, default=40)
     p.add_argument("--n-theta", type=int, default=25)
@@ -802,6 +867,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "runs":
         rows = [summarize_run(r) for r in args.runs if (r / "metrics.jsonl").is_file()]
         print_runs(rows)
+        return 0
+    if args.command == "noise-levels":
+        if args.n_traj < 1:
+            parser.error(f"--n-traj: expected an integer >= 1, got {args.n_traj}")
+        print_noise_levels(args.runs, args.data, args.n_traj)
         return 0
     if args.command == "train-speed":
         rows = bench_train_speed(args.sizes, args.batch, args.steps, args.threads)
