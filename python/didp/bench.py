@@ -462,7 +462,8 @@ def print_noise_levels(runs: list[Path], data: Path, n_traj: int, seed: int = 0
                        ) -> dict[str, dict[int, dict[str, float]]]:
     """Each run's loss terms on the first ``n_traj`` held-out trajectories of ``data`` at each of
     `NOISE_LEVEL_STEPS` (the same noise for every run), with the EMA weights; the tip metric too
-    (``loss_tip``, in σ²_goal) when ``data`` has a Jacobian layer and the run imitates. Returns
+    (``loss_tip``, in σ²_goal, never signal-weighted) when ``data`` has a Jacobian layer and the
+    run imitates. Returns
     {run: {step: terms}}."""
     import torch
 
