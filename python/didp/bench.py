@@ -463,8 +463,7 @@ def print_noise_levels(runs: list[Path], data: Path, n_traj: int, seed: int = 0
     """Each run's loss terms on the first ``n_traj`` held-out trajectories of ``data`` at each of
     `NOISE_LEVEL_STEPS` (the same noise for every run), with the EMA weights; the tip metric too
     (``loss_tip``, in σ²_goal, never signal-weighted) when ``data`` has a Jacobian layer and the
-    run imitates. Returns
-    {run: {step: terms}}."""
+    run imitates. Returns {run: {step: terms}}."""
     import torch
 
     from didp.data import WhipDataset
@@ -475,7 +474,7 @@ def print_noise_levels(runs: list[Path], data: Path, n_traj: int, seed: int = 0
     from didp.train.objective import Objective
 
     has_jac = WhipDataset(data, split="test").has_jacobians
-    loaded: dict[tuple[str, int], Any] = {}
+    loaded: dict[tuple[str, int, int | None], Any] = {}  # (space, val_size, n_train): data
     out: dict[str, dict[int, dict[str, float]]] = {}
     print(f"{data}: the first {n_traj} held-out trajectories, EMA weights, x̂0 from x_t at each "
           "diffusion step t (ᾱ_t); loss_tip in σ²_goal")
@@ -501,7 +500,7 @@ def print_noise_levels(runs: list[Path], data: Path, n_traj: int, seed: int = 0
                                      jac=jac if cfg.lambda_tip else None)
             out[str(run)][step] = terms
     names = sorted({k for r in out.values() for terms in r.values() for k in terms})
-    bars = [float(DiffusionSchedule(100).alphas_cumprod[s]) for s in NOISE_LEVEL_STEPS]
+    bars = [float(DiffusionSchedule(100).alphas_cumprod[s]) for s in NOISE_LEVEL_STEPS]  # ᾱ_t
     print("| run | term | " + " | ".join(f"t = {s} (ᾱ {a:.2f})" for s, a in
                                            zip(NOISE_LEVEL_STEPS, bars)) + " |")
     print("|---|---|" + "---|" * len(NOISE_LEVEL_STEPS))
