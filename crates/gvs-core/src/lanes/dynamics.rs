@@ -21,9 +21,10 @@ use pulp::Simd;
 pub struct LaneWorkspace<S: Simd> {
     /// The body Jacobian, 6 × n packs, row k at `k · n`.
     jac: Vec<Pack<S>>,
-    /// `√M_p J` of every mass site stacked: (6 · sites) × n.
+    /// `√M_p J` of the mass sites not yet in the Gram, stacked: 6 × n per site, room for
+    /// [`GRAM_SITES`] sites, or the links' and the first rope site's if they are more.
     rows: Vec<Pack<S>>,
-    /// The upper triangle of the Gram (n × n, row-major).
+    /// The upper triangle of the Gram (n × n, row-major), summed over the rows so far.
     gram: Vec<Pack<S>>,
     /// `M(q)` of every lane (n × n, row-major, symmetric, full storage).
     pub mass: Vec<Pack<S>>,
@@ -35,8 +36,8 @@ impl<S: Simd> LaneWorkspace<S> {
     /// Buffers sized for `model`.
     pub fn new(simd: S, model: &WhipModel) -> Self {
         let n = model.ndof();
-        let sites = model.n_joints() + model.description.rope.points;
         let z = Pack::zero(simd);
+        let sites = GRAM_SITES.max(model.n_joints() + 1);
         LaneWorkspace { jac: vec![z; 6 * n], rows: vec![z; 6 * sites * n], gram: vec![z; n * n], mass: vec![z; n * n], force: vec![z; n] }
     }
 }
@@ -245,10 +246,10 @@ fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut 
     advance(frame, jac, n, n, &gs, &s_qd, &sd_qd);
 }
 
-/// Mass site number `site` with diagonal inertia `inertia` and its square root: adds `Jᵀ w` to
-/// `force` and writes its rows `√M_p J` (6 × n) into the stack of Gram rows.
+/// A mass site with diagonal inertia `inertia` and its square root: adds `Jᵀ w` to `force` and
+/// writes its rows `√M_p J` (6 × n) into slot `slot` of the stack of Gram rows.
 #[inline(always)]
-fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, site: usize, frame: &LaneFrame<S>, gravity: [f64; 3], inertia: &[Pack<S>; 6], sqrt_inertia: &[Pack<S>; 6]) {
+fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, slot: usize, frame: &LaneFrame<S>, gravity: [f64; 3], inertia: &[Pack<S>; 6], sqrt_inertia: &[Pack<S>; 6]) {
     let a_g = mul_mtv(&frame.g.r, &splat3(frame.eta[0].simd(), gravity));
     let mut acc = [-frame.psi[0], -frame.psi[1], -frame.psi[2], -frame.psi[3], -frame.psi[4], -frame.psi[5]];
     for k in 0..3 {
@@ -261,78 +262,147 @@ fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, site: usize, fr
     }
     let w = sub6(&acc, &coadj(&frame.eta, &m_eta));
     let LaneWorkspace { jac, rows, force, .. } = ws;
-    let block = &mut rows[6 * site * n..6 * (site + 1) * n];
-    for (k, rrow) in block.chunks_exact_mut(n).enumerate() {
-        for ((r, f), &x) in rrow.iter_mut().zip(force.iter_mut()).zip(&jac[k * n..(k + 1) * n]) {
-            *r = x * sqrt_inertia[k];
-            *f += x * w[k];
+    // Column by column, so that each force entry stays in a register over its six terms (added
+    // in the order of the rows, as the generic path adds them); rows sliced to n entries so that
+    // the loads and stores need no checks.
+    let force = &mut force[..n];
+    let jac_rows: [&[Pack<S>]; 6] = std::array::from_fn(|k| &jac[k * n..][..n]);
+    let mut site_rows = rows[6 * slot * n..6 * (slot + 1) * n].chunks_exact_mut(n);
+    let gram_rows: [&mut [Pack<S>]; 6] = std::array::from_fn(|_| &mut site_rows.next().expect("six rows")[..n]);
+    for (j, f) in force.iter_mut().enumerate() {
+        let mut sum = *f;
+        for k in 0..6 {
+            let x = jac_rows[k][j];
+            gram_rows[k][j] = x * sqrt_inertia[k];
+            sum += x * w[k];
         }
+        *f = sum;
     }
 }
 
-/// The upper triangle of `Σ_r a_rᵀ a_r` over the `m` rows of `rows` (m × n) into `gram`, each
-/// entry summed over the rows in order from +0 (as the SIMD Gram kernel, [`crate::gram`]), in
-/// 4 × 4 blocks of entries held in registers while the rows stream past (on the diagonal, the
-/// block's upper triangle).
+/// Adds `Σ_r a_rᵀ a_r` over the `m` rows of `rows` (m × n) to the upper triangle of `gram`, each
+/// entry's terms in the order of the rows, so that over all the mass sites' rows each entry is
+/// summed in order from +0 as in the SIMD Gram kernel ([`crate::gram`]). The entries are
+/// held in registers in blocks while the rows stream past: 4 × 4 on the diagonal (its
+/// upper triangle), and off it 4 × 4 where there are 32 vector registers (AVX-512) and 4 × 3
+/// where there are 16 (AVX2, the baseline): 12 accumulators and the 3 packs of a row they
+/// share, the other 4 read by the FMAs themselves. A 4 × 4 block's 16 accumulators and 8
+/// operands spill there, and the spilled accumulators' chains then run through memory. How the
+/// entries are blocked does not change their bits.
+///
+/// The first `link_rows` rows are the arm links' and vanish from column `links` on (a link moves
+/// with the joints before it only), so the blocks whose columns all lie there skip them. Their
+/// terms there are `x · 0 = ±0` for finite x, and adding ±0 leaves a sum from +0 as it is (such
+/// a sum is never −0 in round-to-nearest but by underflow, where `M`'s `+0 + x` erases the
+/// sign). Where x is not finite, a joint angle is not, and the rope rows' joint columns, which
+/// the links' poses carry, make the entry NaN either way.
 #[inline(always)]
-fn gram_upper<S: Simd, const FMA: bool>(rows: &[Pack<S>], m: usize, n: usize, gram: &mut [Pack<S>]) {
+fn gram_upper<S: Simd, const FMA: bool>(rows: &[Pack<S>], m: usize, n: usize, gram: &mut [Pack<S>], link_rows: usize, links: usize) {
+    let skip = |j0: usize| if j0 >= links { link_rows } else { 0 };
     const B: usize = 4;
+    let width = if Pack::<S>::LANES == 8 { 4 } else { 3 };
     let z = rows[0].like(0.0);
     let at = |row: &[Pack<S>], c: usize| if c < n { row[c] } else { z };
     for i0 in (0..n).step_by(B) {
-        if i0 + B <= n {
-            // The whole block on the diagonal: its upper triangle only, 10 entries of 16.
-            const UPPER: usize = B * (B + 1) / 2;
-            let mut acc = [z; UPPER];
-            for row in rows.chunks_exact(n).take(m) {
-                let a = [row[i0], row[i0 + 1], row[i0 + 2], row[i0 + 3]];
-                let mut k = 0;
-                for ii in 0..B {
-                    for jj in ii..B {
-                        acc[k] = gram_add::<S, FMA>(a[ii], a[jj], acc[k]);
-                        k += 1;
-                    }
-                }
+        if i0 + B > n {
+            // A last, partial band: one block with zeros beyond the last column.
+            let mut acc = load_block::<S, B>(gram, n, i0, i0, z);
+            for row in rows[skip(i0) * n..m * n].chunks_exact(n) {
+                gram_block_add::<S, FMA, B>(&mut acc, &[at(row, i0), at(row, i0 + 1), at(row, i0 + 2), at(row, i0 + 3)], [at(row, i0), at(row, i0 + 1), at(row, i0 + 2), at(row, i0 + 3)]);
             }
+            store_block(gram, n, i0, i0, &acc);
+            continue;
+        }
+        // The whole block on the diagonal: its upper triangle only, 10 entries of 16.
+        const UPPER: usize = B * (B + 1) / 2;
+        let mut acc = [z; UPPER];
+        let mut k = 0;
+        for ii in 0..B {
+            for jj in ii..B {
+                acc[k] = gram[(i0 + ii) * n + i0 + jj];
+                k += 1;
+            }
+        }
+        for row in rows[skip(i0) * n..m * n].chunks_exact(n) {
+            let a = [row[i0], row[i0 + 1], row[i0 + 2], row[i0 + 3]];
             let mut k = 0;
             for ii in 0..B {
                 for jj in ii..B {
-                    gram[(i0 + ii) * n + i0 + jj] = acc[k];
+                    acc[k] = gram_add::<S, FMA>(a[ii], a[jj], acc[k]);
                     k += 1;
                 }
             }
         }
-        let first = if i0 + B <= n { i0 + B } else { i0 };
-        for j0 in (first..n).step_by(B) {
-            let mut acc = [[z; B]; B];
-            if j0 + B <= n {
-                // A whole block (i0 < j0): fixed-size slices, no checks per load.
-                for row in rows.chunks_exact(n).take(m) {
-                    let (a, b) = (&row[i0..i0 + B], &row[j0..j0 + B]);
-                    gram_block_add::<S, FMA>(&mut acc, [a[0], a[1], a[2], a[3]], [b[0], b[1], b[2], b[3]]);
-                }
-            } else {
-                for row in rows.chunks_exact(n).take(m) {
-                    gram_block_add::<S, FMA>(&mut acc, [at(row, i0), at(row, i0 + 1), at(row, i0 + 2), at(row, i0 + 3)], [at(row, j0), at(row, j0 + 1), at(row, j0 + 2), at(row, j0 + 3)]);
-                }
+        let mut k = 0;
+        for ii in 0..B {
+            for jj in ii..B {
+                gram[(i0 + ii) * n + i0 + jj] = acc[k];
+                k += 1;
             }
-            for (ii, acc_i) in acc.iter().enumerate() {
-                for (jj, &x) in acc_i.iter().enumerate() {
-                    let (i, j) = (i0 + ii, j0 + jj);
-                    if i < n && j < n && j >= i {
-                        gram[i * n + j] = x;
-                    }
-                }
+        }
+        let mut j0 = i0 + B;
+        while j0 < n {
+            let w = width.min(n - j0);
+            match w {
+                4 => gram_band_block::<S, FMA, 4>(rows, m, skip(j0), n, i0, j0, gram),
+                3 => gram_band_block::<S, FMA, 3>(rows, m, skip(j0), n, i0, j0, gram),
+                2 => gram_band_block::<S, FMA, 2>(rows, m, skip(j0), n, i0, j0, gram),
+                _ => gram_band_block::<S, FMA, 1>(rows, m, skip(j0), n, i0, j0, gram),
+            }
+            j0 += w;
+        }
+    }
+}
+
+/// The 4 × `W` block of the Gram at rows `i0..i0 + 4`, columns `j0..j0 + W` (i0 + 4 ≤ j0,
+/// j0 + W ≤ n) over rows `skip..m`: fixed-size slices, no checks per load.
+#[inline(always)]
+fn gram_band_block<S: Simd, const FMA: bool, const W: usize>(rows: &[Pack<S>], m: usize, skip: usize, n: usize, i0: usize, j0: usize, gram: &mut [Pack<S>]) {
+    let mut acc: [[Pack<S>; W]; 4] = std::array::from_fn(|ii| gram[(i0 + ii) * n + j0..][..W].try_into().expect("W columns"));
+    for row in rows[skip * n..m * n].chunks_exact(n) {
+        let b: [Pack<S>; W] = row[j0..j0 + W].try_into().expect("W columns");
+        gram_block_add::<S, FMA, W>(&mut acc, &row[i0..i0 + 4], b);
+    }
+    for (ii, acc_i) in acc.iter().enumerate() {
+        gram[(i0 + ii) * n + j0..][..W].copy_from_slice(acc_i);
+    }
+}
+
+/// A block's accumulators from `gram` at `(i0, j0)`: the entries on or above the diagonal and
+/// inside the matrix, `z` elsewhere.
+#[inline(always)]
+fn load_block<S: Simd, const W: usize>(gram: &[Pack<S>], n: usize, i0: usize, j0: usize, z: Pack<S>) -> [[Pack<S>; W]; 4] {
+    let mut acc = [[z; W]; 4];
+    for (ii, acc_i) in acc.iter_mut().enumerate() {
+        for (jj, x) in acc_i.iter_mut().enumerate() {
+            let (i, j) = (i0 + ii, j0 + jj);
+            if i < n && j < n && j >= i {
+                *x = gram[i * n + j];
+            }
+        }
+    }
+    acc
+}
+
+/// A block's accumulators into `gram` at `(i0, j0)`, the entries on or above the diagonal and
+/// inside the matrix only.
+#[inline(always)]
+fn store_block<S: Simd, const W: usize>(gram: &mut [Pack<S>], n: usize, i0: usize, j0: usize, acc: &[[Pack<S>; W]; 4]) {
+    for (ii, acc_i) in acc.iter().enumerate() {
+        for (jj, &x) in acc_i.iter().enumerate() {
+            let (i, j) = (i0 + ii, j0 + jj);
+            if i < n && j < n && j >= i {
+                gram[i * n + j] = x;
             }
         }
     }
 }
 
-/// One row's terms `acc[i][j] += a[i] b[j]` of a 4 × 4 block of the Gram. A function, not a
+/// One row's terms `acc[i][j] += a[i] b[j]` of a 4 × `W` block of the Gram. A function, not a
 /// closure: a closure this size may be called outlined, compiled without the target features.
 #[inline(always)]
-fn gram_block_add<S: Simd, const FMA: bool>(acc: &mut [[Pack<S>; 4]; 4], a: [Pack<S>; 4], b: [Pack<S>; 4]) {
-    for (acc_i, &ai) in acc.iter_mut().zip(&a) {
+fn gram_block_add<S: Simd, const FMA: bool, const W: usize>(acc: &mut [[Pack<S>; W]; 4], a: &[Pack<S>], b: [Pack<S>; W]) {
+    for (acc_i, &ai) in acc.iter_mut().zip(a) {
         for (x, &bj) in acc_i.iter_mut().zip(&b) {
             *x = gram_add::<S, FMA>(ai, bj, *x);
         }
@@ -350,6 +420,13 @@ fn gram_add<S: Simd, const FMA: bool>(a: Pack<S>, b: Pack<S>, x: Pack<S>) -> Pac
     }
 }
 
+/// How many mass sites' rows wait in [`LaneWorkspace`] before the rope's walk adds them to
+/// the Gram (the links' rows wait for the first rope site): 24 rows of n = 20 packs are 15 kB
+/// on AVX2, which stay in the L1 cache from the walk that writes them to the Gram that reads
+/// them once per block of entries, where the rows of all sites would stream from L2 once per
+/// block.
+pub const GRAM_SITES: usize = 4;
+
 /// Fills `ws.mass` with `M(q)` and `ws.force` with `F(q, q̇) − K q − D q̇` for the L samples
 /// whose coordinates are the lanes of `q`, `qd` (n packs each): the f64
 /// [`crate::dynamics::assemble`] of each lane, with the Gram's FMA (`FMA = true`, as the AVX
@@ -364,6 +441,10 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneR
     let z = Pack::zero(simd);
     ws.jac.fill(z);
     ws.force.fill(z);
+    ws.gram.fill(z);
+    // The mass sites whose rows wait in `ws.rows` ([`GRAM_SITES`]), and how many of them are
+    // the links'.
+    let (mut waiting, mut links_waiting) = (0, m);
     let mut frame = LaneFrame { g: identity(simd), eta: [z; 6], psi: [z; 6] };
     for (i, joint) in model.joints.iter().enumerate() {
         let axis = splat3(simd, [joint.axis[0], joint.axis[1], joint.axis[2]]);
@@ -377,18 +458,24 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneR
         let half = splat_pose(simd, &crate::lie::Se3::translation(nalgebra::Vector3::new(0.5 * joint.link.length, 0.0, 0.0)));
         advance_fixed(&mut frame, &mut ws.jac, n, i + 1, &half);
         let link = &joint.link;
-        visit_mass_site(ws, n, i, &frame, gravity, &link.inertia.map(|x| Pack::splat(simd, x)), &link.sqrt_inertia.map(|x| Pack::splat(simd, x)));
+        visit_mass_site(ws, n, waiting, &frame, gravity, &link.inertia.map(|x| Pack::splat(simd, x)), &link.sqrt_inertia.map(|x| Pack::splat(simd, x)));
+        waiting += 1;
         advance_fixed(&mut frame, &mut ws.jac, n, i + 1, &half);
     }
     advance_fixed(&mut frame, &mut ws.jac, n, m, &splat_pose(simd, &model.rope_attachment));
     let (qr, qdr) = (&q[m..], &qd[m..]);
-    let mut site = m;
-    for (step, lanes) in model.rope.steps.iter().filter(|s| s.weight > 0.0).zip(&ropes.steps) {
+    let mut steps = model.rope.steps.iter().filter(|s| s.weight > 0.0).zip(&ropes.steps).peekable();
+    assert!(steps.peek().is_some(), "assemble_lanes: the rope has no mass sites");
+    while let Some((step, lanes)) = steps.next() {
         advance_rope(model, &mut frame, &mut ws.jac, step, lanes, qr, qdr);
-        visit_mass_site(ws, n, site, &frame, gravity, &lanes.inertia, &lanes.sqrt_inertia);
-        site += 1;
+        visit_mass_site(ws, n, waiting, &frame, gravity, &lanes.inertia, &lanes.sqrt_inertia);
+        waiting += 1;
+        // One call site of the Gram kernel, which is inlined for each instruction set.
+        if waiting >= GRAM_SITES || steps.peek().is_none() {
+            gram_upper::<S, FMA>(&ws.rows, 6 * waiting, n, &mut ws.gram, 6 * links_waiting, m);
+            (waiting, links_waiting) = (0, 0);
+        }
     }
-    gram_upper::<S, FMA>(&ws.rows, 6 * site, n, &mut ws.gram);
     for i in 0..n {
         for j in i..n {
             ws.mass[i * n + j] = z + ws.gram[i * n + j];
