@@ -284,11 +284,8 @@ fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, slot: usize, fr
 /// entry's terms in the order of the rows, so that over all the mass sites' rows each entry is
 /// summed in order from +0 as in the SIMD Gram kernel ([`crate::gram`]). The entries are
 /// held in registers in blocks while the rows stream past: 4 × 4 on the diagonal (its
-/// upper triangle), and off it 4 × 4 where there are 32 vector registers (AVX-512) and 4 × 3
-/// where there are 16 (AVX2, the baseline): 12 accumulators and the 3 packs of a row they
-/// share, the other 4 read by the FMAs themselves. A 4 × 4 block's 16 accumulators and 8
-/// operands spill there, and the spilled accumulators' chains then run through memory. How the
-/// entries are blocked does not change their bits.
+/// upper triangle), and off it 4 × `width` ([`gram_block_width`], 1 to 4; a band's last block
+/// may be narrower). How the entries are blocked does not change their bits.
 ///
 /// The first `link_rows` rows are the arm links' and vanish from column `links` on (a link moves
 /// with the joints before it only), so the blocks whose columns all lie there skip them. Their
@@ -297,10 +294,11 @@ fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, slot: usize, fr
 /// sign). Where x is not finite, a joint angle is not, and the rope rows' joint columns, which
 /// the links' poses carry, make the entry NaN either way.
 #[inline(always)]
-fn gram_upper<S: Simd, const FMA: bool>(rows: &[Pack<S>], m: usize, n: usize, gram: &mut [Pack<S>], link_rows: usize, links: usize) {
+#[allow(clippy::too_many_arguments)]
+fn gram_upper<S: Simd, const FMA: bool>(rows: &[Pack<S>], m: usize, n: usize, gram: &mut [Pack<S>], link_rows: usize, links: usize, width: usize) {
+    assert!((1..=4).contains(&width) && link_rows <= m, "gram_upper: width {width} (1 to 4), link_rows {link_rows} (at most m = {m})");
     let skip = |j0: usize| if j0 >= links { link_rows } else { 0 };
     const B: usize = 4;
-    let width = if Pack::<S>::LANES == 8 { 4 } else { 3 };
     let z = rows[0].like(0.0);
     let at = |row: &[Pack<S>], c: usize| if c < n { row[c] } else { z };
     for i0 in (0..n).step_by(B) {
@@ -351,6 +349,19 @@ fn gram_upper<S: Simd, const FMA: bool>(rows: &[Pack<S>], m: usize, n: usize, gr
             }
             j0 += w;
         }
+    }
+}
+
+/// The width of the Gram's off-diagonal blocks on `S`: 4 where there are 32 vector registers
+/// (AVX-512), 3 where there are 16 (AVX2, the baseline): 12 accumulators and the 3 packs of a
+/// row they share, the other 4 read by the FMAs themselves. A 4 × 4 block's 16 accumulators
+/// and 8 operands spill there, and the spilled accumulators' chains then run through memory.
+#[inline(always)]
+fn gram_block_width<S: Simd>() -> usize {
+    if Pack::<S>::LANES == 8 {
+        4
+    } else {
+        3
     }
 }
 
@@ -472,7 +483,7 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneR
         waiting += 1;
         // One call site of the Gram kernel, which is inlined for each instruction set.
         if waiting >= GRAM_SITES || steps.peek().is_none() {
-            gram_upper::<S, FMA>(&ws.rows, 6 * waiting, n, &mut ws.gram, 6 * links_waiting, m);
+            gram_upper::<S, FMA>(&ws.rows, 6 * waiting, n, &mut ws.gram, 6 * links_waiting, m, gram_block_width::<S>());
             (waiting, links_waiting) = (0, 0);
         }
     }
@@ -492,5 +503,80 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneR
             s += x * k + xd * d;
         }
         *f -= s;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lanes::{LaneJob, WithFma};
+    use crate::testing::uniform;
+
+    /// [`gram_upper`] over `m` random rows of `n` columns, the first `link_rows` of them zero from
+    /// column `links` on, against each lane's entries summed as one chain over the rows in order
+    /// from +0 (FMA or plain products as `FMA` says): the same bits for every block width, the
+    /// rows in one call or in chunks, the links' rows skipped or not.
+    struct GramBlocking {
+        m: usize,
+        n: usize,
+        link_rows: usize,
+        links: usize,
+    }
+
+    impl LaneJob for GramBlocking {
+        type Output = ();
+        fn run<S: Simd, const FMA: bool>(self, simd: S) {
+            let GramBlocking { m, n, link_rows, links } = self;
+            let lanes = Pack::<S>::LANES;
+            let values = uniform(m * n * lanes, 11, 2.0);
+            let entry = |r: usize, c: usize, l: usize| if r < link_rows && c >= links { 0.0 } else { values[(r * n + c) * lanes + l] };
+            let rows: Vec<Pack<S>> = (0..m * n)
+                .map(|k| Pack::from_lanes(simd, &(0..lanes).map(|l| entry(k / n, k % n, l)).collect::<Vec<_>>()))
+                .collect();
+            let chain = |i: usize, j: usize, l: usize| {
+                (0..m).fold(0.0_f64, |x, r| if FMA { entry(r, i, l).mul_add(entry(r, j, l), x) } else { x + entry(r, i, l) * entry(r, j, l) })
+            };
+            for width in 1..=4 {
+                // The links' rows in the first call, as in `assemble_lanes`; then chunks of `chunk`.
+                for (chunk, skip_links) in [(m, false), (m, true), (5, true), (7, true)] {
+                    let mut gram = vec![Pack::zero(simd); n * n];
+                    let first = (link_rows + 3).min(m);
+                    gram_upper::<S, FMA>(&rows[..first * n], first, n, &mut gram, if skip_links { link_rows } else { 0 }, links, width);
+                    let mut r0 = first;
+                    while r0 < m {
+                        let r1 = (r0 + chunk).min(m);
+                        gram_upper::<S, FMA>(&rows[r0 * n..r1 * n], r1 - r0, n, &mut gram, 0, links, width);
+                        r0 = r1;
+                    }
+                    for i in 0..n {
+                        for j in i..n {
+                            for l in 0..lanes {
+                                let (got, want) = (gram[i * n + j].lanes()[l], chain(i, j, l));
+                                assert_eq!(got.to_bits(), want.to_bits(), "entry ({i}, {j}), lane {l}, width {width}, chunk {chunk}, links skipped {skip_links}: {got} against {want}");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gram_blocking_and_chunks_keep_the_bits() {
+        // n = 20 (the model's) and 7 (a last, partial band); 2 links of 6 rows each.
+        for n in [20, 7] {
+            let job = || GramBlocking { m: 30, n, link_rows: 12, links: 2 };
+            #[cfg(target_arch = "x86_64")]
+            {
+                if let Some(simd) = pulp::x86::V4::try_new() {
+                    Simd::vectorize(simd, WithFma(job()));
+                }
+                if let Some(simd) = pulp::x86::V3::try_new() {
+                    Simd::vectorize(simd, WithFma(job()));
+                }
+            }
+            job().run::<_, true>(pulp::Scalar::new());
+            job().run::<_, false>(pulp::Scalar::new());
+        }
     }
 }
