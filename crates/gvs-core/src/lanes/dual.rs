@@ -191,14 +191,11 @@ impl<S: Simd, const N: usize> Lane for DualPack<S, N> {
     fn exp_coeffs(s: Self) -> Coeffs<Self> {
         if s.re.lanes().iter().all(|&x| x < SERIES_BELOW) {
             let c = Coeffs::series(DualPack { re: s.re, eps: [s.re.like(1.0)] });
-            let lift = |d: DualPack<S, 1>| {
-                let mut eps = s.eps;
-                for e in &mut eps {
-                    *e *= d.eps[0];
-                }
-                DualPack { re: d.re, eps }
-            };
-            return Coeffs { s, exp: c.exp.map(lift), f: c.f.map(lift), df: c.df.map(lift) };
+            let mut out = Coeffs { s, exp: [s; 3], f: [s; 4], df: [s; 4] };
+            for (dst, src) in out.exp.iter_mut().zip(&c.exp).chain(out.f.iter_mut().zip(&c.f)).chain(out.df.iter_mut().zip(&c.df)) {
+                *dst = chained(&s, src.re, src.eps[0]);
+            }
+            return out;
         }
         let mut value = [[0.0; MAX_LANES]; 11];
         let mut slope = [[0.0; MAX_LANES]; 11];
@@ -210,16 +207,25 @@ impl<S: Simd, const N: usize> Lane for DualPack<S, N> {
             }
         }
         let (simd, lanes) = (s.re.simd(), Pack::<S>::LANES);
-        let lifted = |k: usize| {
-            let df = Pack::from_lanes(simd, &slope[k][..lanes]);
-            let mut eps = s.eps;
-            for e in &mut eps {
-                *e *= df;
-            }
-            DualPack { re: Pack::from_lanes(simd, &value[k][..lanes]), eps }
-        };
-        Coeffs { s, exp: [lifted(0), lifted(1), lifted(2)], f: [lifted(3), lifted(4), lifted(5), lifted(6)], df: [lifted(7), lifted(8), lifted(9), lifted(10)] }
+        let mut out = Coeffs { s, exp: [s; 3], f: [s; 4], df: [s; 4] };
+        let slots = out.exp.iter_mut().chain(&mut out.f).chain(&mut out.df);
+        for ((dst, v), d) in slots.zip(&value).zip(&slope) {
+            *dst = chained(&s, Pack::from_lanes(simd, &v[..lanes]), Pack::from_lanes(simd, &d[..lanes]));
+        }
+        out
     }
+}
+
+/// `f(s)` as a dual from its value `value` and derivative `slope` at `s`'s values: every tangent
+/// of `s` times `slope` (`Dual::chain`). A function, not a closure: closures inside the kernels
+/// are outlined and lose the instruction set (docs/performance.md).
+#[inline(always)]
+fn chained<S: Simd, const N: usize>(s: &DualPack<S, N>, value: Pack<S>, slope: Pack<S>) -> DualPack<S, N> {
+    let mut eps = s.eps;
+    for e in &mut eps {
+        *e *= slope;
+    }
+    DualPack { re: value, eps }
 }
 
 #[cfg(test)]

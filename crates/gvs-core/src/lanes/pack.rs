@@ -274,8 +274,13 @@ pub(crate) fn joint_rotation<S: Simd, P: PackNumber<S>>(axis: &nalgebra::Vector3
         }
     }
     let simd = angle.simd();
-    let at = |a: usize, b: usize| P::from_scalars(simd, &entries[a][b][..lanes]);
-    [[at(0, 0), at(0, 1), at(0, 2)], [at(1, 0), at(1, 1), at(1, 2)], [at(2, 0), at(2, 1), at(2, 2)]]
+    let mut r = [[angle; 3]; 3];
+    for (row, values) in r.iter_mut().zip(&entries) {
+        for (x, lane_values) in row.iter_mut().zip(values) {
+            *x = P::from_scalars(simd, &lane_values[..lanes]);
+        }
+    }
+    r
 }
 
 /// A pose of lane numbers: rotation and translation.

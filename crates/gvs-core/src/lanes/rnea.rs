@@ -69,6 +69,27 @@ fn advance_fixed<P: Lane>(frame: &mut Frame<P>, g_off: &Pose<P>) {
     frame.g = frame.g.compose(g_off);
 }
 
+/// `S a` for a joint's subspace `S` (a twist of lane numbers) and a rate `a`: the product of
+/// the generic code's `T` numbers. A function, not a closure: closures inside the kernels are
+/// outlined and lose the instruction set (docs/performance.md).
+#[inline(always)]
+fn subspace_times<P: Lane>(s: &Tw<P>, a: P) -> Tw<P> {
+    [s[0] * a, s[1] * a, s[2] * a, s[3] * a, s[4] * a, s[5] * a]
+}
+
+/// A joint's axis as constant lane numbers (`T::cst`).
+#[inline(always)]
+fn joint_axis<P: Lane>(zero: P, a: &nalgebra::Vector3<f64>) -> [P; 3] {
+    [zero.like(a[0]), zero.like(a[1]), zero.like(a[2])]
+}
+
+/// The constant offset from a joint to its link's centre of mass, half the link's `length` [m]
+/// along x.
+#[inline(always)]
+fn half_link<P: Lane>(zero: P, length: f64) -> Pose<P> {
+    const_pose(zero, &Se3::translation(nalgebra::Vector3::new(0.5 * length, 0.0, 0.0)))
+}
+
 /// The site wrench of `rnea`'s forward pass, `f = M_p (ψ − a_g) + coadj(η) M_p η` with
 /// `a_g = [0; Rᵀ g]`, for the diagonal inertia `inertia` of each lane.
 #[inline(always)]
@@ -100,18 +121,12 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
     let mut frame = Frame { g: const_pose(zero, &Se3::identity()), eta: [zero; 6], psi: [zero; 6] };
     ws.joints.clear();
     ws.rope.clear();
-    let half_link = |i: usize| const_pose(zero, &Se3::translation(nalgebra::Vector3::new(0.5 * model.joints[i].link.length, 0.0, 0.0)));
-    let axis_of = |i: usize| {
-        let a = &model.joints[i].axis;
-        [c(a[0]), c(a[1]), c(a[2])]
-    };
     for (i, joint) in model.joints.iter().enumerate() {
-        let axis = axis_of(i);
+        let axis = joint_axis(zero, &joint.axis);
         let s = [axis[0], axis[1], axis[2], zero, zero, zero];
         let gs = Pose { r: joint_rotation::<S, P>(&joint.axis, q[i]), p: [zero; 3] };
-        let times = |a: P| [s[0] * a, s[1] * a, s[2] * a, s[3] * a, s[4] * a, s[5] * a];
-        advance(&mut frame, &gs, &times(qd[i]), &times(qdd[i]));
-        let half = half_link(i);
+        advance(&mut frame, &gs, &subspace_times(&s, qd[i]), &subspace_times(&s, qdd[i]));
+        let half = half_link(zero, joint.link.length);
         advance_fixed(&mut frame, &half);
         let inertia = joint.link.inertia.map(|x| Pack::splat(zero.simd(), x));
         ws.joints.push((gs, site_wrench(&frame, &gravity, &inertia)));
@@ -162,12 +177,12 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
     }
     w = attachment.adj_inv_transpose(&w);
     for (i, (gs, wrench)) in ws.joints.iter().enumerate().rev() {
-        let half = half_link(i);
+        let half = half_link(zero, model.joints[i].link.length);
         w = half.adj_inv_transpose(&w);
         w = add6(&w, wrench);
         w = half.adj_inv_transpose(&w);
         w = gs.adj_inv_transpose(&w);
-        tau[i] += dot3(&axis_of(i), &ang(&w));
+        tau[i] += dot3(&joint_axis(zero, &model.joints[i].axis), &ang(&w));
     }
     let r = model.n_rope();
     for ((t, k_row), d_row) in tau[m..].iter_mut().zip(ropes.stiffness.chunks_exact(r)).zip(ropes.damping.chunks_exact(r)) {
