@@ -469,9 +469,12 @@ def test_deterministic_and_thread_independent(rng):
 
 
 def test_both_kernels_give_the_same_bits(rng, model):
-    # A ragged batch (not a multiple of any lane count) on both paths, θ-driven and joint-driven
-    # from per-sample rope states, on 1 and 2 threads.
+    # A ragged batch (not a multiple of any lane count) on both paths, θ-driven, joint-driven
+    # from per-sample rope states and torque-driven from per-sample states, on 1 and 2 threads.
     theta = _theta(rng, 7)
+    tk = rng.uniform(-10.0, 10.0, (7, 3, 2))
+    x0 = np.zeros((7, 20))
+    x0[:, 0] = np.linspace(0.0, 0.6, 7)
     kt = np.array([0.0, 0.05, 0.1])
     jk = rng.uniform(-0.5, 0.5, (7, 3, 2))
     jk[:, 0] = 0.0
@@ -484,6 +487,10 @@ def test_both_kernels_give_the_same_bits(rng, model):
         joints = {k: sim.simulate_joints(kt, jk, model, rope_q0=q0, threads=threads, kernels=k)
                   for k in ("generic", "batch")}
         _assert_same(joints["generic"], joints["batch"])
+        torques = {k: sim.simulate_torques(kt, tk, model, q0=x0, threads=threads, kernels=k)
+                   for k in sim.KERNELS}
+        _assert_same(torques["generic"], torques["batch"])
+        _assert_same(torques["generic"], torques["auto"])
 
 
 def test_bad_kernels_are_named(raises_naming, model):

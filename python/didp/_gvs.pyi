@@ -141,6 +141,7 @@ def simulate_torques(
     qd0: _F64 | None = None,  # (B, n)
     threads: int | None = None,
     ropes: _F64 | None = None,  # (B, 4)
+    kernels: str = "auto",
 ) -> _RolloutDict: ...
 def theta_joint_path(
     model: WhipModel,

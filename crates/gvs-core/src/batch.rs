@@ -286,25 +286,39 @@ fn prescribed_batch<P: JointPath<f64>>(
     opts: RolloutOptions,
     threads: Option<usize>,
 ) -> Result<RolloutBatch> {
+    let generic = |ws: &mut Workspace<f64>, model: &WhipModel, i: usize| record(model, &mut Prescribed::new(model, ws, &path(i, model)), &x0(i), &opts);
+    rollout_batch(kernels, models, b, &opts, threads, generic, |members, lane_models| {
+        let paths: Vec<P> = members.clone().zip(lane_models).map(|(i, model)| path(i, model)).collect();
+        let states: Vec<Vec<f64>> = members.map(&x0).collect();
+        crate::lanes::dispatch(RolloutGroup::<_, false> { structure: models.structure(), models: lane_models, inputs: &paths, x0: &states, opts: &opts })
+    })
+}
+
+/// Rollouts of `b` samples on `kernels`: `generic(workspace, model of i, i)` runs sample `i` on
+/// the generic path, `group(members, their models)` a group of samples on the batch path
+/// (`None` where their models cannot share the kernels, never from [`SampleModels`]; the
+/// group then runs on the generic path).
+fn rollout_batch(
+    kernels: Kernels,
+    models: &SampleModels<'_>,
+    b: usize,
+    opts: &RolloutOptions,
+    threads: Option<usize>,
+    generic: impl Fn(&mut Workspace<f64>, &WhipModel, usize) -> SampleFrames + Sync,
+    group: impl Fn(std::ops::Range<usize>, &[&WhipModel]) -> Option<Vec<SampleFrames>> + Sync,
+) -> Result<RolloutBatch> {
     models.check_batch(b)?;
     let structure = models.structure();
-    let batch_path = kernels.batch_path(structure, b, pool_threads(threads)?)?;
-    let generic = |ws: &mut Workspace<f64>, model: &WhipModel, i: usize| record(model, &mut Prescribed::new(model, ws, &path(i, model)), &x0(i), &opts);
-    if !batch_path {
-        return per_sample(models, b, &opts, threads, generic);
+    if !kernels.batch_path(structure, b, pool_threads(threads)?)? {
+        return per_sample(models, b, opts, threads, generic);
     }
     let groups = per_group(models, b, 1, threads, |members, lane_models, _| {
-        let paths: Vec<P> = members.clone().zip(lane_models).map(|(i, model)| path(i, model)).collect();
-        let states: Vec<Vec<f64>> = members.clone().map(&x0).collect();
-        let job = PrescribedGroup { structure, models: lane_models, paths: &paths, x0: &states, opts: &opts };
-        on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten().unwrap_or_else(|| {
-            // A lone sample, or models the kernels cannot mix with the structure (never from
-            // `SampleModels`).
+        on_lanes(kernels, members.len()).then(|| group(members.clone(), lane_models)).flatten().unwrap_or_else(|| {
             let mut ws = Workspace::new(structure);
             members.zip(lane_models).map(|(i, model)| generic(&mut ws, model, i)).collect()
         })
     })?;
-    Ok(gather(b, &opts, groups.into_iter().flatten().collect()))
+    Ok(gather(b, opts, groups.into_iter().flatten().collect()))
 }
 
 /// `run(members, their models, part)` for every group of [`crate::lanes::lane_count`]
@@ -360,29 +374,37 @@ fn per_sample(
     Ok(gather(b, opts, samples))
 }
 
-/// A group of rollouts for the batch path: lane l on `models[l]` follows `paths[l]` from
-/// `x0[l]`; `structure` gives what the lanes share.
-struct PrescribedGroup<'a, P> {
+/// A group of rollouts for the batch path: lane l on `models[l]` driven by `inputs[l]` from
+/// `x0[l]`; `structure` gives what the lanes share. The inputs are joint paths
+/// (`integrate::Prescribed`, the state the rope's, 2r) or, with `TORQUE`, joint torques
+/// (`integrate::TorqueDriven`, the state everything, 2n); a parameter, not a field, so that each
+/// job compiles one kernel.
+struct RolloutGroup<'a, P, const TORQUE: bool> {
     structure: &'a WhipModel,
     models: &'a [&'a WhipModel],
-    paths: &'a [P],
+    inputs: &'a [P],
     x0: &'a [Vec<f64>],
     opts: &'a RolloutOptions,
 }
 
-impl<P: JointPath<f64>> crate::lanes::LaneJob for PrescribedGroup<'_, P> {
+impl<P: JointPath<f64>, const TORQUE: bool> crate::lanes::LaneJob for RolloutGroup<'_, P, TORQUE> {
     /// `None` when the lanes' models cannot share the kernels ([`crate::lanes::dynamics::LaneRopes::of`]).
     type Output = Option<Vec<SampleFrames>>;
     #[inline(always)]
     fn run<S: pulp::Simd, const FMA: bool>(self, simd: S) -> Option<Vec<SampleFrames>> {
-        let PrescribedGroup { structure, models, paths, x0, opts } = self;
+        let RolloutGroup { structure, models, inputs, x0, opts } = self;
         let ropes = crate::lanes::dynamics::LaneRopes::of(simd, structure, models)?;
         let mut frames: Vec<SampleFrames> = models.iter().map(|model| SampleFrames::empty(model, opts)).collect();
         let (mut pts, mut vel) = (vec![Vector3::zeros(); structure.n_points()], vec![Vector3::zeros(); structure.n_points()]);
         let x0: Vec<&[f64]> = x0.iter().map(Vec::as_slice).collect();
-        let status = crate::lanes::rollout::rollout_lanes::<S, FMA, _>(simd, structure, &ropes, paths, &x0, opts, |(lane, k, _, q, qd, tau)| {
+        let on_frame = |(lane, k, _, q, qd, tau): crate::lanes::rollout::FrameOfLane<'_>| {
             frames[lane].write(models[lane], k, q, qd, tau, &mut pts, &mut vel);
-        });
+        };
+        let status = if TORQUE {
+            crate::lanes::rollout::torque_rollout_lanes::<S, FMA, _>(simd, structure, &ropes, inputs, &x0, opts, on_frame)
+        } else {
+            crate::lanes::rollout::rollout_lanes::<S, FMA, _>(simd, structure, &ropes, inputs, &x0, opts, on_frame)
+        };
         for (f, s) in frames.iter_mut().zip(status) {
             f.status = s;
         }
@@ -462,16 +484,32 @@ pub fn simulate_torques_models(
     opts: RolloutOptions,
     threads: Option<usize>,
 ) -> Result<RolloutBatch> {
+    simulate_torques_on(Kernels::Auto, models, knot_times, torque_knots, (q0, qd0), opts, threads)
+}
+
+/// [`simulate_torques_models`] on the given kernels; `state` is `(q0, qd0)`.
+pub fn simulate_torques_on(
+    kernels: Kernels,
+    models: &SampleModels<'_>,
+    knot_times: &[f64],
+    torque_knots: &[f64],
+    state: (Option<&[f64]>, Option<&[f64]>),
+    opts: RolloutOptions,
+    threads: Option<usize>,
+) -> Result<RolloutBatch> {
+    let (q0, qd0) = state;
     check_knot_times(knot_times)?;
     let structure = models.structure();
     let (m, n, k) = (structure.n_joints(), structure.ndof(), knot_times.len());
     let b = batch_of("torque_knots", torque_knots, k * m, &format!("(B, {k}, {m})"))?;
     let q0 = optional_rows("q0", q0, b, n, &format!("(B, {n})"))?;
     let qd0 = optional_rows("qd0", qd0, b, n, &format!("(B, {n})"))?;
-    models.check_batch(b)?;
-    per_sample(models, b, &opts, threads, |ws, model, i| {
-        let input = CubicSpline::new(knot_times, &torque_knots[i * k * m..(i + 1) * k * m], m);
-        record(model, &mut TorqueDriven::new(model, ws, &input), &initial_state(q0, qd0, n, i), &opts)
+    let input = |i: usize| CubicSpline::new(knot_times, &torque_knots[i * k * m..(i + 1) * k * m], m);
+    let generic = |ws: &mut Workspace<f64>, model: &WhipModel, i: usize| record(model, &mut TorqueDriven::new(model, ws, &input(i)), &initial_state(q0, qd0, n, i), &opts);
+    rollout_batch(kernels, models, b, &opts, threads, generic, |members, lane_models| {
+        let inputs: Vec<CubicSpline<f64>> = members.clone().map(input).collect();
+        let states: Vec<Vec<f64>> = members.map(|i| initial_state(q0, qd0, n, i)).collect();
+        crate::lanes::dispatch(RolloutGroup::<_, true> { structure, models: lane_models, inputs: &inputs, x0: &states, opts: &opts })
     })
 }
 

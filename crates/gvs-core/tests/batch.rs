@@ -127,21 +127,26 @@ fn joint_spline_replays_a_theta_rollout() {
 
 #[test]
 fn torque_mode_replays_the_prescribed_torques() {
-    // The joint torques a θ rollout needs, fed back as inputs, reproduce its motion.
+    // The joint torques a θ rollout needs, fed back as inputs, reproduce its motion, on both
+    // paths.
+    use gvs_core::batch::Kernels;
+    use gvs_core::ropes::SampleModels;
     let model = WhipModel::whip20();
     let theta = common::thetas(1, 6);
     let opts = RolloutOptions::new(1e-3, 0.3, 1).unwrap();
     let a = batch::simulate_theta(&model, &theta, 4, opts, None).unwrap();
-    let s = batch::simulate_torques(&model, &a.t, &a.torque, None, None, opts, None).unwrap();
-    let f = opts.n_frames();
-    for k in [f / 2, f - 1] {
-        for j in 0..2 {
-            let (x, y) = (a.q[k * 20 + j], s.q[k * 20 + j]);
-            assert!((x - y).abs() < 1e-3, "frame {k} joint {j}: {x} vs {y}");
+    for kernels in [Kernels::Generic, Kernels::Batch] {
+        let s = batch::simulate_torques_on(kernels, &SampleModels::shared(&model), &a.t, &a.torque, (None, None), opts, None).unwrap();
+        let f = opts.n_frames();
+        for k in [f / 2, f - 1] {
+            for j in 0..2 {
+                let (x, y) = (a.q[k * 20 + j], s.q[k * 20 + j]);
+                assert!((x - y).abs() < 1e-3, "{kernels:?}, frame {k} joint {j}: {x} vs {y}");
+            }
+            let i = (k * 21 + 20) * 3;
+            let d: f64 = (0..3).map(|c| (a.points[i + c] - s.points[i + c]).powi(2)).sum::<f64>().sqrt();
+            assert!(d < 5e-3, "{kernels:?}, frame {k}: tip differs by {d} m");
         }
-        let i = (k * 21 + 20) * 3;
-        let d: f64 = (0..3).map(|c| (a.points[i + c] - s.points[i + c]).powi(2)).sum::<f64>().sqrt();
-        assert!(d < 5e-3, "frame {k}: tip differs by {d} m");
     }
 }
 

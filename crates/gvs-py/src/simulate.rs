@@ -195,11 +195,13 @@ pub fn simulate_joints<'py>(
 ///     qd0 (numpy.ndarray[float64] | None): (B, ndof) initial rates (default 0).
 ///     threads (int | None): thread count.
 ///     ropes (numpy.ndarray[float64] | None): (B, 4) per-sample rope parameters, as `simulate_theta`.
+///     kernels (str): as `simulate_theta`.
 ///
 /// Returns:
 ///     dict: as `simulate_theta`.
 #[pyfunction]
-#[pyo3(signature = (model, knot_times, torque_knots, dt, duration, record_every, q0=None, qd0=None, threads=None, ropes=None))]
+#[pyo3(signature = (model, knot_times, torque_knots, dt, duration, record_every, q0=None, qd0=None, threads=None, ropes=None, kernels="auto"))]
+#[allow(clippy::too_many_arguments)]
 pub fn simulate_torques<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyWhipModel>,
@@ -212,8 +214,10 @@ pub fn simulate_torques<'py>(
     qd0: Option<&Bound<'py, PyAny>>,
     threads: Option<usize>,
     ropes: Option<&Bound<'py, PyAny>>,
+    kernels: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     let model = &model.get().inner;
+    let kernels = run_attached(py, || batch::Kernels::from_name("kernels", kernels))?;
     let (kt, kv, b) = knots(py, model, knot_times, torque_knots, "torque_knots")?;
     let q0 = optional_state(py, q0, "q0", b, model.ndof())?;
     let qd0 = optional_state(py, qd0, "qd0", b, model.ndof())?;
@@ -223,7 +227,7 @@ pub fn simulate_torques<'py>(
     let (kt, kv) = (kt.data, kv.data);
     let r = run_detached(py, move || {
         let models = SampleModels::with_ropes(model, ropes.as_deref(), b)?;
-        batch::simulate_torques_models(&models, &kt, &kv, q0.as_deref(), qd0.as_deref(), opts, threads)
+        batch::simulate_torques_on(kernels, &models, &kt, &kv, (q0.as_deref(), qd0.as_deref()), opts, threads)
     })?;
     rollout_dict(py, model, r)
 }

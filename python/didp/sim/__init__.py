@@ -20,7 +20,8 @@ The kernels run the widest SIMD instruction set the CPU has (AVX-512, else AVX2 
 the baseline); :func:`simd_level` says which. The environment variable ``GVS_SIMD`` (``avx512``,
 ``avx2`` or ``baseline``, read once per process) caps it, to run an AVX2-only CPU's path on a
 wider one. The two FMA paths give the same bits; the baseline differs at rounding level.
-Rollouts with prescribed joints (:func:`simulate`, :func:`simulate_joints`) run on the batch
+Rollouts (:func:`simulate`, :func:`simulate_joints`, :func:`simulate_torques`) and the rollout
+Jacobians (:func:`rollout_jacobian`, :func:`rollout_jacobian_joints`) run on the batch
 path, :func:`lane_count` samples per instruction (each on its own rope), each sample's results
 the generic path's bit for bit (``kernels=`` forces either path).
 

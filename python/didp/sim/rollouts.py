@@ -258,6 +258,7 @@ def simulate_torques(
     qd0: npt.ArrayLike | None = None,
     threads: int | None = None,
     ropes: npt.ArrayLike | None = None,
+    kernels: str = "auto",
 ) -> Rollout:
     """Simulates rollouts driven by joint torques (direct torque input; the joints are free).
 
@@ -275,6 +276,7 @@ def simulate_torques(
         threads: thread count (None: all cores).
         ropes: (B, 4) per-sample rope parameters in :data:`ROPE_PARAMS` order, as in
             :func:`simulate`.
+        kernels: as in :func:`simulate`.
 
     Returns:
         A :class:`Rollout` (``torque`` holds the applied torques).
@@ -293,6 +295,7 @@ def simulate_torques(
         _f64_opt(qd0, "qd0"),
         _threads(threads),
         _f64_opt(ropes, "ropes"),
+        _kernels(kernels),
     )
     return _rollout(d)
 

@@ -13,8 +13,8 @@
 //!   lane on its own rope ([`dynamics::LaneRopes`]);
 //! - `rnea`: the inverse dynamics of L samples, on f64 or dual packs;
 //! - `rollout`: RK4 rollouts of L samples with prescribed joints, which
-//!   [`crate::batch::simulate_theta`] and [`crate::batch::simulate_joints`] run
-//!   ([`crate::batch::Kernels`]);
+//!   [`crate::batch::simulate_theta`] and [`crate::batch::simulate_joints`] run, or driven by
+//!   joint torques, which [`crate::batch::simulate_torques`] runs ([`crate::batch::Kernels`]);
 //! - `tangent`: the same rollouts with exact tangents, which the rollout Jacobians
 //!   ([`crate::batch::rollout_jacobian_theta`], [`crate::batch::rollout_jacobian_joints`]) run.
 
@@ -279,6 +279,39 @@ mod tests {
         let generic = simulate_joints_on(Kernels::Generic, &models, &times, &knots, (None, None), opts, Some(1)).unwrap();
         let lanes = simulate_joints_on(Kernels::Batch, &models, &times, &knots, (None, None), opts, Some(2)).unwrap();
         assert_same_rollouts(&lanes, &generic, "joints");
+    }
+
+    /// Torque-driven rollouts of a ragged batch of mixed ropes, each from its own state (some
+    /// thrown hard enough to stop early), on both paths: the same frames and statuses, bit for
+    /// bit, for any thread count.
+    #[test]
+    fn torque_rollouts_on_the_batch_path_are_the_generic_ones() {
+        use crate::batch::{simulate_torques_on, Kernels};
+        use crate::ropes::SampleModels;
+        use crate::RolloutOptions;
+        let description = crate::ModelDescription::from_json(r#"{"limits": {"max_abs_qd": 60.0}}"#).unwrap();
+        let model = WhipModel::new(description).unwrap();
+        let rows = [[1.0, 1100.0, 1e6, 1e3], [0.8, 1400.0, 2e6, 5e2], [1.3, 900.0, 6e5, 2e3]];
+        let (batch, n) = (7, model.ndof());
+        let ropes: Vec<f64> = (0..batch).flat_map(|i| rows[i % rows.len()]).collect();
+        let models = SampleModels::with_ropes(&model, Some(&ropes), batch).unwrap();
+        let times = [0.0, 0.05, 0.1];
+        // Sample i's torques up to 0.1 · 2.2^i N·m: the last ones throw hard enough to stop.
+        let torques: Vec<f64> = uniform(batch * times.len() * 2, 31, 1.0).iter().enumerate().map(|(k, u)| u * 0.1 * 2.2f64.powi((k / (2 * times.len())) as i32)).collect();
+        let (mut q0, mut qd0) = (vec![0.0; batch * n], vec![0.0; batch * n]);
+        for i in 0..batch {
+            q0[i * n] = 0.2 * i as f64;
+            qd0[i * n + 3] = 1.0 - 0.3 * i as f64;
+        }
+        let opts = RolloutOptions::new(1e-3, 0.12, 10).unwrap();
+        let state = (Some(&q0[..]), Some(&qd0[..]));
+        let reference = simulate_torques_on(Kernels::Generic, &models, &times, &torques, state, opts, Some(1)).unwrap();
+        let stopped = reference.status.iter().filter(|s| matches!(s, crate::Status::Diverged { .. })).count();
+        assert!(0 < stopped && stopped < batch, "{:?}", reference.status);
+        for threads in [1, 2] {
+            let lanes = simulate_torques_on(Kernels::Batch, &models, &times, &torques, state, opts, Some(threads)).unwrap();
+            assert_same_rollouts(&lanes, &reference, &format!("{threads} threads"));
+        }
     }
 
     /// Frames and statuses equal bit for bit.

@@ -1,7 +1,8 @@
-//! RK4 rollouts of a group of samples with prescribed joints on the batch path:
-//! [`crate::integrate::rollout`] of [`crate::integrate::Prescribed`] for every lane at once,
-//! with the same operations in the same order, so each lane's frames and status are the
-//! generic ones bit for bit.
+//! RK4 rollouts of a group of samples on the batch path: [`crate::integrate::rollout`] of
+//! [`crate::integrate::Prescribed`] (the joints follow paths) or of
+//! [`crate::integrate::TorqueDriven`] (the joints are free, driven by torques) for every lane
+//! at once, with the same operations in the same order, so each lane's frames and status are
+//! the generic ones bit for bit.
 //!
 //! Lanes are independent: a lane whose mass matrix stops being positive definite, or whose
 //! state diverges, gets the status the generic rollout would have returned at that point and
@@ -202,9 +203,15 @@ pub(crate) fn lane_full_state<S: Simd, P: PackNumber<S>, J: JointPath<P::Scalar>
 pub(crate) trait LaneRhs<S: Simd> {
     /// The numbers of the state: [`Pack`], or dual packs for tangents.
     type Number: PackNumber<S>;
-    /// `ẋ` and the joint torques of every lane at `(t, x)`; returns the lanes whose `M_rr` was
-    /// not positive definite.
+    /// `ẋ` and the joint torques of every lane at `(t, x)`; returns the lanes whose mass matrix
+    /// (`M_rr` with prescribed joints, `M` driven by torques) was not positive definite.
     fn rhs(&mut self, model: &WhipModel, t: f64, x: &[Self::Number], xdot: &mut [Self::Number], torque: &mut [Self::Number]) -> LaneMask;
+    /// Where the rope coordinates and rates lie in the state (`integrate::System::rope_ranges`):
+    /// the whole state is the rope's, `x = [q_r; q̇_r]`, unless the system says otherwise.
+    fn rope_ranges(&self, model: &WhipModel) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+        let r = model.n_rope();
+        (0..r, r..2 * r)
+    }
 }
 
 /// `integrate::Prescribed` of every lane on the f64 forward dynamics, the joints following
@@ -274,8 +281,90 @@ pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(
     })
 }
 
+/// `integrate::TorqueDriven` of every lane: the state is everything, `x = [q; q̇]` (2n), and
+/// `q̈ = M(q)⁻¹ (F(q, q̇) − K q − D q̇ + [u; 0])` with the joint torques `u(t)` of each lane's
+/// input (the "position" channel of a [`JointPath`]), as `dynamics::torque_accelerations`.
+struct TorqueLanes<'a, S: Simd, J, const FMA: bool> {
+    ws: LaneWorkspace<S>,
+    ropes: &'a LaneRopes<S>,
+    inputs: Vec<&'a J>,
+    /// `M`, then its Cholesky factor (n × n).
+    a: Vec<Pack<S>>,
+    /// The input's rate channels, unused (m each).
+    rates: [Vec<Pack<S>>; 2],
+}
+
+impl<S: Simd, J: JointPath<f64>, const FMA: bool> LaneRhs<S> for TorqueLanes<'_, S, J, FMA> {
+    type Number = Pack<S>;
+
+    #[inline(always)]
+    fn rhs(&mut self, model: &WhipModel, t: f64, x: &[Pack<S>], xdot: &mut [Pack<S>], torque: &mut [Pack<S>]) -> LaneMask {
+        let n = model.ndof();
+        let [rate, rate_dot] = &mut self.rates;
+        joints_at(&self.inputs, t, torque, rate, rate_dot);
+        xdot[..n].copy_from_slice(&x[n..]);
+        assemble_lanes::<S, FMA>(model, self.ropes, &mut self.ws, &x[..n], &x[n..]);
+        self.a.copy_from_slice(&self.ws.mass);
+        let qdd = &mut xdot[n..];
+        qdd.copy_from_slice(&self.ws.force);
+        for (a, &u) in qdd.iter_mut().zip(torque.iter()) {
+            *a += u;
+        }
+        let failed = cholesky_lanes(&mut self.a, n);
+        cholesky_solve_columns(&self.a, n, qdd.as_chunks_mut::<1>().0);
+        failed
+    }
+
+    fn rope_ranges(&self, model: &WhipModel) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+        let (n, m) = (model.ndof(), model.n_joints());
+        (m..n, n + m..2 * n)
+    }
+}
+
+/// [`crate::integrate::rollout`] of `TorqueDriven` systems driven by `inputs` (one per lane,
+/// at most [`Pack::LANES`]; missing lanes repeat the last input and are not reported), lane l on
+/// its rope of `ropes` from the state `x0[l]` (2n; one per input); `model` gives everything
+/// else. Calls `on_frame` for every recorded frame of every live lane, and returns each
+/// reported lane's status.
+#[inline(always)]
+pub(crate) fn torque_rollout_lanes<S: Simd, const FMA: bool, J: JointPath<f64>>(
+    simd: S,
+    model: &WhipModel,
+    ropes: &LaneRopes<S>,
+    inputs: &[J],
+    x0: &[&[f64]],
+    opts: &RolloutOptions,
+    mut on_frame: impl FnMut(FrameOfLane<'_>),
+) -> Vec<Status> {
+    let (n, m) = (model.ndof(), model.n_joints());
+    let lanes = Pack::<S>::LANES;
+    let reported = inputs.len().min(lanes);
+    assert!(
+        reported >= 1 && m <= MAX_JOINTS && x0.len() == inputs.len() && x0.iter().all(|x| x.len() == 2 * n),
+        "torque_rollout_lanes: expected 1 to {lanes} inputs, at most {MAX_JOINTS} joints and an x0 of 2 × {n} per input"
+    );
+    let z = Pack::zero(simd);
+    let inputs: Vec<&J> = (0..lanes).map(|l| &inputs[l.min(reported - 1)]).collect();
+    let mut x = vec![z; 2 * n];
+    crate::lanes::gather(x0, &mut x);
+    let mut sys = TorqueLanes::<S, J, FMA> { ws: LaneWorkspace::new(simd, model), ropes, inputs, a: vec![z; n * n], rates: [vec![z; m], vec![z; m]] };
+    let (mut q_l, mut qd_l, mut tau_l) = (vec![0.0; n], vec![0.0; n], vec![0.0; m]);
+    rk4_lanes(model, &mut sys, x, reported, opts, |status, frame, t, x, torque| {
+        for l in (0..status.len()).filter(|&l| status[l].is_none()) {
+            for i in 0..n {
+                q_l[i] = x[i].lane(l);
+                qd_l[i] = x[n + i].lane(l);
+            }
+            for (u, p) in tau_l.iter_mut().zip(torque) {
+                *u = p.lanes()[l];
+            }
+            on_frame((l, frame, t, &q_l, &qd_l, &tau_l));
+        }
+    })
+}
+
 /// [`crate::integrate::rollout`] of `sys` for every lane at once from the state `x` (2r
-/// numbers), the first `reported` lanes reported: calls `on_frame(status, frame, t, x,
+/// numbers with prescribed joints, 2n driven by torques), the first `reported` lanes reported: calls `on_frame(status, frame, t, x,
 /// torque)` at every recorded frame (a lane is live where its `status` is still `None`), and
 /// returns each reported lane's status. Each lane stops where the generic rollout would have
 /// stopped its sample, and records nothing after.
@@ -288,8 +377,9 @@ pub(crate) fn rk4_lanes<S: Simd, R: LaneRhs<S>>(
     opts: &RolloutOptions,
     mut on_frame: impl FnMut(&[Option<Status>], usize, f64, &[R::Number], &[R::Number]),
 ) -> Vec<Status> {
-    let (m, r) = (model.n_joints(), model.n_rope());
-    let d = 2 * r;
+    let m = model.n_joints();
+    let d = x.len();
+    let (rope_q, rope_qd) = sys.rope_ranges(model);
     let dt = opts.dt;
     let z = x[0].like(0.0);
     let mut k = [vec![z; d], vec![z; d], vec![z; d], vec![z; d]];
@@ -344,7 +434,7 @@ pub(crate) fn rk4_lanes<S: Simd, R: LaneRhs<S>>(
             if s.is_none() {
                 x_l.clear();
                 x_l.extend(x.iter().map(|p| p.lane(l)));
-                if let Some(reason) = divergence_of(model, &x_l, 0..r, r..2 * r) {
+                if let Some(reason) = divergence_of(model, &x_l, rope_q.clone(), rope_qd.clone()) {
                     *s = Some(Status::Diverged { step: step + 1, time: (step + 1) as f64 * dt, reason });
                 }
             }
