@@ -37,8 +37,11 @@ def test_sim_benchmark_reports_rates(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert ("batch_path_speedup" in r) == (len(paths) == 2)
     assert list(r["jacobian_paths"]) == paths and ("jacobian_batch_path_speedup" in r) == (len(paths) == 2)
     assert r["rollout_jacobian_ms"] == r["jacobian_paths"][paths[0]]["ms_per_jacobian"]
+    assert list(r["torque_paths"]) == paths and ("torque_batch_path_speedup" in r) == (len(paths) == 2)
+    assert r["torque_diverged"] == 0  # replaying the torques of rollouts that did not diverge
     printed = capsys.readouterr().out
     assert "rollouts/s" in printed and "Jacobians/s" in printed and all(f"{p} path," in printed for p in paths)
+    assert "torque-driven rollouts" in printed
     assert r["simd"] == sim.simd_level() and f"simulator kernels: {r['simd']}" in printed
 
 

@@ -75,8 +75,9 @@ def _rates(theta: np.ndarray, seconds: float, threads: int) -> dict[str, float]:
 
 def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
     """Times `sim.simulate` on a batch of θ (0.5 s, dt 1 ms, 51 frames) on 1 and 2 threads, on
-    the batch path and the generic path (only the generic one where the CPU has one lane), and
-    one rollout with exact d tip(T)/dθ.
+    the batch path and the generic path (only the generic one where the CPU has one lane), then
+    on 1 thread rollouts with exact d tip(T)/dθ and torque-driven rollouts (`simulate_torques`)
+    replaying the θ rollouts' joint torques.
 
     ``threads_1`` and ``threads_2`` are what ``simulate`` runs by default (the batch path where
     there is one); ``paths`` holds both paths' timings, the best of ``repeat`` rounds. Each round
@@ -123,6 +124,20 @@ def bench_sim(batch: int, repeat: int, seed: int) -> dict[str, Any]:
     if "batch" in seconds:
         ratios = [g / b for g, b in zip(seconds["generic"], seconds["batch"], strict=True)]
         results["jacobian_batch_path_speedup"] = float(np.median(ratios))
+    # Torque-driven rollouts replaying the θ rollouts' joint torques (their 51 recorded frames
+    # as knots) on one thread, the paths alternated in each round likewise.
+    recorded = sim.simulate(theta, record_every=10)
+    seconds = {kernels: [] for kernels in paths}
+    for _ in range(repeat):
+        for kernels in paths:
+            t0 = time.perf_counter()
+            replay = sim.simulate_torques(recorded.t, recorded.torque, record_every=10, threads=1, kernels=kernels)
+            seconds[kernels].append(time.perf_counter() - t0)
+    results["torque_paths"] = {k: _rates(theta, min(t), 1) for k, t in seconds.items()}
+    results["torque_diverged"] = int(replay.diverged.sum())
+    if "batch" in seconds:
+        ratios = [g / b for g, b in zip(seconds["generic"], seconds["batch"], strict=True)]
+        results["torque_batch_path_speedup"] = float(np.median(ratios))
     return results
 
 
@@ -151,6 +166,12 @@ def print_sim(r: dict[str, Any]) -> None:
     if "jacobian_batch_path_speedup" in r:
         print(f"  batch path against the generic path: {r['jacobian_batch_path_speedup']:.2f}x (median of the alternated rounds)")
     print(f"  a Jacobian costs {r['tangent_cost_ratio']:.1f}x a plain rollout ({r['rollout_jacobian_ms']:.1f} ms)")
+    print(f"torque-driven rollouts replaying those θ rollouts' joint torques, 1 thread, best of {r['repeat']} "
+          f"({r['torque_diverged']} of {r['batch']} diverged):")
+    for kernels, x in r["torque_paths"].items():
+        print(f"  {kernels + ' path,':14s} {x['rollouts_per_second']:8.1f} rollouts/s  ({x['ms_per_rollout_per_thread']:.2f} ms per rollout)")
+    if "torque_batch_path_speedup" in r:
+        print(f"  batch path against the generic path: {r['torque_batch_path_speedup']:.2f}x (median of the alternated rounds)")
 
 
 # ----------------------------------------------------------------------------------------------
