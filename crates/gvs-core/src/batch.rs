@@ -377,8 +377,8 @@ fn per_sample(
 /// A group of rollouts for the batch path: lane l on `models[l]` driven by `inputs[l]` from
 /// `x0[l]`; `structure` gives what the lanes share. The inputs are joint paths
 /// (`integrate::Prescribed`, the state the rope's, 2r) or, with `TORQUE`, joint torques
-/// (`integrate::TorqueDriven`, the state everything, 2n); a parameter, not a field, so that each
-/// job compiles one kernel.
+/// (`integrate::TorqueDriven`, the state everything, 2n); a parameter, not a field, so that the
+/// branch is known where each job is compiled.
 struct RolloutGroup<'a, P, const TORQUE: bool> {
     structure: &'a WhipModel,
     models: &'a [&'a WhipModel],
