@@ -431,7 +431,7 @@ pub fn ad_col<P: Lane>(x: &Tw<P>, r: usize) -> Tw<P> {
 
 /// The constant 3-vector `u` on the lanes of `x`.
 #[inline(always)]
-fn like3<P: Lane>(x: P, u: [f64; 3]) -> V3<P> {
+pub(crate) fn like3<P: Lane>(x: P, u: [f64; 3]) -> V3<P> {
     [x.like(u[0]), x.like(u[1]), x.like(u[2])]
 }
 

@@ -13,7 +13,7 @@
 use pulp::Simd;
 
 use crate::lanes::dynamics::{zanna_strains, LaneRopes};
-use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, dexp_dot_apply, dot3, exp_and_dexp, joint_rotation, mul_mtv, times6, Dexp, Pack, PackNumber, Pose, Tw};
+use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, dexp_dot_apply, dot3, exp_and_dexp, joint_rotation, like3, mul_mtv, scale6, times6, Dexp, Pack, PackNumber, Pose, Tw};
 use crate::lie::Se3;
 use crate::model::WhipModel;
 
@@ -69,18 +69,11 @@ fn advance_fixed<P: Lane>(frame: &mut Frame<P>, g_off: &Pose<P>) {
     frame.g = frame.g.compose(g_off);
 }
 
-/// `S a` for a joint's subspace `S` (a twist of lane numbers) and a rate `a`: the product of
-/// the generic code's `T` numbers. A function, not a closure: closures inside the kernels are
-/// outlined and lose the instruction set (docs/performance.md).
-#[inline(always)]
-fn subspace_times<P: Lane>(s: &Tw<P>, a: P) -> Tw<P> {
-    [s[0] * a, s[1] * a, s[2] * a, s[3] * a, s[4] * a, s[5] * a]
-}
-
-/// A joint's axis as constant lane numbers (`T::cst`).
+/// A joint's axis as constant lane numbers (`T::cst`). Functions, not closures, here and below:
+/// closures inside the kernels are outlined and lose the instruction set (docs/performance.md).
 #[inline(always)]
 fn joint_axis<P: Lane>(zero: P, a: &nalgebra::Vector3<f64>) -> [P; 3] {
-    [zero.like(a[0]), zero.like(a[1]), zero.like(a[2])]
+    like3(zero, [a[0], a[1], a[2]])
 }
 
 /// The constant offset from a joint to its link's centre of mass, half the link's `length` [m]
@@ -125,7 +118,7 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
         let axis = joint_axis(zero, &joint.axis);
         let s = [axis[0], axis[1], axis[2], zero, zero, zero];
         let gs = Pose { r: joint_rotation::<S, P>(&joint.axis, q[i]), p: [zero; 3] };
-        advance(&mut frame, &gs, &subspace_times(&s, qd[i]), &subspace_times(&s, qdd[i]));
+        advance(&mut frame, &gs, &scale6(&s, qd[i]), &scale6(&s, qdd[i]));
         let half = half_link(zero, joint.link.length);
         advance_fixed(&mut frame, &half);
         let inertia = joint.link.inertia.map(|x| Pack::splat(zero.simd(), x));
