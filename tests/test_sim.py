@@ -472,12 +472,12 @@ def test_both_kernels_give_the_same_bits(rng, model):
     # A ragged batch (not a multiple of any lane count) on both paths, θ-driven, joint-driven
     # from per-sample rope states and torque-driven from per-sample states, on 1 and 2 threads.
     theta = _theta(rng, 7)
-    tk = rng.uniform(-10.0, 10.0, (7, 3, 2))
-    x0 = np.zeros((7, 20))
-    x0[:, 0] = np.linspace(0.0, 0.6, 7)
     kt = np.array([0.0, 0.05, 0.1])
     jk = rng.uniform(-0.5, 0.5, (7, 3, 2))
     jk[:, 0] = 0.0
+    tk = rng.uniform(-10.0, 10.0, (7, 3, 2))
+    x0 = np.zeros((7, 20))
+    x0[:, 0] = np.linspace(0.0, 0.6, 7)
     q0 = np.zeros((7, 18))
     q0[:, 0] = np.linspace(0.0, 0.3, 7)
     for threads in (1, 2):
