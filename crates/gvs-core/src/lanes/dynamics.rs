@@ -3,17 +3,18 @@
 //!
 //! The walk is the dynamics-grid walk of [`crate::kinematics`] specialised to what `assemble`
 //! asks of it (a Jacobian, no accelerations, no rope scales), on packs. The Jacobian is 6 × n
-//! packs (row k at `k · n`), without the padding of the generic rows; the rope steps' rank-two
-//! updates touch the same columns as there (their strain group's chunks), so even the zero
-//! updates of other groups' columns are the same operations. The Gram `Σ (√M_p J)ᵀ (√M_p J)`
+//! packs (row k at `k · n`), without the padding of the generic rows. A rope step's rank-two
+//! update touches each strain group's own columns only, where the generic kernel sweeps the
+//! whole chunks that hold them and adds `a·0 + b·0` to the other groups' columns there: that
+//! can change the sign of a zero entry of `J` and nothing else, and `M`, `F` do not see it
+//! (see `advance_rope`). The Gram `Σ (√M_p J)ᵀ (√M_p J)`
 //! sums each entry over the stacked rows in order, with the FMA of the SIMD Gram kernel
 //! ([`crate::gram`]) or the plain products of its baseline path (`FMA`), so the bits are those
 //! of the dispatched f64 path.
 
-use crate::gram::CHUNK;
 use crate::kinematics::MAGNUS_C;
 use crate::lanes::pack::{MAX_LANES, PackNumber, ad, joint_rotation, ad_col, add6, coadj, dexp_dot_apply, exp_and_dexp, identity, mul_mtv, scale6, splat3, splat_pose, sub6, unit6, Pack, Pose, Tw};
-use crate::model::{MagnusStep, WhipModel};
+use crate::model::WhipModel;
 use pulp::Simd;
 
 /// Scratch buffers of one L-lane evaluation; one per thread.
@@ -70,9 +71,6 @@ pub(super) struct RopeStepLanes<S: Simd> {
     /// `Φ` at the two Zanna points, one pack per rope column.
     pub(super) phi1: Vec<Pack<S>>,
     pub(super) phi2: Vec<Pack<S>>,
-    /// The same on each strain group's chunks of Jacobian columns (`MagnusStep::spread`).
-    spread_phi1: Vec<Vec<Pack<S>>>,
-    spread_phi2: Vec<Vec<Pack<S>>>,
     /// The diagonal spatial inertia of the mass point at its end, and its square root.
     pub(super) inertia: [Pack<S>; 6],
     sqrt_inertia: [Pack<S>; 6],
@@ -93,13 +91,9 @@ impl<S: Simd> LaneRopes<S> {
         }
         let same_structure = |m: &WhipModel| {
             m.ndof() == structure.ndof()
+                && m.rope.basis.groups == structure.rope.basis.groups
                 && m.rope.steps.len() == structure.rope.steps.len()
-                && m.rope.steps.iter().zip(&structure.rope.steps).all(|(a, b)| {
-                    (a.weight > 0.0) == (b.weight > 0.0)
-                        && a.phi1.len() == b.phi1.len()
-                        && a.spread.len() == b.spread.len()
-                        && a.spread.iter().zip(&b.spread).all(|(x, y)| x.chunks == y.chunks && x.phi1.len() == y.phi1.len())
-                })
+                && m.rope.steps.iter().zip(&structure.rope.steps).all(|(a, b)| (a.weight > 0.0) == (b.weight > 0.0) && a.phi1.len() == b.phi1.len())
         };
         if !models.iter().all(|m| same_structure(m)) {
             return None;
@@ -119,17 +113,12 @@ impl<S: Simd> LaneRopes<S> {
                 let ch2 = |m: &WhipModel| MAGNUS_C * m.rope.steps[k].h * m.rope.steps[k].h;
                 let step = &structure.rope.steps[k];
                 let columns = |len: usize, value: &dyn Fn(&WhipModel, usize) -> f64| (0..len).map(|c| pack(&|m| value(m, c))).collect::<Vec<_>>();
-                let spread = |which: fn(&crate::model::GroupSpread) -> &Vec<f64>| {
-                    (0..step.spread.len()).map(|g| columns(which(&step.spread[g]).len(), &|m, c| which(&m.rope.steps[k].spread[g])[c])).collect()
-                };
                 RopeStepLanes {
                     half_h: pack(&|m| 0.5 * m.rope.steps[k].h),
                     ch2: pack(&ch2),
                     two_ch2: pack(&|m| 2.0 * ch2(m)),
                     phi1: columns(step.phi1.len(), &|m, c| m.rope.steps[k].phi1[c]),
                     phi2: columns(step.phi2.len(), &|m, c| m.rope.steps[k].phi2[c]),
-                    spread_phi1: spread(|s| &s.phi1),
-                    spread_phi2: spread(|s| &s.phi2),
                     inertia: std::array::from_fn(|c| pack(&|m| m.rope.mass_density[c] * m.rope.steps[k].weight)),
                     sqrt_inertia: std::array::from_fn(|c| pack(&|m| m.rope.steps[k].sqrt_inertia[c])),
                 }
@@ -215,7 +204,7 @@ pub(super) fn zanna_strains<S: Simd, P: PackNumber<S>>(model: &WhipModel, step: 
 /// One rope step of the dynamics grid (`kinematics::advance_rope` with a Jacobian, no `q̈`, no
 /// rope scales).
 #[inline(always)]
-fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], step: &MagnusStep, lanes: &RopeStepLanes<S>, qr: &[Pack<S>], qdr: &[Pack<S>]) {
+fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], lanes: &RopeStepLanes<S>, qr: &[Pack<S>], qdr: &[Pack<S>]) {
     let n = model.ndof();
     let (half_h, ch2) = (lanes.half_h, lanes.ch2);
     let x = &model.rope.xi_star;
@@ -230,14 +219,19 @@ fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut 
     let (gs, dexp, coeffs) = exp_and_dexp(&omega);
     let s_qd = dexp.apply(&omega_dot);
     let sd_qd = add6(&dexp_dot_apply(&omega, &omega_dot, &coeffs, &omega_dot), &dexp.apply(&z_acc));
-    for (((g, spread), phi1), phi2) in model.rope.basis.groups.iter().zip(&step.spread).zip(&lanes.spread_phi1).zip(&lanes.spread_phi2) {
+    // Each group's own columns only. The generic kernel also adds `a·0 + b·0` to the other
+    // columns of the chunks it sweeps; for finite a, b that adds ±0, which leaves every entry
+    // but a zero as it is and may flip a zero's sign. A zero's sign cannot reach `M` or `F`:
+    // their sums start from +0, and `+0 + (±0 · y)` is +0. Where a or b is not finite, a rope
+    // coordinate is not, and the step's pose makes every column NaN either way.
+    let m = model.n_joints();
+    for g in &model.rope.basis.groups {
         let half_e = unit6(g.row, half_h);
         let a = dexp.apply(&sub6(&half_e, &scale6(&ad_col(&xi2, g.row), ch2)));
         let b = dexp.apply(&add6(&half_e, &scale6(&ad_col(&xi1, g.row), ch2)));
-        let first = spread.chunks.start * CHUNK;
-        let last = (spread.chunks.end * CHUNK).min(n);
+        let (phi1, phi2) = (&lanes.phi1[g.cols.clone()], &lanes.phi2[g.cols.clone()]);
         for (i, (ai, bi)) in a.iter().zip(&b).enumerate() {
-            let row = &mut jac[i * n + first..i * n + last];
+            let row = &mut jac[i * n + m + g.cols.start..i * n + m + g.cols.end];
             for ((x, &f1), &f2) in row.iter_mut().zip(phi1).zip(phi2) {
                 *x += *ai * f1 + *bi * f2;
             }
@@ -475,10 +469,10 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneR
     }
     advance_fixed(&mut frame, &mut ws.jac, n, m, &splat_pose(simd, &model.rope_attachment));
     let (qr, qdr) = (&q[m..], &qd[m..]);
-    let mut steps = model.rope.steps.iter().filter(|s| s.weight > 0.0).zip(&ropes.steps).peekable();
+    let mut steps = ropes.steps.iter().peekable();
     assert!(steps.peek().is_some(), "assemble_lanes: the rope has no mass sites");
-    while let Some((step, lanes)) = steps.next() {
-        advance_rope(model, &mut frame, &mut ws.jac, step, lanes, qr, qdr);
+    while let Some(lanes) = steps.next() {
+        advance_rope(model, &mut frame, &mut ws.jac, lanes, qr, qdr);
         visit_mass_site(ws, n, waiting, &frame, gravity, &lanes.inertia, &lanes.sqrt_inertia);
         waiting += 1;
         // One call site of the Gram kernel, which is inlined for each instruction set.
