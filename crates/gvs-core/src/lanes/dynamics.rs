@@ -5,9 +5,9 @@
 //! asks of it (a Jacobian, no accelerations, no rope scales), on packs. The Jacobian is 6 × n
 //! packs (row k at `k · n`), without the padding of the generic rows. A rope step's rank-two
 //! update touches each strain group's own columns only, where the generic kernel sweeps the
-//! whole chunks that hold them and adds `a·0 + b·0` to the other groups' columns there: that
-//! can change the sign of a zero entry of `J` and nothing else, and `M`, `F` do not see it
-//! (see `advance_rope`). The Gram `Σ (√M_p J)ᵀ (√M_p J)`
+//! whole chunks that hold them and adds `a·0 + b·0` to the other groups' columns there: for
+//! finite `a`, `b` that can change the sign of a zero entry of `J` and nothing else, and `M`,
+//! `F` do not see it (see `advance_rope`, also for strains so large that a, b overflow). The Gram `Σ (√M_p J)ᵀ (√M_p J)`
 //! sums each entry over the stacked rows in order, with the FMA of the SIMD Gram kernel
 //! ([`crate::gram`]) or the plain products of its baseline path (`FMA`), so the bits are those
 //! of the dispatched f64 path.
@@ -222,8 +222,10 @@ fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut 
     // Each group's own columns only. The generic kernel also adds `a·0 + b·0` to the other
     // columns of the chunks it sweeps; for finite a, b that adds ±0, which leaves every entry
     // but a zero as it is and may flip a zero's sign. A zero's sign cannot reach `M` or `F`:
-    // their sums start from +0, and `+0 + (±0 · y)` is +0. Where a or b is not finite, a rope
-    // coordinate is not, and the step's pose makes every column NaN either way.
+    // their sums start from +0, and `+0 + (±0 · y)` is +0. a and b overflow only for strains
+    // of about 1e150 and more (the model's limits stop a rollout at |q_r| = 500); there the
+    // generic `a·0` turns the other columns NaN and this kernel leaves them, so `M` and `F`
+    // may differ in which of their non-finite entries are NaN.
     let m = model.n_joints();
     for g in &model.rope.basis.groups {
         let half_e = unit6(g.row, half_h);

@@ -157,14 +157,15 @@ mod tests {
 
     /// A ragged batch (not a multiple of any lane count) of configurations of the given sizes
     /// in turn: large ones take the closed-form branch of the exp coefficients in some steps,
-    /// so groups of lanes mix the branches; small ones keep every lane on the series.
-    fn samples(model: &WhipModel, batch: usize, scales: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    /// so groups of lanes mix the branches; small ones keep every lane on the series. Velocities
+    /// of size `qd_scale`.
+    fn samples(model: &WhipModel, batch: usize, scales: &[f64], qd_scale: f64) -> (Vec<f64>, Vec<f64>) {
         let n = model.ndof();
         let mut q = Vec::new();
         for b in 0..batch {
             q.extend(uniform(n, 100 + b as u64, scales[b % scales.len()]));
         }
-        (q, uniform(batch * n, 7, 3.0))
+        (q, uniform(batch * n, 7, qd_scale))
     }
 
     /// The bit patterns of `x`, so that assertions compare bits (and NaN equals NaN).
@@ -177,14 +178,19 @@ mod tests {
 
     fn assert_same_bits(model: &WhipModel, run: Evaluation<'_>) {
         for scales in [&[0.01, 0.5, 2.0, 6.0, 30.0][..], &[0.01, 0.1][..]] {
-            assert_same_bits_on(model, run, scales);
+            assert_same_bits_on(model, run, scales, 3.0);
         }
+        // The straight rope, q = ±0 (a zero times a negative draw is −0), moving or at rest: its
+        // Jacobian has many exact zeros, whose signs the batch path's rope steps may leave
+        // otherwise than the generic kernel (`dynamics::advance_rope`), never `M`'s or `F`'s.
+        assert_same_bits_on(model, run, &[0.0], 3.0);
+        assert_same_bits_on(model, run, &[0.0], 0.0);
     }
 
-    fn assert_same_bits_on(model: &WhipModel, run: Evaluation<'_>, scales: &[f64]) {
+    fn assert_same_bits_on(model: &WhipModel, run: Evaluation<'_>, scales: &[f64], qd_scale: f64) {
         let n = model.ndof();
         let batch = 13;
-        let (q, qd) = samples(model, batch, scales);
+        let (q, qd) = samples(model, batch, scales, qd_scale);
         let (mass_ref, force_ref) = generic(model, &q, &qd);
         let (mut mass, mut force) = (vec![0.0; batch * n * n], vec![0.0; batch * n]);
         run(&q, &qd, &mut mass, &mut force);
