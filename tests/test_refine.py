@@ -55,6 +55,24 @@ def test_batched_refinement_equals_per_goal(reachable) -> None:
         assert one.evaluations[0] == batch.evaluations[i]
 
 
+def test_goals_move_on_to_their_next_start_independently(reachable) -> None:
+    """Goals share the simulator calls while each is on its own start: a goal's result, the
+    start it came from and its counts are those it gets refined alone."""
+    _, goals, start = reachable
+    far = np.zeros_like(start)  # first for half the goals: they end above the tolerance there
+    first = np.where(np.arange(len(goals))[:, None, None] % 2 == 0, far, start)
+    proposals = np.stack([first, start], axis=1)
+    cfg = RefineConfig(max_iter=2, max_rollouts=3, starts=2, screen=False, threads=1)
+    batch = refine(proposals, goals, cfg)
+    assert set(batch.start.tolist()) == {0, 1}
+    for i in range(len(goals)):
+        one = refine(proposals[i:i + 1], goals[i:i + 1], cfg)
+        np.testing.assert_array_equal(one.theta[0], batch.theta[i])
+        assert one.error[0] == batch.error[i] and one.start[0] == batch.start[i]
+        assert one.evaluations[0] == batch.evaluations[i]
+        assert one.trial_rollouts[0] == batch.trial_rollouts[i]
+
+
 def test_several_starts_keep_the_best(reachable) -> None:
     theta, goals, start = reachable
     bad = np.zeros_like(start)  # a start far from every goal comes first
@@ -161,6 +179,9 @@ def test_bad_arguments() -> None:
         RefineConfig(jacobian="adjoint")
     with pytest.raises(ValueError, match="max_rollouts: expected an integer >= 1"):
         RefineConfig(max_rollouts=0)
+    with pytest.raises(ValueError, match="kernels: expected one of 'auto', 'generic', 'batch', "
+                                         "got 'gpu'"):
+        RefineConfig(kernels="gpu")
 
 
 def test_bad_goals_are_refused_and_unreachable_ones_warned() -> None:

@@ -52,12 +52,12 @@ def execute_joint_paths(joint_path: np.ndarray, frame_dt: float,
 
 
 def execute_thetas(theta: np.ndarray, model: sim.WhipModel | None = None, *,
-                   threads: int | None = None, ropes: np.ndarray | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Run set points θ (B, 2, 4) [rad] through the simulator (``sim.simulate``, each on its
-    rope of ``ropes`` (B, 4) if given); returns the rope tips at T (B, 3) [m] (NaN where
-    diverged) and the success flags ``ok`` (B,)."""
+                   threads: int | None = None, ropes: np.ndarray | None = None,
+                   kernels: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """Run set points θ (B, 2, 4) [rad] through the simulator (``sim.simulate`` on ``kernels``,
+    each on its rope of ``ropes`` (B, 4) if given); returns the rope tips at T (B, 3) [m] (NaN
+    where diverged) and the success flags ``ok`` (B,)."""
     r = sim.simulate(np.ascontiguousarray(theta, dtype=np.float64), model, record_every=500,
-                     threads=threads, ropes=ropes)
+                     threads=threads, ropes=ropes, kernels=kernels)
     ok = np.asarray(r.ok, dtype=bool)
     return np.where(ok[:, None], r.tip[:, -1], np.nan), ok

@@ -26,8 +26,11 @@ starts are first ordered by their own executed error, one plain rollout each, so
 begins from the proposal that already lands nearest. The θ bounds are those of the benchmark's
 sampling box (docs/benchmark.md): θ[0, :] ∈ [−π, π], θ[1, :] ∈ [−π/2, π/4].
 
-Everything is batched over goals: one batched simulator call per iteration for all the goals that
-are still active (plus one for the goals whose exact J is evaluated again). ``refine_joint_knots`` runs the same method on a joint path's spline knots
+Everything is batched over goals: per iteration, one batched simulator call of trial rollouts
+for all the goals still active, and one of Jacobian evaluations for the goals that begin a start
+or need their exact J again. A goal moves on to its next start as soon as its current one ends,
+beside the goals still on their first, so the batches stay full. ``refine_joint_knots`` runs the
+same method on a joint path's spline knots
 instead of θ (d tip(T)/d knots from ``sim.rollout_jacobian_joints``); docs/refine.md compares the
 two for DIDP proposals.
 """
@@ -73,7 +76,8 @@ class RefineConfig:
     starts: int = 1  # proposals tried per goal, in order, while the goal has not converged
     screen: bool = True  # order each goal's proposals by their executed error before refining
     threads: int | None = None
-    progress: bool = True  # a progress bar over the iterations (batches of more than one goal)
+    kernels: str = "auto"  # the simulator's kernels (sim.KERNELS); every path gives the same bits
+    progress: bool = True  # a progress bar over the goals (batches of more than one goal)
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
@@ -91,6 +95,9 @@ class RefineConfig:
             raise ValueError(f"tol: expected a finite number > 0, got {self.tol!r}")
         if not (math.isfinite(self.lam0) and self.lam0 > 0):
             raise ValueError(f"lam0: expected a finite number > 0, got {self.lam0!r}")
+        if self.kernels not in sim.KERNELS:
+            raise ValueError(f"kernels: expected one of {', '.join(map(repr, sim.KERNELS))}, "
+                             f"got {self.kernels!r}")
 
 
 @dataclass
@@ -166,60 +173,112 @@ def broyden_update(jac: np.ndarray, d: np.ndarray, dtip: np.ndarray) -> np.ndarr
     return jac + upd
 
 
-def _lm(x: np.ndarray, goals: np.ndarray, cfg: RefineConfig, tip_and_jacobian: TipAndJacobian,
-        tip_only: TipOnly, lo: np.ndarray, hi: np.ndarray,
+def _lm(starts: np.ndarray, goals: np.ndarray, cfg: RefineConfig,
+        tip_and_jacobian: TipAndJacobian, tip_only: TipOnly, lo: np.ndarray, hi: np.ndarray,
         known: tuple[np.ndarray, np.ndarray] | None = None
-        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """LM on the parameters x (B, P) within [lo, hi] (P,) for goals (B, 3), all goals at once;
-    ``tip_and_jacobian(x, rows)`` gives tip(T) (n, 3) and d tip/dx (n, 3, P) for the parameters
-    x (n, P) of the goals ``rows``, ``tip_only`` the tip alone. Returns (x, tip, error, Jacobian
-    evaluations, trial rollouts). ``known`` = (tip (B, 3), d tip/dx (B, 3, P)) at the starting
-    x, when they are already known (a dataset's Jacobian layer): then the first evaluation is not
-    made, and not counted, but it uses the budget of ``max_iter`` as it would have.
+        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """LM on the parameters x within [lo, hi] (P,) for goals (B, 3), from the starts (B, K, P)
+    in order: a goal whose start ends above ``cfg.tol`` goes on from its next start, and the
+    lowest error over its starts is kept. ``tip_and_jacobian(x, rows)`` gives tip(T) (n, 3) and
+    d tip/dx (n, 3, P) for the parameters x (n, P) of the goals ``rows``, ``tip_only`` the tip
+    alone. Returns per goal (x, tip, error, Jacobian evaluations, trial rollouts, the start it
+    came from). ``known`` = (tips (B, K, 3), d tip/dx (B, K, 3, P)) at the starts, when they are
+    already known (a dataset's Jacobian layer): then a start's first evaluation is not made, and
+    not counted, but it uses the budget of ``max_iter`` as it would have.
 
     ``cfg.jacobian == "exact"``: every trial point is a Jacobian evaluation. ``"broyden"``: a
     trial is a plain rollout (about 1/8 of the cost), after which J is carried to the trial point
     by Broyden's secant update; the exact J is evaluated again where a step fails on an updated
-    J, and where an accepted step leaves more than ``cfg.refresh_above`` of the error."""
+    J, and where an accepted step leaves more than ``cfg.refresh_above`` of the error.
+
+    Each goal's refinement depends on its own numbers only, so all goals share every simulator
+    call: one call of trial rollouts per iteration, and one call of Jacobian evaluations for the
+    goals that begin a start or need their exact J again. A goal begins its next start in the
+    iteration after its last one ends, so the batches stay full while goals move on from start to
+    start, rather than each start waiting for the slowest goal of the one before."""
     exact_mode = cfg.jacobian == "exact"
-    given = np.array(x, dtype=np.float64)
-    x = np.clip(given, lo, hi)
-    b = x.shape[0]
-    if known is None:
-        tip, jac = tip_and_jacobian(x, np.arange(b))
-        seeded = np.zeros(b, dtype=bool)
-    else:  # what is known holds at the given x: a start the bounds moved is evaluated
-        tip, jac = np.array(known[0], dtype=np.float64), np.array(known[1], dtype=np.float64)
-        seeded = (x == given).all(axis=1)
-        moved = np.flatnonzero(~seeded)
-        if moved.size:
-            tip[moved], jac[moved] = tip_and_jacobian(x[moved], moved)
-    err = _finite_error(tip, goals)
-    evals = np.ones(b, dtype=np.int64)
-    rollouts = np.zeros(b, dtype=np.int64)
+    b, n_starts, n_par = starts.shape
+    rows_all = np.arange(b)
+    # The current start's state, per goal.
+    k = np.zeros(b, dtype=np.int64)
+    x = np.zeros((b, n_par))
+    tip = np.full((b, 3), np.nan)
+    err = np.full(b, np.inf)
+    jac = np.zeros((b, 3, n_par))
     lam = np.full(b, cfg.lam0)
     exact = np.ones(b, dtype=bool)  # jac is the exact Jacobian at x
-    budget = cfg.max_iter - 1 if exact_mode else cfg.max_rollouts
+    evals = np.zeros(b, dtype=np.int64)  # this start's evaluations, its first one included
+    rollouts = np.zeros(b, dtype=np.int64)  # this start's trial rollouts
+    # Over the starts, per goal.
+    total_evals = np.zeros(b, dtype=np.int64)
+    total_rollouts = np.zeros(b, dtype=np.int64)
+    best_x, best_tip = starts[:, 0].copy(), np.full((b, 3), np.nan)
+    best_err, best_k = np.full(b, np.inf), np.zeros(b, dtype=np.int64)
+    settled = np.zeros(b, dtype=bool)
+
+    def is_live(rows: np.ndarray) -> np.ndarray:
+        """Whether each goal of ``rows`` goes on with its current start."""
+        live = (err[rows] > cfg.tol) & np.isfinite(err[rows])
+        return live & (evals[rows] < cfg.max_iter if exact_mode else rollouts[rows] < cfg.max_rollouts)
+
+    def evaluate(begin: np.ndarray, stale: np.ndarray) -> None:
+        """The goals ``begin`` begin their start k (its tip and J evaluated unless known); the
+        goals ``stale`` get the exact J at their x. One simulator call for both."""
+        given = starts[begin, k[begin]]
+        x[begin] = np.clip(given, lo, hi)
+        lam[begin], exact[begin], rollouts[begin] = cfg.lam0, True, 0
+        evals[begin] = 1
+        if known is None:
+            new = begin
+        else:  # what is known holds at the given x: a start the bounds moved is evaluated
+            tip[begin], jac[begin] = known[0][begin, k[begin]], known[1][begin, k[begin]]
+            seeded = (x[begin] == given).all(axis=1)
+            new = begin[~seeded]
+        rows = np.concatenate([new, stale])
+        if rows.size:
+            t_tip, t_jac = tip_and_jacobian(x[rows], rows)
+            tip[new], jac[new] = t_tip[:new.size], t_jac[:new.size]
+            jac[stale] = t_jac[new.size:]
+        exact[stale] = True
+        evals[stale] += 1
+        total_evals[rows] += 1
+        err[begin] = _finite_error(tip[begin], goals[begin])
+
     bar = None
     if cfg.progress and b > 1:
         from tqdm import tqdm
 
-        bar = tqdm(total=budget, desc="refine", unit="iter", leave=False)
-    for _ in range(budget):
-        live = (err > cfg.tol) & np.isfinite(err)
-        if not exact_mode:
-            live &= rollouts < cfg.max_rollouts
-        active = np.flatnonzero(live)
+        bar = tqdm(total=b, desc="refine", unit="goal", leave=False)
+    begin, stale = rows_all, np.zeros(0, dtype=np.int64)
+    while not settled.all():
+        evaluate(begin, stale)
+        # Goals whose start has ended keep its result if it is their best, and begin the next
+        # start unless they are within the tolerance or out of starts.
+        open_ = np.flatnonzero(~settled)
+        ended = open_[~is_live(open_)]
+        better = ended[err[ended] < best_err[ended]]
+        best_x[better], best_tip[better] = x[better], tip[better]
+        best_err[better], best_k[better] = err[better], k[better]
+        total_rollouts[ended] += rollouts[ended]
+        rollouts[ended] = 0
+        done = ended[(best_err[ended] <= cfg.tol) | (k[ended] + 1 >= n_starts)]
+        settled[done] = True
+        begin = np.setdiff1d(ended, done)
+        k[begin] += 1
+        if bar is not None and done.size:
+            bar.update(done.size)
+        active = open_[is_live(open_)]
         if bar is not None:
             bar.set_postfix(active=int(active.size), refresh=False)
-            bar.update(1)
+        stale = np.zeros(0, dtype=np.int64)
         if active.size == 0:
-            break
+            continue
         j = jac[active]
         trial = np.clip(x[active] + damped_step(j, (tip - goals)[active], lam[active]), lo, hi)
         if exact_mode:
             t_tip, t_jac = tip_and_jacobian(trial, active)
             evals[active] += 1
+            total_evals[active] += 1
         else:
             t_tip = tip_only(trial, active)
             rollouts[active] += 1
@@ -235,38 +294,38 @@ def _lm(x: np.ndarray, goals: np.ndarray, cfg: RefineConfig, tip_and_jacobian: T
             continue
         # A failed step on an updated J is retried on the exact J, while the budget of
         # Jacobian evaluations lasts; on the exact J (or with no budget left), with more damping.
+        # The exact J is evaluated with the next iteration's new starts, and only where the
+        # start goes on: a start that has just spent its last trial does not need it.
         exact[acc] = False
         can = evals < cfg.max_iter
         retry = rej[~exact[rej] & can[rej]]
         lam[np.setdiff1d(rej, retry)] *= 4.0
         stale = np.concatenate([retry, active[poor & can[active] & (t_err > cfg.tol)]])
-        if stale.size:
-            jac[stale] = tip_and_jacobian(x[stale], stale)[1]
-            evals[stale] += 1
-            exact[stale] = True
+        stale = stale[is_live(stale)]
     if bar is not None:
         bar.close()
-    return x, tip, err, evals - seeded, rollouts
+    return best_x, best_tip, best_err, total_evals, total_rollouts, best_k
 
 
 def _lm_theta(theta: np.ndarray, goals: np.ndarray, cfg: RefineConfig, model: Any,
               ropes: np.ndarray | None = None, known: tuple[np.ndarray, np.ndarray] | None = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """LM from θ (B, 2, 4), each goal on its own rope of ``ropes`` (B, 4) if given, with the
-    tip (B, 3) and d tip/dθ (B, 3, 2, 4) at θ if ``known``: (θ, tip, error, Jacobian
-    evaluations, trial rollouts)."""
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """LM from the starts θ (B, K, 2, 4), each goal on its own rope of ``ropes`` (B, 4) if
+    given, with the tips (B, K, 3) and d tip/dθ (B, K, 3, 2, 4) at the starts if ``known``: (θ,
+    tip, error, Jacobian evaluations, trial rollouts, start), as :func:`_lm`."""
     def tip_and_jacobian(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         tip, jac = sim.rollout_jacobian(x.reshape(-1, 2, 4), model, threads=cfg.threads,
-                                        ropes=rope_rows(ropes, rows))
+                                        ropes=rope_rows(ropes, rows), kernels=cfg.kernels)
         return tip, jac.reshape(-1, 3, 8)
 
     def tip_only(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         return execute_thetas(x.reshape(-1, 2, 4), model, threads=cfg.threads,
-                              ropes=rope_rows(ropes, rows))[0]
+                              ropes=rope_rows(ropes, rows), kernels=cfg.kernels)[0]
 
     lo, hi = theta_bounds()
-    flat_known = None if known is None else (known[0], known[1].reshape(-1, 3, 8))
-    x, *rest = _lm(theta.reshape(-1, 8), goals, cfg, tip_and_jacobian, tip_only, lo.ravel(),
+    b, k = theta.shape[:2]
+    flat_known = None if known is None else (known[0], known[1].reshape(b, k, 3, 8))
+    x, *rest = _lm(theta.reshape(b, k, 8), goals, cfg, tip_and_jacobian, tip_only, lo.ravel(),
                    hi.ravel(), flat_known)
     return (x.reshape(-1, 2, 4), *rest)
 
@@ -323,7 +382,7 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
         err0 = _finite_error(known_tips.reshape(-1, 3), np.repeat(goals, n_prop, axis=0))
         order = np.argsort(err0.reshape(b, n_prop), axis=1, kind="stable")
     elif screened:
-        order = screen_order(p, goals, model, cfg.threads, ropes=ropes)
+        order = screen_order(p, goals, model, cfg.threads, ropes=ropes, kernels=cfg.kernels)
     if screened:
         p = np.take_along_axis(p, order[:, :, None, None], axis=1)
         if known_tips is not None:
@@ -331,28 +390,12 @@ def refine(proposals: np.ndarray, goals: np.ndarray, cfg: RefineConfig | None = 
         if known_jacobians is not None:
             known_jacobians = np.take_along_axis(known_jacobians,
                                                  order[:, :, None, None, None], axis=1)
-    best_theta = p[:, 0].copy()
-    best_tip = np.full((b, 3), np.nan)
-    best_err = np.full(b, np.inf)
-    evals = np.zeros(b, dtype=np.int64)
-    rollouts = np.zeros(b, dtype=np.int64)
-    start = np.zeros(b, dtype=np.int64)
-    todo = np.arange(b)
-    for k in range(cfg.starts):
-        if todo.size == 0:
-            break
-        known = (None if known_tips is None or known_jacobians is None
-                 else (known_tips[todo, k], known_jacobians[todo, k]))
-        th, tip, err, ev, ro = _lm_theta(p[todo, k], goals[todo], cfg, model,
-                                         rope_rows(ropes, todo), known)
-        evals[todo] += ev
-        rollouts[todo] += ro
-        better = err < best_err[todo]
-        idx = todo[better]
-        best_theta[idx], best_tip[idx], best_err[idx] = th[better], tip[better], err[better]
-        start[idx] = order[idx, k]
-        todo = todo[best_err[todo] > cfg.tol]
-    return RefineResult(best_theta, best_tip, best_err, evals, start, time.perf_counter() - t0,
+    known = (None if known_tips is None or known_jacobians is None
+             else (known_tips[:, :cfg.starts], known_jacobians[:, :cfg.starts]))
+    theta, tip, err, evals, rollouts, k = _lm_theta(p[:, :cfg.starts], goals, cfg, model, ropes,
+                                                    known)
+    start = np.take_along_axis(order, k[:, None], axis=1)[:, 0]
+    return RefineResult(theta, tip, err, evals, start, time.perf_counter() - t0,
                         screen_rollouts=b * n_prop if screened and known_tips is None else 0,
                         trial_rollouts=rollouts)
 
@@ -378,27 +421,29 @@ def refine_joint_knots(knot_times: np.ndarray, joint_knots: np.ndarray, goals: n
 
     def tip_and_jacobian(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         full = np.concatenate([first[rows], x.reshape(len(x), -1, 2)], axis=1)
-        tip, jac = sim.rollout_jacobian_joints(kt, full, model, threads=cfg.threads)
+        tip, jac = sim.rollout_jacobian_joints(kt, full, model, threads=cfg.threads,
+                                               kernels=cfg.kernels)
         return tip, jac[:, :, 1:].reshape(len(x), 3, -1)
 
     def tip_only(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         full = np.concatenate([first[rows], x.reshape(len(x), -1, 2)], axis=1)
-        return sim.simulate_joints(kt, full, model, record_every=500,
-                                   threads=cfg.threads).tip[:, -1]
+        return sim.simulate_joints(kt, full, model, record_every=500, threads=cfg.threads,
+                                   kernels=cfg.kernels).tip[:, -1]
 
     lo_j, hi_j = np.asarray(sim.THETA_LOW, dtype=np.float64), np.asarray(sim.THETA_HIGH,
                                                                        dtype=np.float64)
     n_free = len(kt) - 1
     lo, hi = np.tile(lo_j, n_free), np.tile(hi_j, n_free)
-    x, tip, err, evals, rollouts = _lm(knots[:, 1:].reshape(len(goals), -1), goals, cfg,
-                                       tip_and_jacobian, tip_only, lo, hi)
+    x, tip, err, evals, rollouts, _ = _lm(knots[:, 1:].reshape(len(goals), 1, -1), goals, cfg,
+                                          tip_and_jacobian, tip_only, lo, hi)
     refined = np.concatenate([first, x.reshape(len(goals), n_free, 2)], axis=1)
     return RefineResult(refined, tip, err, evals, np.zeros(len(goals), dtype=np.int64),
                         time.perf_counter() - t0, trial_rollouts=rollouts)
 
 
 def screen_order(proposals: np.ndarray, goals: np.ndarray, model: Any = None,
-                 threads: int | None = None, *, ropes: np.ndarray | None = None) -> np.ndarray:
+                 threads: int | None = None, *, ropes: np.ndarray | None = None,
+                 kernels: str = "auto") -> np.ndarray:
     """For proposals θ (B, K, 2, 4) and goals (B, 3) [m] (on the ropes (B, 4) if given): the
     order (B, K) of each goal's proposals by executed tip error, nearest first (a diverged
     rollout goes last; ties keep the given order)."""
@@ -406,7 +451,8 @@ def screen_order(proposals: np.ndarray, goals: np.ndarray, model: Any = None,
     lo, hi = theta_bounds()
     flat = np.clip(proposals.reshape(b * k, 2, 4), lo, hi)
     per_proposal = None if ropes is None else np.repeat(ropes, k, axis=0)
-    tips = execute_thetas(flat, model, threads=threads, ropes=per_proposal)[0]  # NaN: diverged
+    tips = execute_thetas(flat, model, threads=threads, ropes=per_proposal,
+                          kernels=kernels)[0]  # NaN: diverged
     err = _finite_error(tips, np.repeat(goals, k, axis=0)).reshape(b, k)
     return np.argsort(err, axis=1, kind="stable")
 
