@@ -45,6 +45,21 @@ def test_sim_benchmark_reports_rates(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert r["simd"] == sim.simd_level() and f"simulator kernels: {r['simd']}" in printed
 
 
+def test_refine_benchmark_times_both_paths(dataset: Path, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """Both paths refine the same goals to the same bits (the command raises otherwise)."""
+    path = tmp_path / "refine.json"
+    assert bench.main(["refine", "--data", str(dataset), "--n-goals", "2", "--repeat", "1",
+                       "--threads", "1", "--json", str(path)]) == 0
+    r = json.loads(path.read_text())
+    assert r["n_goals"] == 2 and r["starts"] == 4 and r["batch_path_speedup"] > 0
+    assert all(len(v) == 1 and v[0] > 0 for v in r["seconds_per_goal"].values())
+    assert r["jacobian_evaluations_per_goal"] >= 1 and 0 <= r["within_2mm"] <= 1
+    assert "batch path against the generic path" in capsys.readouterr().out
+    assert bench.main(["refine", "--data", str(dataset), "--n-goals", "41"]) == 2
+    assert "--n-goals: expected at most 40" in capsys.readouterr().err
+
+
 def test_bad_sizes_are_refused() -> None:
     with pytest.raises(SystemExit):
         bench.main(["wellposed", "--n", "0"])
