@@ -253,28 +253,52 @@ pub(crate) fn rollout_lanes<S: Simd, const FMA: bool, P: JointPath<f64>>(
     paths: &[P],
     x0: &[&[f64]],
     opts: &RolloutOptions,
-    mut on_frame: impl FnMut(FrameOfLane<'_>),
+    on_frame: impl FnMut(FrameOfLane<'_>),
 ) -> Vec<Status> {
-    let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
+    let (m, r) = (model.n_joints(), model.n_rope());
     let lanes = Pack::<S>::LANES;
     let reported = paths.len().min(lanes);
     assert!(
         reported >= 1 && m <= MAX_JOINTS && x0.len() == paths.len() && x0.iter().all(|x| x.len() == 2 * r),
         "rollout_lanes: expected 1 to {lanes} paths, at most {MAX_JOINTS} joints and an x0 of 2 × {r} per path"
     );
-    let paths: Vec<&P> = (0..lanes).map(|l| &paths[l.min(reported - 1)]).collect();
-    let mut x = vec![Pack::zero(simd); 2 * r];
-    crate::lanes::gather(x0, &mut x);
+    let paths = padded::<S, P>(paths);
     let mut sys = PathLanes::<S, P, FMA> { values: LaneValues::new(simd, model, ropes), paths: paths.clone() };
+    rollout_frames(simd, model, &mut sys, x0, opts, |l, t, x, q, qd| lane_full_state(paths[l], t, x, l, q, qd), on_frame)
+}
+
+/// `drivers` (1 or more) padded to the lane count: the missing lanes repeat the last driver
+/// (they are computed, and not reported).
+#[inline(always)]
+fn padded<S: Simd, D>(drivers: &[D]) -> Vec<&D> {
+    let last = drivers.len() - 1;
+    (0..Pack::<S>::LANES).map(|l| &drivers[l.min(last)]).collect()
+}
+
+/// What the plain and the torque-driven batch rollouts share: [`rk4_lanes`] of `sys` from the
+/// states `x0` (one per reported lane, at most [`Pack::LANES`]; the missing lanes repeat the
+/// last), calling `on_frame` for every recorded frame of every live lane, with the lane's full
+/// state `q`, `q̇` (n each) written by `full_state(l, t, x, q, q̇)` from the packed state `x`.
+#[inline(always)]
+fn rollout_frames<S: Simd, R: LaneRhs<S, Number = Pack<S>>>(
+    simd: S,
+    model: &WhipModel,
+    sys: &mut R,
+    x0: &[&[f64]],
+    opts: &RolloutOptions,
+    full_state: impl Fn(usize, f64, &[Pack<S>], &mut [f64], &mut [f64]),
+    mut on_frame: impl FnMut(FrameOfLane<'_>),
+) -> Vec<Status> {
+    let (n, m) = (model.ndof(), model.n_joints());
+    let reported = x0.len().min(Pack::<S>::LANES);
+    let mut x = vec![Pack::zero(simd); x0[0].len()];
+    crate::lanes::gather(x0, &mut x);
     let (mut q_l, mut qd_l, mut tau_l) = (vec![0.0; n], vec![0.0; n], vec![0.0; m]);
-    rk4_lanes(model, &mut sys, x, reported, opts, |status, frame, t, x, torque| {
-        for (l, path) in paths.iter().enumerate().take(reported) {
-            if status[l].is_some() {
-                continue;
-            }
-            lane_full_state(*path, t, x, l, &mut q_l, &mut qd_l);
-            for (t, p) in tau_l.iter_mut().zip(torque) {
-                *t = p.lanes()[l];
+    rk4_lanes(model, sys, x, reported, opts, |status, frame, t, x, torque| {
+        for l in (0..reported).filter(|&l| status[l].is_none()) {
+            full_state(l, t, x, &mut q_l, &mut qd_l);
+            for (u, p) in tau_l.iter_mut().zip(torque) {
+                *u = p.lanes()[l];
             }
             on_frame((l, frame, t, &q_l, &qd_l, &tau_l));
         }
@@ -334,7 +358,7 @@ pub(crate) fn torque_rollout_lanes<S: Simd, const FMA: bool, J: JointPath<f64>>(
     inputs: &[J],
     x0: &[&[f64]],
     opts: &RolloutOptions,
-    mut on_frame: impl FnMut(FrameOfLane<'_>),
+    on_frame: impl FnMut(FrameOfLane<'_>),
 ) -> Vec<Status> {
     let (n, m) = (model.ndof(), model.n_joints());
     let lanes = Pack::<S>::LANES;
@@ -344,23 +368,15 @@ pub(crate) fn torque_rollout_lanes<S: Simd, const FMA: bool, J: JointPath<f64>>(
         "torque_rollout_lanes: expected 1 to {lanes} inputs, at most {MAX_JOINTS} joints and an x0 of 2 × {n} per input"
     );
     let z = Pack::zero(simd);
-    let inputs: Vec<&J> = (0..lanes).map(|l| &inputs[l.min(reported - 1)]).collect();
-    let mut x = vec![z; 2 * n];
-    crate::lanes::gather(x0, &mut x);
-    let mut sys = TorqueLanes::<S, J, FMA> { ws: LaneWorkspace::new(simd, model), ropes, inputs, a: vec![z; n * n], rates: [vec![z; m], vec![z; m]] };
-    let (mut q_l, mut qd_l, mut tau_l) = (vec![0.0; n], vec![0.0; n], vec![0.0; m]);
-    rk4_lanes(model, &mut sys, x, reported, opts, |status, frame, t, x, torque| {
-        for l in (0..status.len()).filter(|&l| status[l].is_none()) {
-            for i in 0..n {
-                q_l[i] = x[i].lane(l);
-                qd_l[i] = x[n + i].lane(l);
-            }
-            for (u, p) in tau_l.iter_mut().zip(torque) {
-                *u = p.lanes()[l];
-            }
-            on_frame((l, frame, t, &q_l, &qd_l, &tau_l));
+    let mut sys = TorqueLanes::<S, J, FMA> { ws: LaneWorkspace::new(simd, model), ropes, inputs: padded::<S, J>(inputs), a: vec![z; n * n], rates: [vec![z; m], vec![z; m]] };
+    // The state is everything: the lane's q and q̇ are its lanes of x.
+    let full_state = |l: usize, _: f64, x: &[Pack<S>], q: &mut [f64], qd: &mut [f64]| {
+        for i in 0..n {
+            q[i] = x[i].lane(l);
+            qd[i] = x[n + i].lane(l);
         }
-    })
+    };
+    rollout_frames(simd, model, &mut sys, x0, opts, full_state, on_frame)
 }
 
 /// [`crate::integrate::rollout`] of `sys` for every lane at once from the state `x` (2r
