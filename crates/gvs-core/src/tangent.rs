@@ -188,6 +188,22 @@ impl PathParams<'_> {
             PathParams::Knots { values, .. } => values.len(),
         }
     }
+
+    /// The parameter that tangent position `pos` (`0 .. len()`, the order in which [`chunks`]
+    /// take the parameters) seeds. θ goes segment by segment (every joint's set point of
+    /// segment 0, then of segment 1, …): a segment's set points move nothing before the segment
+    /// starts, so the tangents of a chunk's later segments stay exactly zero for longer, and the
+    /// batch path skips an inverse-dynamics pass whose tangents are all zero. Knot values keep
+    /// their order (each moves the whole spline).
+    pub(crate) fn seeded_param(&self, pos: usize) -> usize {
+        match self {
+            PathParams::Theta { theta, segments } => {
+                let m = theta.len() / segments;
+                (pos % m) * segments + pos / m
+            }
+            PathParams::Knots { .. } => pos,
+        }
+    }
 }
 
 /// The columns of a Jacobian of `p` parameters that one tangent rollout computes, `width` at a
@@ -196,8 +212,9 @@ pub(crate) fn chunks(p: usize, width: usize) -> impl Iterator<Item = Range<usize
     (0..p).step_by(width.max(1)).map(move |first| first..(first + width).min(p))
 }
 
-/// The joint path of `PathParams` with the parameters `cols` seeded as the tangents `0 ..
-/// cols.len()` of `Dual<N>` (the others constant, the remaining tangents zero).
+/// The joint path of `PathParams` with the parameters at the tangent positions `cols`
+/// ([`PathParams::seeded_param`]) seeded as the tangents `0 .. cols.len()` of `Dual<N>` (the
+/// others constant, the remaining tangents zero).
 #[derive(Debug, Clone)]
 pub(crate) enum SeededPath<const N: usize> {
     /// θ through the filter.
@@ -207,12 +224,17 @@ pub(crate) enum SeededPath<const N: usize> {
 }
 
 impl<const N: usize> SeededPath<N> {
-    /// The path of `params` for `model` over `horizon` seconds, parameters `cols` seeded.
+    /// The path of `params` for `model` over `horizon` seconds, the parameters at the tangent
+    /// positions `cols` seeded.
     pub(crate) fn new(model: &WhipModel, params: PathParams<'_>, cols: Range<usize>, horizon: f64) -> Self {
         assert!(cols.len() <= N, "SeededPath: expected at most {N} seeded parameters, got {}", cols.len());
         let m = model.n_joints();
+        let mut tangent = vec![None; params.len()];
+        for (e, pos) in cols.enumerate() {
+            tangent[params.seeded_param(pos)] = Some(e);
+        }
         let seed = |values: &[f64]| -> Vec<Dual<N>> {
-            values.iter().enumerate().map(|(i, &v)| if cols.contains(&i) { Dual::variable(v, i - cols.start) } else { Dual::constant(v) }).collect()
+            values.iter().zip(&tangent).map(|(&v, e)| e.map_or(Dual::constant(v), |e| Dual::variable(v, e))).collect()
         };
         match params {
             PathParams::Theta { theta, segments } => SeededPath::Theta(FilteredSteps::new(&seed(theta), m, segments, horizon, model.description.actuation.filter_bandwidth)),
@@ -231,19 +253,22 @@ impl<const N: usize> JointPath<Dual<N>> for SeededPath<N> {
 }
 
 /// What one tangent rollout gives of a sample's Jacobian: how it ended, `tip(T)` and the
-/// columns `cols` of `d tip(T) / d params` (3 × cols.len(), row-major); NaN if it failed.
+/// columns `cols` of `d tip(T) / d params` (3 × cols.len(), row-major), column e that of the
+/// parameter `cols[e]`; NaN if it failed.
 #[derive(Debug, Clone)]
 pub(crate) struct JacobianChunk {
-    cols: Range<usize>,
+    cols: Vec<usize>,
     status: Status,
     tip: [f64; 3],
     jac: Vec<f64>,
 }
 
 impl JacobianChunk {
-    /// The chunk of the parameters `cols`, seeded as the first tangents of `tip`, from a rollout
-    /// that ended with `status` (`tip` is read only if it is ok).
-    pub(crate) fn new<const N: usize>(cols: Range<usize>, status: Status, tip: &Vector3<Dual<N>>) -> Self {
+    /// The chunk of the parameters of `params` at the tangent positions `positions`, seeded as
+    /// the first tangents of `tip`, from a rollout that ended with `status` (`tip` is read only
+    /// if it is ok).
+    pub(crate) fn new<const N: usize>(params: &PathParams<'_>, positions: Range<usize>, status: Status, tip: &Vector3<Dual<N>>) -> Self {
+        let cols: Vec<usize> = positions.map(|pos| params.seeded_param(pos)).collect();
         let w = cols.len();
         if !status.is_ok() {
             return JacobianChunk { cols, status, tip: [f64::NAN; 3], jac: vec![f64::NAN; 3 * w] };
@@ -287,7 +312,9 @@ impl TipJacobianOfSample {
         let w = chunk.cols.len();
         self.tip = chunk.tip;
         for k in 0..3 {
-            self.jac[k * p + chunk.cols.start..k * p + chunk.cols.end].copy_from_slice(&chunk.jac[k * w..(k + 1) * w]);
+            for (e, &col) in chunk.cols.iter().enumerate() {
+                self.jac[k * p + col] = chunk.jac[k * w + e];
+            }
         }
     }
 
@@ -297,8 +324,8 @@ impl TipJacobianOfSample {
     }
 }
 
-/// One rollout with the parameters `cols` of `params` seeded as the tangents of `Dual<N>`:
-/// those columns of the sample's Jacobian.
+/// One rollout with the parameters of `params` at the tangent positions `cols` seeded as the
+/// tangents of `Dual<N>`: those columns of the sample's Jacobian.
 pub(crate) fn rollout_jacobian_chunk<const N: usize>(model: &WhipModel, params: PathParams<'_>, cols: Range<usize>, opts: &RolloutOptions) -> JacobianChunk {
     let horizon = opts.steps as f64 * opts.dt;
     let path = SeededPath::<N>::new(model, params, cols.clone(), horizon);
@@ -313,7 +340,7 @@ pub(crate) fn rollout_jacobian_chunk<const N: usize>(model: &WhipModel, params: 
         }
     });
     let tip = if status.is_ok() { tip_pose(model, &q_end).p } else { Vector3::repeat(Dual::constant(f64::NAN)) };
-    JacobianChunk::new(cols, status, &tip)
+    JacobianChunk::new(&params, cols, status, &tip)
 }
 
 /// `tip(T)` (3) and `d tip(T) / d params` (3 × P, row-major) of a prescribed-joint rollout
@@ -392,6 +419,18 @@ mod tests {
     fn seeded<const N: usize>(re: &[f64], seed: u64, scale: f64) -> Vec<Dual<N>> {
         let eps = uniform(re.len() * N, seed, scale);
         re.iter().enumerate().map(|(i, &v)| Dual { re: v, eps: std::array::from_fn(|e| eps[i * N + e]) }).collect()
+    }
+
+    /// θ (m, S) row-major is seeded segment by segment, every parameter once; knots in order.
+    #[test]
+    fn tangent_positions_take_theta_segment_by_segment() {
+        let theta = [0.0; 8];
+        let params = PathParams::Theta { theta: &theta, segments: 4 };
+        let order: Vec<usize> = (0..8).map(|pos| params.seeded_param(pos)).collect();
+        assert_eq!(order, [0, 4, 1, 5, 2, 6, 3, 7]);
+        let values = [0.0; 6];
+        let knots = PathParams::Knots { times: &[0.0, 0.1, 0.2], values: &values };
+        assert_eq!((0..6).map(|pos| knots.seeded_param(pos)).collect::<Vec<_>>(), [0, 1, 2, 3, 4, 5]);
     }
 
     #[test]

@@ -8,6 +8,17 @@
 //! inverse-dynamics pass on dual packs ([`rnea_lanes`]) for `dID`, and the solves
 //! `M_rr dq̈_r = −dID_r`, `dτ = dID_j + M_jr dq̈_r` with the f64 factor. The joint paths and
 //! the final tip pose run the generic code lane by lane, on `Dual<N>`.
+//!
+//! The inverse dynamics runs [`PASS`] tangents at a time, and skips a pass whose tangents of
+//! q, q̇ and q̈ are all zero on every lane, writing +0 for its `dID`. θ is seeded segment by
+//! segment ([`crate::tangent::PathParams::seeded_param`]) and a segment's set points move
+//! nothing before the segment starts, so with 4 segments the pass of segments 2 and 3 is
+//! skipped over the first half of the rollout. The generic code computes those zeros, with
+//! signs that depend on the values; the bits of every nonzero result are the same all the
+//! same, because a tangent is only ever added to, subtracted from or multiplied by other
+//! numbers (divisions and functions take the values): a zero term leaves a nonzero sum as it
+//! is whatever its sign, and a product with a zero is zero. So every lane's tip and Jacobian
+//! are the generic bits, except that an entry that is exactly zero may differ in its sign.
 
 use pulp::Simd;
 
@@ -106,8 +117,18 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S>
         // Every tangent of a dual is computed apart from the others, so passes over a few
         // tangents at a time give the bits of one pass over all of them, with a fraction of the
         // live registers (and of the code, inlined, to compile). Tangents no path seeds are
-        // zero throughout: their passes are skipped (their `dID` stays zero).
+        // zero throughout: their passes are skipped (their `dID` stays zero). So is a pass
+        // whose tangents of q, q̇ and q̈ are all zero on every lane (θ of segments that have
+        // not started): its `dID` would be zeros too, whose signs no nonzero result depends on
+        // (module docs).
         for first in (0..self.seeded.min(N)).step_by(PASS) {
+            if zero_tangents(&self.q, first) && zero_tangents(&self.qd, first) && zero_tangents(&self.qdd, first) {
+                let zero = x[0].re.like(0.0);
+                for t in self.tau.iter_mut() {
+                    t[first..first + PASS].fill(zero);
+                }
+                continue;
+            }
             for (dst, src) in self.pass_in.iter_mut().zip([&self.q, &self.qd, &self.qdd]) {
                 for (a, b) in dst.iter_mut().zip(src) {
                     *a = DualPack { re: b.re, eps: std::array::from_fn(|e| b.eps[first + e]) };
@@ -142,6 +163,22 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S>
         }
         failed
     }
+}
+
+/// Whether the tangents `first .. first + PASS` of every number of `x` are zero (of either
+/// sign) on every lane.
+#[inline(always)]
+fn zero_tangents<S: Simd, const N: usize>(x: &[DualPack<S, N>], first: usize) -> bool {
+    for d in x {
+        for e in &d.eps[first..first + PASS] {
+            for &v in e.lanes() {
+                if v != 0.0 {
+                    return false;
+                }
+            }
+        }
+    }
+    true
 }
 
 /// [`crate::tangent::rollout_jacobian_chunk`] of a group of samples: lane l on `models[l]` (its
@@ -193,7 +230,7 @@ impl crate::lanes::LaneJob for JacobianChunkGroup<'_> {
         });
         Some(status.into_iter().enumerate().map(|(l, st)| {
             let tip = if st.is_ok() { tip_pose(models[l], &q_end[l]).p } else { nalgebra::Vector3::repeat(Dual::constant(f64::NAN)) };
-            JacobianChunk::new(cols.clone(), st, &tip)
+            JacobianChunk::new(&params[l], cols.clone(), st, &tip)
         }).collect())
     }
 }
