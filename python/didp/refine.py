@@ -29,8 +29,8 @@ sampling box (docs/benchmark.md): θ[0, :] ∈ [−π, π], θ[1, :] ∈ [−π/
 Everything is batched over goals: per iteration, one batched simulator call of trial rollouts
 for all the goals still active, and one of Jacobian evaluations for the goals that begin a start
 or need their exact J again. A goal moves on to its next start as soon as its current one ends,
-beside the goals still on their first, so the batches stay full. ``refine_joint_knots`` runs the
-same method on a joint path's spline knots
+in the same calls as the goals still on their first. ``refine_joint_knots`` runs the same method
+on a joint path's spline knots
 instead of θ (d tip(T)/d knots from ``sim.rollout_jacobian_joints``); docs/refine.md compares the
 two for DIDP proposals.
 """
@@ -194,8 +194,8 @@ def _lm(starts: np.ndarray, goals: np.ndarray, cfg: RefineConfig,
     Each goal's refinement depends on its own numbers only, so all goals share every simulator
     call: one call of trial rollouts per iteration, and one call of Jacobian evaluations for the
     goals that begin a start or need their exact J again. A goal begins its next start in the
-    iteration after its last one ends, so the batches stay full while goals move on from start to
-    start, rather than each start waiting for the slowest goal of the one before."""
+    iteration after its last one ends, in the same calls as the goals still on an earlier one,
+    rather than after every goal has ended that start."""
     exact_mode = cfg.jacobian == "exact"
     b, n_starts, n_par = starts.shape
     rows_all = np.arange(b)
@@ -219,7 +219,9 @@ def _lm(starts: np.ndarray, goals: np.ndarray, cfg: RefineConfig,
     def is_live(rows: np.ndarray) -> np.ndarray:
         """Whether each goal of ``rows`` goes on with its current start."""
         live = (err[rows] > cfg.tol) & np.isfinite(err[rows])
-        return live & (evals[rows] < cfg.max_iter if exact_mode else rollouts[rows] < cfg.max_rollouts)
+        if exact_mode:
+            return live & (evals[rows] < cfg.max_iter)
+        return live & (rollouts[rows] < cfg.max_rollouts)
 
     def evaluate(begin: np.ndarray, stale: np.ndarray) -> None:
         """The goals ``begin`` begin their start k (its tip and J evaluated unless known); the
