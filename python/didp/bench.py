@@ -794,7 +794,7 @@ def bench_refine(data: Path, n_goals: int, goal_offset: int, repeat: int,
             "jacobian_evaluations_per_goal": float(a.evaluations.mean()),
             "trial_rollouts_per_goal": float(np.mean(a.trial_rollouts)),
             "within_2mm": float(np.mean(a.error < 2e-3)),
-            "mean_error_mm": float(1e3 * np.nan_to_num(a.error, posinf=np.nan).mean())}
+            "mean_error_mm": float(1e3 * a.error[np.isfinite(a.error)].mean())}
 
 
 def print_refine(r: dict[str, Any]) -> None:

@@ -198,7 +198,6 @@ def _lm(starts: np.ndarray, goals: np.ndarray, cfg: RefineConfig,
     rather than after every goal has ended that start."""
     exact_mode = cfg.jacobian == "exact"
     b, n_starts, n_par = starts.shape
-    rows_all = np.arange(b)
     # The current start's state, per goal.
     k = np.zeros(b, dtype=np.int64)
     x = np.zeros((b, n_par))
@@ -251,7 +250,7 @@ def _lm(starts: np.ndarray, goals: np.ndarray, cfg: RefineConfig,
         from tqdm import tqdm
 
         bar = tqdm(total=b, desc="refine", unit="goal", leave=False)
-    begin, stale = rows_all, np.zeros(0, dtype=np.int64)
+    begin, stale = np.arange(b), np.zeros(0, dtype=np.int64)
     while not settled.all():
         evaluate(begin, stale)
         # Goals whose start has ended keep its result if it is their best, and begin the next
