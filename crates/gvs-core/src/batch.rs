@@ -205,14 +205,15 @@ fn gather(batch: usize, opts: &RolloutOptions, samples: Vec<SampleFrames>) -> Ro
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernels {
     /// The batch path where it applies (a model of at most [`crate::lanes::MAX_JOINTS`]
-    /// joints, a CPU with more than one lane, a batch of more samples than threads, a group of
-    /// more than one sample), else the generic path: what [`simulate_theta`],
-    /// [`simulate_joints`] and the rollout Jacobians use.
+    /// joints, a CPU with more than one lane, a group of more than one sample, and for plain
+    /// rollouts a batch of more samples than threads), else the generic path: what
+    /// [`simulate_theta`], [`simulate_joints`] and the rollout Jacobians use.
     Auto,
     /// The generic kernels, one sample at a time per thread: the reference of the batch path.
     Generic,
-    /// The batch path ([`crate::lanes`]), [`crate::lanes::lane_count`] samples per group (one
-    /// on the baseline instruction set), each lane on its own sample's rope; each lane's frames
+    /// The batch path ([`crate::lanes`]), up to [`crate::lanes::lane_count`] samples per group
+    /// (4 for a small batch on AVX-512, one on the baseline instruction set), each lane on its
+    /// own sample's rope; each lane's frames
     /// and status are the generic path's bit for bit. An error for a model of more joints than
     /// it takes.
     Batch,
@@ -228,11 +229,18 @@ impl Kernels {
     /// path: each sample has a thread of its own there, where a group of lanes costs its thread
     /// more than one sample does (the tail of a refinement, a lone goal).
     fn batch_path(self, structure: &WhipModel, b: usize, threads: usize) -> Result<bool> {
+        Ok(self.lanes_take(structure)? && (self == Kernels::Batch || b > threads))
+    }
+
+    /// Whether these kernels run `structure` on the batch path whatever the batch (the tangent
+    /// rollouts, whose lanes a batch of any size fills); an error for [`Kernels::Batch`] on a
+    /// model the batch path does not take.
+    fn lanes_take(self, structure: &WhipModel) -> Result<bool> {
         use crate::lanes::{lane_count, MAX_JOINTS};
         let fits = structure.n_joints() <= MAX_JOINTS;
         match self {
             Kernels::Generic => Ok(false),
-            Kernels::Auto => Ok(fits && lane_count() > 1 && b > threads),
+            Kernels::Auto => Ok(fits && lane_count() > 1),
             Kernels::Batch if fits => Ok(true),
             Kernels::Batch => Err(Error::value("kernels", format!("'auto' or 'generic' for a model of {} joints (the batch path takes at most {MAX_JOINTS})", structure.n_joints()), "'batch'")),
         }
@@ -287,17 +295,17 @@ fn prescribed_batch<P: JointPath<f64>>(
     threads: Option<usize>,
 ) -> Result<RolloutBatch> {
     let generic = |ws: &mut Workspace<f64>, model: &WhipModel, i: usize| record(model, &mut Prescribed::new(model, ws, &path(i, model)), &x0(i), &opts);
-    rollout_batch(kernels, models, b, &opts, threads, generic, |members, lane_models| {
+    rollout_batch(kernels, models, b, &opts, threads, generic, |lanes, members, lane_models| {
         let paths: Vec<P> = members.clone().zip(lane_models).map(|(i, model)| path(i, model)).collect();
         let states: Vec<Vec<f64>> = members.map(&x0).collect();
-        crate::lanes::dispatch(RolloutGroup::<_, false> { structure: models.structure(), models: lane_models, inputs: &paths, x0: &states, opts: &opts })
+        crate::lanes::dispatch_on(lanes, RolloutGroup::<_, false> { structure: models.structure(), models: lane_models, inputs: &paths, x0: &states, opts: &opts })
     })
 }
 
 /// Rollouts of `b` samples on `kernels`: `generic(workspace, model of i, i)` runs sample `i` on
-/// the generic path, `group(members, their models)` a group of samples on the batch path
-/// (`None` where their models cannot share the kernels, never from [`SampleModels`]; the
-/// group then runs on the generic path).
+/// the generic path, `group(lanes, members, their models)` a group of samples on the batch path
+/// with `lanes` lanes ([`rollout_lanes`]; `None` where their models cannot share the kernels,
+/// never from [`SampleModels`]; the group then runs on the generic path).
 fn rollout_batch(
     kernels: Kernels,
     models: &SampleModels<'_>,
@@ -305,15 +313,17 @@ fn rollout_batch(
     opts: &RolloutOptions,
     threads: Option<usize>,
     generic: impl Fn(&mut Workspace<f64>, &WhipModel, usize) -> SampleFrames + Sync,
-    group: impl Fn(std::ops::Range<usize>, &[&WhipModel]) -> Option<Vec<SampleFrames>> + Sync,
+    group: impl Fn(usize, std::ops::Range<usize>, &[&WhipModel]) -> Option<Vec<SampleFrames>> + Sync,
 ) -> Result<RolloutBatch> {
     models.check_batch(b)?;
     let structure = models.structure();
-    if !kernels.batch_path(structure, b, pool_threads(threads)?)? {
+    let pool = pool_threads(threads)?;
+    if !kernels.batch_path(structure, b, pool)? {
         return per_sample(models, b, opts, threads, generic);
     }
-    let groups = per_group(models, b, 1, threads, |members, lane_models, _| {
-        on_lanes(kernels, members.len()).then(|| group(members.clone(), lane_models)).flatten().unwrap_or_else(|| {
+    let lanes = rollout_lanes(b, pool, crate::lanes::lane_counts());
+    let groups = per_group(models, b, lanes, threads, |members, lane_models| {
+        on_lanes(kernels, members.len()).then(|| group(lanes, members.clone(), lane_models)).flatten().unwrap_or_else(|| {
             let mut ws = Workspace::new(structure);
             members.zip(lane_models).map(|(i, model)| generic(&mut ws, model, i)).collect()
         })
@@ -321,29 +331,50 @@ fn rollout_batch(
     Ok(gather(b, opts, groups.into_iter().flatten().collect()))
 }
 
-/// `run(members, their models, part)` for every group of [`crate::lanes::lane_count`]
-/// consecutive samples of a batch of `b` (the last one partial) and every `part < parts`, in
-/// parallel; the results in the order of the groups, then the parts.
+/// `run(members, their models)` for every group of `lanes` consecutive samples of a batch of
+/// `b` (the last one partial), in parallel; the results in the order of the groups.
 fn per_group<R: Send>(
     models: &SampleModels<'_>,
     b: usize,
-    parts: usize,
+    lanes: usize,
     threads: Option<usize>,
-    run: impl Fn(std::ops::Range<usize>, &[&WhipModel], usize) -> Vec<R> + Sync,
+    run: impl Fn(std::ops::Range<usize>, &[&WhipModel]) -> Vec<R> + Sync,
 ) -> Result<Vec<Vec<R>>> {
-    let lanes = crate::lanes::lane_count();
     with_threads(threads, || {
-        (0..b.div_ceil(lanes) * parts)
+        (0..b.div_ceil(lanes))
             .into_par_iter()
-            .map(|task| {
-                let (g, part) = (task / parts, task % parts);
+            .map(|g| {
                 let members = g * lanes..((g + 1) * lanes).min(b);
                 let owned: Vec<_> = members.clone().map(|i| models.get(i)).collect();
                 let lane_models: Vec<&WhipModel> = owned.iter().map(|m| &**m).collect();
-                run(members, &lane_models, part)
+                run(members, &lane_models)
             })
             .collect()
     })
+}
+
+/// The time of a group of `lanes` lanes relative to one of the widest of `counts`
+/// ([`crate::lanes::lane_counts`]).
+fn group_time(lanes: usize, counts: &[usize]) -> f64 {
+    if lanes == counts[0] { 1.0 } else { crate::lanes::NARROW_GROUP_TIME }
+}
+
+/// Of `plans` (a plan, its number of groups of lanes, the time of one group), the one whose
+/// groups finish first on `threads` threads, each running one group after another; the first
+/// of equals. A plan changes no result, only the time.
+fn fastest<T>(plans: impl IntoIterator<Item = (T, usize, f64)>, threads: usize) -> T {
+    let finish = |groups: usize, time: f64| groups.div_ceil(threads.max(1)) as f64 * time;
+    plans.into_iter().fold(None, |best: Option<(T, f64)>, (plan, groups, time)| match best {
+        Some((_, t)) if t <= finish(groups, time) => best,
+        _ => Some((plan, finish(groups, time))),
+    }).expect("at least one plan").0
+}
+
+/// The lane count of the groups of `b` plain rollouts on `threads` threads, of `counts`
+/// ([`crate::lanes::lane_counts`]): on AVX-512, 8 lanes, or 4 where more groups on more threads
+/// finish first (5 to 8 samples on 2 threads).
+fn rollout_lanes(b: usize, threads: usize, counts: &[usize]) -> usize {
+    fastest(counts.iter().map(|&lanes| (lanes, b.div_ceil(lanes), group_time(lanes, counts))), threads)
 }
 
 /// The number of threads that [`with_threads`]`(threads, …)` runs on.
@@ -506,10 +537,10 @@ pub fn simulate_torques_on(
     let qd0 = optional_rows("qd0", qd0, b, n, &format!("(B, {n})"))?;
     let input = |i: usize| CubicSpline::new(knot_times, &torque_knots[i * k * m..(i + 1) * k * m], m);
     let generic = |ws: &mut Workspace<f64>, model: &WhipModel, i: usize| record(model, &mut TorqueDriven::new(model, ws, &input(i)), &initial_state(q0, qd0, n, i), &opts);
-    rollout_batch(kernels, models, b, &opts, threads, generic, |members, lane_models| {
+    rollout_batch(kernels, models, b, &opts, threads, generic, |lanes, members, lane_models| {
         let inputs: Vec<CubicSpline<f64>> = members.clone().map(input).collect();
         let states: Vec<Vec<f64>> = members.map(|i| initial_state(q0, qd0, n, i)).collect();
-        crate::lanes::dispatch(RolloutGroup::<_, true> { structure, models: lane_models, inputs: &inputs, x0: &states, opts: &opts })
+        crate::lanes::dispatch_on(lanes, RolloutGroup::<_, true> { structure, models: lane_models, inputs: &inputs, x0: &states, opts: &opts })
     })
 }
 
@@ -717,14 +748,17 @@ fn tip_jacobians(batch: usize, results: Vec<(Status, [f64; 3], Vec<f64>)>) -> Ti
 }
 
 /// [`tangent::rollout_tip_jacobian`] of `b` samples, sample `i` on `models.get(i)` along
-/// `params(i)`, on `kernels`: on the batch path a group of [`crate::lanes::lane_count`]
-/// samples per task ([`crate::lanes::tangent`]), each with the generic bits.
+/// `params(i)`, on `kernels`, each with the generic bits.
 ///
-/// Each task is one tangent rollout of its group (or sample, on the generic path) for a chunk
-/// of its parameters: [`tangent::CHUNK`] of them, or [`tangent::HALF`] when there are fewer
-/// groups than threads (the tail of a refinement, a lone goal), which then share each group's
-/// tangents. A dual's tangents are computed apart from each other, so the chunks give the same
-/// bits whatever their width, and the thread count changes no result.
+/// On the batch path a task is a group of lanes, each a sample with some of its parameters
+/// seeded ([`crate::lanes::tangent`]; [`jacobian_lanes`] chooses how many lanes and
+/// parameters): the samples of a large batch with all their parameters, those of a small one
+/// (the tail of a refinement, a lone goal) with half or one each, on 4 lanes where the CPU has
+/// 8, so that fewer lanes are padding and more threads have work. On the generic
+/// path a task is one sample's rollout with [`tangent::CHUNK`] tangents, or [`tangent::HALF`]
+/// when there are fewer samples than threads. A dual's tangents are computed apart from each
+/// other, so the chunks give the same bits whatever their width, and neither the thread count
+/// nor the batch around a sample changes its result.
 fn tip_jacobian_batch<'p>(
     kernels: Kernels,
     models: &SampleModels<'_>,
@@ -733,15 +767,12 @@ fn tip_jacobian_batch<'p>(
     opts: &RolloutOptions,
     threads: Option<usize>,
 ) -> Result<TipJacobian> {
-    use tangent::{chunks, rollout_jacobian_chunk, JacobianChunk, TipJacobianOfSample, CHUNK, HALF};
+    use crate::lanes::tangent::{lane_chunks, JacobianChunkGroup, LaneChunk};
+    use tangent::{rollout_jacobian_chunk, JacobianChunk, TipJacobianOfSample, CHUNK, HALF};
     models.check_batch(b)?;
     let structure = models.structure();
     let p = if b == 0 { 0 } else { params(0).len() };
     let pool = pool_threads(threads)?;
-    let batch_path = kernels.batch_path(structure, b, pool)?;
-    let groups = if batch_path { b.div_ceil(crate::lanes::lane_count()) } else { b };
-    let width = if groups < pool { HALF } else { CHUNK };
-    let cols: Vec<std::ops::Range<usize>> = chunks(p, width).collect();
     let generic = |i: usize, cols: std::ops::Range<usize>| {
         if cols.len() <= HALF {
             rollout_jacobian_chunk::<HALF>(&models.get(i), params(i), cols, opts)
@@ -749,28 +780,46 @@ fn tip_jacobian_batch<'p>(
             rollout_jacobian_chunk::<CHUNK>(&models.get(i), params(i), cols, opts)
         }
     };
-    // Per task, the chunk of each of its samples; tasks in the order of their samples, then of
-    // their chunks.
-    let tasks: Vec<Vec<JacobianChunk>> = if !batch_path {
-        with_threads(threads, || (0..b * cols.len()).into_par_iter().map(|t| vec![generic(t / cols.len(), cols[t % cols.len()].clone())]).collect())?
+    let on_batch_path = kernels.lanes_take(structure)?;
+    let (lanes, width) = if on_batch_path { jacobian_lanes(b, p, pool, crate::lanes::lane_counts()) } else { (1, if b < pool { HALF } else { CHUNK }) };
+    // Each sample's chunks, in the order of `lane_chunks`.
+    let tasks: Vec<(usize, std::ops::Range<usize>)> = lane_chunks(b, p, width).collect();
+    let done: Vec<Vec<JacobianChunk>> = if !on_batch_path {
+        with_threads(threads, || tasks.par_iter().map(|(i, cols)| vec![generic(*i, cols.clone())]).collect())?
     } else {
-        per_group(models, b, cols.len(), threads, |members, lane_models, part| {
-            let group_params: Vec<PathParams<'_>> = members.clone().map(&params).collect();
-            let job = crate::lanes::tangent::JacobianChunkGroup { structure, models: lane_models, params: &group_params, cols: cols[part].clone(), opts };
-            // A lone sample, or models the kernels cannot mix with the structure (never from
-            // `SampleModels`), on the generic path.
-            on_lanes(kernels, members.len()).then(|| crate::lanes::dispatch(job)).flatten().unwrap_or_else(|| members.map(|i| generic(i, cols[part].clone())).collect())
+        with_threads(threads, || {
+            tasks
+                .par_chunks(lanes)
+                .map(|group| {
+                    let owned: Vec<_> = group.iter().map(|(i, _)| models.get(*i)).collect();
+                    let chunks: Vec<LaneChunk<'_>> = group.iter().zip(&owned).map(|((i, cols), model)| LaneChunk { model, params: params(*i), cols: cols.clone() }).collect();
+                    let job = JacobianChunkGroup { structure, lanes: &chunks, opts };
+                    // A lone lane, or models the kernels cannot mix with the structure (never
+                    // from `SampleModels`), on the generic path.
+                    on_lanes(kernels, group.len()).then(|| crate::lanes::dispatch_on(lanes, job)).flatten().unwrap_or_else(|| group.iter().map(|(i, cols)| generic(*i, cols.clone())).collect())
+                })
+                .collect()
         })?
     };
     let mut samples: Vec<TipJacobianOfSample> = (0..b).map(|_| TipJacobianOfSample::unfinished(p)).collect();
-    let (mut tasks, mut first) = (tasks.into_iter().peekable(), 0);
-    while let Some(members) = tasks.peek().map(Vec::len) {
-        for part in tasks.by_ref().take(cols.len()) {
-            samples[first..first + members].iter_mut().zip(part).for_each(|(sample, chunk)| sample.record(chunk));
-        }
-        first += members;
+    for ((i, _), chunk) in tasks.iter().zip(done.into_iter().flatten()) {
+        samples[*i].record(chunk);
     }
     Ok(tip_jacobians(b, samples.into_iter().map(TipJacobianOfSample::into_parts).collect()))
+}
+
+/// The lane count (of `counts`, [`crate::lanes::lane_counts`]) and the tangents each lane seeds
+/// in a Jacobian batch of `b` samples of `p` parameters on `threads` threads: of
+/// [`tangent::CHUNK`], [`tangent::HALF`] and 1, the pair whose groups of lanes finish first, by
+/// the time of a group of each width relative to one of `CHUNK` (`examples/profile_tangent.rs`
+/// on the AVX-512 Xeon, docs/performance.md). The widest of equals: it does the least work in
+/// all.
+fn jacobian_lanes(b: usize, p: usize, threads: usize, counts: &[usize]) -> (usize, usize) {
+    const WIDTH_TIME: [(usize, f64); 3] = [(tangent::CHUNK, 1.0), (tangent::HALF, 0.79), (1, 0.37)];
+    let plans = counts.iter().flat_map(|&lanes| {
+        WIDTH_TIME.iter().map(move |&(width, time)| ((lanes, width), (b * p.div_ceil(width)).div_ceil(lanes), group_time(lanes, counts) * time))
+    });
+    fastest(plans, threads)
 }
 
 /// tip(T) (B, 3) and d tip(T)/dθ (B, 3, m, S) of θ-driven rollouts (exact, forward mode).
@@ -896,4 +945,32 @@ pub fn theta_joint_path(model: &WhipModel, theta: &[f64], n_segments: usize, dur
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The plans of small batches on 2 threads of an AVX-512 CPU (8 or 4 lanes) and of an
+    /// AVX2 one, and the rule for equals.
+    #[test]
+    fn small_batches_spread_over_lanes_and_threads() {
+        assert_eq!(fastest([("a", 2, 1.0), ("b", 1, 1.0)], 2), "a");
+        assert_eq!(fastest([("a", 3, 1.0), ("b", 1, 1.9)], 2), "b");
+        assert_eq!(fastest([("a", 3, 1.0), ("b", 1, 1.9)], 3), "a");
+        let (wide, avx2) = ([8, 4], [4]);
+        // A lone goal's 8 tangents, one per lane, on two groups of 4 lanes.
+        assert_eq!(jacobian_lanes(1, 8, 2, &wide), (4, 1));
+        assert_eq!(jacobian_lanes(2, 8, 2, &wide), (8, 1));
+        assert_eq!(jacobian_lanes(3, 8, 2, &wide), (4, tangent::HALF));
+        assert_eq!(jacobian_lanes(6, 8, 2, &wide), (4, tangent::CHUNK));
+        assert_eq!(jacobian_lanes(16, 8, 2, &wide), (8, tangent::CHUNK));
+        assert_eq!(jacobian_lanes(1, 8, 1, &wide), (8, 1));
+        assert_eq!(jacobian_lanes(1, 8, 2, &avx2), (4, 1));
+        assert_eq!(jacobian_lanes(64, 8, 2, &avx2), (4, tangent::CHUNK));
+        assert_eq!(rollout_lanes(6, 2, &wide), 4);
+        assert_eq!(rollout_lanes(16, 2, &wide), 8);
+        assert_eq!(rollout_lanes(1000, 2, &wide), 8);
+        assert_eq!(rollout_lanes(6, 2, &avx2), 4);
+    }
 }

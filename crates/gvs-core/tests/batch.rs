@@ -18,10 +18,10 @@ fn results_are_identical_on_one_and_two_threads() {
     assert_eq!(ja, jb);
 }
 
-/// A Jacobian batch with fewer groups of samples than threads splits each group's tangents
-/// into two rollouts (`tangent::HALF` columns each): batches of 1 to 9 samples, every path and
-/// 1 to 3 threads, all the bits of `tangent::rollout_tip_jacobian` (each sample alone, in
-/// chunks of 8 tangents).
+/// A Jacobian batch too small to fill its lanes and threads spreads each sample's tangents
+/// over several rollouts or lanes (`tangent::HALF` columns each, or one per lane): batches of 1
+/// to 9 samples, every path and 1 to 3 threads, all the bits of `tangent::rollout_tip_jacobian`
+/// (each sample alone, in chunks of 8 tangents).
 #[test]
 fn jacobians_split_across_threads_keep_their_bits() {
     use gvs_core::batch::Kernels;

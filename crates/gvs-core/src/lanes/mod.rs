@@ -5,7 +5,8 @@
 //! Every lane performs the operations that the generic kernels perform for its sample, in the
 //! same order, so its results are the generic results bit for bit; the generic kernels stay the
 //! reference. The lane count follows the instruction set of [`crate::simd`]: 8 on AVX-512, 4 on
-//! AVX2, 1 on the baseline (the scalar fallback).
+//! AVX2, 1 on the baseline (the scalar fallback); an AVX-512 CPU runs small batches on AVX2's 4
+//! lanes as well ([`lane_counts`]).
 //!
 //! - [`pack`]: the lane types and the Lie-group helpers on them;
 //! - [`dual`]: a `Dual<N>` per lane;
@@ -55,9 +56,36 @@ pub(crate) trait LaneJob {
 
 /// `job` on the dispatched instruction set ([`crate::simd`]).
 pub(crate) fn dispatch<J: LaneJob>(job: J) -> J::Output {
+    dispatch_on(lane_count(), job)
+}
+
+/// The lane counts the batch path can run here, widest first: 8 and 4 on AVX-512, 4 on AVX2, 1
+/// on the baseline. An AVX-512 CPU runs AVX2 as well, 4 lanes in about 0.6 of the time of 8
+/// ([`NARROW_GROUP_TIME`]): a small batch can have more groups, on more threads, in less time.
+pub fn lane_counts() -> &'static [usize] {
     match simd_level() {
         #[cfg(target_arch = "x86_64")]
-        SimdLevel::Avx512(simd) => Simd::vectorize(simd, WithFma(job)),
+        SimdLevel::Avx512(_) => &[8, 4],
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2(_) => &[4],
+        SimdLevel::Baseline => &[1],
+    }
+}
+
+/// The time of a group of 4 lanes on AVX2 relative to one of 8 on AVX-512, on a CPU with both
+/// (`examples/profile_lanes.rs` and `examples/profile_tangent.rs` on the AVX-512 Xeon with
+/// `GVS_SIMD=avx2`; docs/performance.md).
+pub(crate) const NARROW_GROUP_TIME: f64 = 0.6;
+
+/// `job` on the instruction set of `lanes` lanes, one of [`lane_counts`]; every lane count gives
+/// each lane the generic bits.
+pub(crate) fn dispatch_on<J: LaneJob>(lanes: usize, job: J) -> J::Output {
+    assert!(lane_counts().contains(&lanes), "dispatch_on: {lanes} lanes, expected one of {:?}", lane_counts());
+    match simd_level() {
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512(simd) if lanes == 8 => Simd::vectorize(simd, WithFma(job)),
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512(_) => Simd::vectorize(pulp::x86::V3::try_new().expect("AVX2 on a CPU with AVX-512"), WithFma(job)),
         #[cfg(target_arch = "x86_64")]
         SimdLevel::Avx2(simd) => Simd::vectorize(simd, WithFma(job)),
         SimdLevel::Baseline => job.run::<_, false>(pulp::Scalar::new()),

@@ -9,8 +9,12 @@
 //! `M_rr dq̈_r = −dID_r`, `dτ = dID_j + M_jr dq̈_r` with the f64 factor. The joint paths and
 //! the final tip pose run the generic code lane by lane, on `Dual<N>`.
 //!
-//! The inverse dynamics runs [`PASS`] tangents at a time, and skips a pass whose tangents of
-//! q, q̇ and q̈ are all zero on every lane, writing +0 for its `dID`. θ is seeded segment by
+//! A lane is one sample with a few of its parameters seeded ([`LaneChunk`]): a group holds
+//! [`Pack::LANES`] samples with the same parameters, or, for a batch too small to fill its lanes,
+//! fewer samples with their parameters spread over the lanes (a lone sample: one parameter per
+//! lane), so that no lane is padding. The inverse dynamics runs `P` tangents at a time ([`PASS`],
+//! or the one that each lane of such a group seeds), and skips a pass whose tangents of q, q̇
+//! and q̈ are all zero on every lane, writing +0 for its `dID`. θ is seeded segment by
 //! segment ([`crate::tangent::PathParams::seeded_param`]) and a segment's set points move
 //! nothing before the segment starts, so with 4 segments the pass of segments 2 and 3 is
 //! skipped over the first half of the rollout. The generic code computes those zeros, with
@@ -34,12 +38,15 @@ use crate::rollout::RolloutOptions;
 use crate::scalar::Dual;
 use crate::tangent::{JacobianChunk, PathParams, SeededPath, CHUNK};
 
-/// The tangents each inverse-dynamics pass carries ([`TangentLanes`]).
+/// The tangents one inverse-dynamics pass carries ([`TangentLanes`]), unless each lane seeds
+/// one: four per pass retire fewer instructions than one or two, and a twist of dual packs of
+/// more spills out of the registers (docs/performance.md).
 const PASS: usize = 4;
 
 /// `integrate::Prescribed` with a [`crate::tangent::TangentWorkspace`] on every lane, the
-/// joints following `paths` (one per lane) with their seeded tangents.
-struct TangentLanes<'a, S: Simd, J, const N: usize, const FMA: bool> {
+/// joints following `paths` (one per lane) with their seeded tangents, the inverse dynamics
+/// `P` tangents at a time (`P` divides `N`).
+struct TangentLanes<'a, S: Simd, J, const N: usize, const P: usize, const FMA: bool> {
     values: LaneValues<'a, S>,
     paths: Vec<&'a J>,
     /// The tangents that the paths seed (the first ones; the others stay zero).
@@ -50,11 +57,11 @@ struct TangentLanes<'a, S: Simd, J, const N: usize, const FMA: bool> {
     qdd_joints: Vec<DualPack<S, N>>,
     /// `q̈` with the tangents of `q̈_j` and the value of `q̈_r` (n).
     qdd: Vec<DualPack<S, N>>,
-    /// The inverse dynamics on [`PASS`] tangents at a time: its buffers, its inputs `q`, `q̇`,
-    /// `q̈` and its output `ID` (n each).
-    rnea: RneaLanes<DualPack<S, PASS>>,
-    pass_in: [Vec<DualPack<S, PASS>>; 3],
-    pass_tau: Vec<DualPack<S, PASS>>,
+    /// The inverse dynamics on `P` tangents at a time: its buffers, its inputs `q`, `q̇`, `q̈`
+    /// and its output `ID` (n each).
+    rnea: RneaLanes<DualPack<S, P>>,
+    pass_in: [Vec<DualPack<S, P>>; 3],
+    pass_tau: Vec<DualPack<S, P>>,
     /// The tangents of `ID` (n).
     tau: Vec<[Pack<S>; N]>,
     /// The f64 `q̈_r` (r) and torques (m).
@@ -64,7 +71,7 @@ struct TangentLanes<'a, S: Simd, J, const N: usize, const FMA: bool> {
     rhs: Vec<[Pack<S>; N]>,
 }
 
-impl<'a, S: Simd, J, const N: usize, const FMA: bool> TangentLanes<'a, S, J, N, FMA> {
+impl<'a, S: Simd, J, const N: usize, const P: usize, const FMA: bool> TangentLanes<'a, S, J, N, P, FMA> {
     fn new(simd: S, model: &WhipModel, ropes: &'a LaneRopes<S>, paths: Vec<&'a J>, seeded: usize) -> Self {
         let (n, m, r) = (model.ndof(), model.n_joints(), model.n_rope());
         let z = Pack::zero(simd);
@@ -88,7 +95,7 @@ impl<'a, S: Simd, J, const N: usize, const FMA: bool> TangentLanes<'a, S, J, N, 
     }
 }
 
-impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S> for TangentLanes<'_, S, J, N, FMA> {
+impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const P: usize, const FMA: bool> LaneRhs<S> for TangentLanes<'_, S, J, N, P, FMA> {
     type Number = DualPack<S, N>;
 
     /// `Prescribed::rhs` with `TangentWorkspace::accelerations` on every lane.
@@ -121,11 +128,11 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S>
         // whose tangents of q, q̇ and q̈ are all zero on every lane (θ of segments that have
         // not started): its `dID` would be zeros too, whose signs no nonzero result depends on
         // (module docs).
-        for first in (0..self.seeded.min(N)).step_by(PASS) {
-            if zero_tangents(&self.q, first) && zero_tangents(&self.qd, first) && zero_tangents(&self.qdd, first) {
+        for first in (0..self.seeded.min(N)).step_by(P) {
+            if zero_tangents::<S, N, P>(&self.q, first) && zero_tangents::<S, N, P>(&self.qd, first) && zero_tangents::<S, N, P>(&self.qdd, first) {
                 let zero = x[0].re.like(0.0);
                 for t in self.tau.iter_mut() {
-                    t[first..first + PASS].fill(zero);
+                    t[first..first + P].fill(zero);
                 }
                 continue;
             }
@@ -137,7 +144,7 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S>
             let [q, qd, qdd] = &self.pass_in;
             rnea_lanes(model, values.ropes, &mut self.rnea, q, qd, qdd, &mut self.pass_tau);
             for (t, p) in self.tau.iter_mut().zip(&self.pass_tau) {
-                t[first..first + PASS].copy_from_slice(&p.eps);
+                t[first..first + P].copy_from_slice(&p.eps);
             }
         }
         for (b, t) in self.rhs.iter_mut().zip(&self.tau[m..]) {
@@ -165,12 +172,12 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const FMA: bool> LaneRhs<S>
     }
 }
 
-/// Whether the tangents `first .. first + PASS` of every number of `x` are zero (of either
-/// sign) on every lane.
+/// Whether the tangents `first .. first + P` of every number of `x` are zero (of either sign)
+/// on every lane.
 #[inline(always)]
-fn zero_tangents<S: Simd, const N: usize>(x: &[DualPack<S, N>], first: usize) -> bool {
+fn zero_tangents<S: Simd, const N: usize, const P: usize>(x: &[DualPack<S, N>], first: usize) -> bool {
     for d in x {
-        for e in &d.eps[first..first + PASS] {
+        for e in &d.eps[first..first + P] {
             for &v in e.lanes() {
                 if v != 0.0 {
                     return false;
@@ -181,16 +188,23 @@ fn zero_tangents<S: Simd, const N: usize>(x: &[DualPack<S, N>], first: usize) ->
     true
 }
 
-/// [`crate::tangent::rollout_jacobian_chunk`] of a group of samples: lane l on `models[l]` (its
-/// rope; `structure` gives what the lanes share) with the joint path of `params[l]` and its
-/// parameters `cols` (at most [`CHUNK`]) seeded, at most [`Pack::LANES`] samples; `None` when
-/// the models cannot share the kernels.
+/// One lane of a [`JacobianChunkGroup`]: a sample on `model` (its rope) along the joint path of
+/// `params`, with the parameters at the tangent positions `cols` (at most [`CHUNK`]) seeded.
+#[derive(Debug, Clone)]
+pub(crate) struct LaneChunk<'a> {
+    pub(crate) model: &'a WhipModel,
+    pub(crate) params: PathParams<'a>,
+    pub(crate) cols: std::ops::Range<usize>,
+}
+
+/// [`crate::tangent::rollout_jacobian_chunk`] of every lane of a group, at most [`Pack::LANES`]
+/// of them (`structure` gives what the lanes share); `None` when the models cannot share the
+/// kernels. The inverse dynamics carries [`PASS`] tangents per pass, or one where every lane
+/// seeds one.
 #[derive(Debug)]
 pub(crate) struct JacobianChunkGroup<'a> {
     pub(crate) structure: &'a WhipModel,
-    pub(crate) models: &'a [&'a WhipModel],
-    pub(crate) params: &'a [PathParams<'a>],
-    pub(crate) cols: std::ops::Range<usize>,
+    pub(crate) lanes: &'a [LaneChunk<'a>],
     pub(crate) opts: &'a RolloutOptions,
 }
 
@@ -199,21 +213,36 @@ impl crate::lanes::LaneJob for JacobianChunkGroup<'_> {
 
     #[inline(always)]
     fn run<S: Simd, const FMA: bool>(self, simd: S) -> Self::Output {
-        let JacobianChunkGroup { structure, models, params, cols, opts } = self;
-        let ropes = LaneRopes::of(simd, structure, models)?;
+        // One lane never holds a lone sample's tangents spread out (nor is it instantiated
+        // with the narrow pass: each instantiation of the rollout adds minutes to the build).
+        if const { Pack::<S>::LANES == 1 } || self.lanes.iter().any(|lane| lane.cols.len() > 1) {
+            self.run_passes_of::<S, PASS, FMA>(simd)
+        } else {
+            self.run_passes_of::<S, 1, FMA>(simd)
+        }
+    }
+}
+
+impl JacobianChunkGroup<'_> {
+    /// The group with `P` tangents per inverse-dynamics pass.
+    #[inline(always)]
+    fn run_passes_of<S: Simd, const P: usize, const FMA: bool>(self, simd: S) -> Option<Vec<JacobianChunk>> {
+        let JacobianChunkGroup { structure, lanes: chunks, opts } = self;
+        let models: Vec<&WhipModel> = chunks.iter().map(|c| c.model).collect();
+        let ropes = LaneRopes::of(simd, structure, &models)?;
         let (m, r) = (structure.n_joints(), structure.n_rope());
         let lanes = Pack::<S>::LANES;
-        let reported = params.len().min(lanes);
-        let p = params[0].len();
+        let reported = chunks.len();
+        let seeded = chunks.iter().map(|c| c.cols.len()).max().unwrap_or(0);
         assert!(
-            reported >= 1 && m <= MAX_JOINTS && models.len() == params.len() && params.iter().all(|x| x.len() == p) && cols.end <= p && cols.len() <= CHUNK,
-            "JacobianChunkGroup: expected 1 to {lanes} samples of {p} parameters, at most {CHUNK} of them seeded, at most {MAX_JOINTS} joints, a model per sample"
+            (1..=lanes).contains(&reported) && m <= MAX_JOINTS && seeded <= CHUNK && chunks.iter().all(|c| c.cols.end <= c.params.len() && c.model.ndof() == structure.ndof()),
+            "JacobianChunkGroup: expected 1 to {lanes} lanes of at most {CHUNK} seeded parameters each, at most {MAX_JOINTS} joints"
         );
-        let lane = |l: usize| l.min(reported - 1);
+        let lane = |l: usize| &chunks[l.min(reported - 1)];
         let horizon = opts.steps as f64 * opts.dt;
         let last = opts.n_frames() - 1;
-        let paths: Vec<SeededPath<CHUNK>> = (0..lanes).map(|l| SeededPath::new(models[lane(l)], params[lane(l)], cols.clone(), horizon)).collect();
-        let mut sys = TangentLanes::<S, SeededPath<CHUNK>, CHUNK, FMA>::new(simd, structure, &ropes, paths.iter().collect(), cols.len());
+        let paths: Vec<SeededPath<CHUNK>> = (0..lanes).map(|l| SeededPath::new(lane(l).model, lane(l).params, lane(l).cols.clone(), horizon)).collect();
+        let mut sys = TangentLanes::<S, SeededPath<CHUNK>, CHUNK, P, FMA>::new(simd, structure, &ropes, paths.iter().collect(), seeded);
         let x0 = vec![DualPack::constant(Pack::zero(simd)); 2 * r];
         let zero = Dual::constant(0.0);
         let mut q_end = vec![vec![zero; structure.ndof()]; reported];
@@ -228,11 +257,19 @@ impl crate::lanes::LaneJob for JacobianChunkGroup<'_> {
                 }
             }
         });
-        Some(status.into_iter().enumerate().map(|(l, st)| {
-            let tip = if st.is_ok() { tip_pose(models[l], &q_end[l]).p } else { nalgebra::Vector3::repeat(Dual::constant(f64::NAN)) };
-            JacobianChunk::new(&params[l], cols.clone(), st, &tip)
+        Some(status.into_iter().zip(chunks).zip(&q_end).map(|((st, c), q)| {
+            let tip = if st.is_ok() { tip_pose(c.model, q).p } else { nalgebra::Vector3::repeat(Dual::constant(f64::NAN)) };
+            JacobianChunk::new(&c.params, c.cols.clone(), st, &tip)
         }).collect())
     }
+}
+
+/// The lanes of a batch of `b` samples of `p` parameters seeded `width` at a time: (sample,
+/// tangent positions) in the order of the positions, then of the samples, so that consecutive
+/// lanes mostly seed the same positions (the passes of segments that have not started are then
+/// skipped on all of them) and every sample's chunks come in the order of their columns.
+pub(crate) fn lane_chunks(b: usize, p: usize, width: usize) -> impl Iterator<Item = (usize, std::ops::Range<usize>)> {
+    crate::tangent::chunks(p, width).flat_map(move |cols| (0..b).map(move |i| (i, cols.clone())))
 }
 
 #[cfg(test)]
@@ -241,41 +278,43 @@ mod tests {
     use crate::lanes::{LaneJob, WithFma};
     use crate::ropes::SampleModels;
     use crate::simd::{simd_level, SimdLevel};
-    use crate::tangent::{chunks, rollout_tip_jacobian, TipJacobianOfSample, HALF};
+    use crate::tangent::{rollout_tip_jacobian, TipJacobianOfSample, HALF};
     use crate::testing::uniform;
 
     fn bits(x: &[f64]) -> Vec<u64> {
         x.iter().map(|v| v.to_bits()).collect()
     }
 
-    /// Every group of `lanes` samples through `run`, its parameters in chunks of `CHUNK` and of
-    /// `HALF` columns, against the generic Jacobian of each sample: the same status and bits.
+    /// A batch's lanes ([`lane_chunks`]) `lanes` at a time through `run`, its parameters
+    /// seeded `width` at a time for every width a batch may choose (so that a group mixes
+    /// samples and tangent positions), against the generic Jacobian of each sample: the same
+    /// status and bits.
     fn assert_generic_bits(models: &SampleModels<'_>, params: &[PathParams<'_>], opts: &RolloutOptions, lanes: usize, run: &dyn Fn(JacobianChunkGroup<'_>) -> Option<Vec<JacobianChunk>>) {
         let structure = models.structure();
-        let p = params[0].len();
-        for (g, group) in params.chunks(lanes).enumerate() {
-            let owned: Vec<_> = (0..group.len()).map(|l| models.get(g * lanes + l)).collect();
-            let refs: Vec<&WhipModel> = owned.iter().map(|m| &**m).collect();
-            for width in [CHUNK, HALF] {
-                let mut got: Vec<TipJacobianOfSample> = (0..group.len()).map(|_| TipJacobianOfSample::unfinished(p)).collect();
-                for cols in chunks(p, width) {
-                    let chunk = run(JacobianChunkGroup { structure, models: &refs, params: group, cols, opts }).expect("one structure");
-                    got.iter_mut().zip(chunk).for_each(|(sample, c)| sample.record(c));
-                }
-                for (l, sample) in got.into_iter().enumerate() {
-                    let (status, tip, jac) = sample.into_parts();
-                    let (want_status, want_tip, want_jac) = rollout_tip_jacobian(refs[l], group[l], opts);
-                    let i = g * lanes + l;
-                    assert_eq!(status, want_status, "sample {i}, chunks of {width}");
-                    assert_eq!(bits(&tip), bits(&want_tip), "tip of sample {i}, chunks of {width}");
-                    assert_eq!(bits(&jac), bits(&want_jac), "Jacobian of sample {i}, chunks of {width}");
-                }
+        let (b, p) = (params.len(), params[0].len());
+        let owned: Vec<_> = (0..b).map(|i| models.get(i)).collect();
+        for width in [CHUNK, HALF, 1] {
+            let tasks: Vec<LaneChunk<'_>> = lane_chunks(b, p, width).map(|(i, cols)| LaneChunk { model: &owned[i], params: params[i], cols }).collect();
+            let samples: Vec<usize> = lane_chunks(b, p, width).map(|(i, _)| i).collect();
+            let mut got: Vec<TipJacobianOfSample> = (0..b).map(|_| TipJacobianOfSample::unfinished(p)).collect();
+            for (group, members) in tasks.chunks(lanes).zip(samples.chunks(lanes)) {
+                let chunk = run(JacobianChunkGroup { structure, lanes: group, opts }).expect("one structure");
+                members.iter().zip(chunk).for_each(|(&i, c)| got[i].record(c));
+            }
+            for (i, sample) in got.into_iter().enumerate() {
+                let (status, tip, jac) = sample.into_parts();
+                let (want_status, want_tip, want_jac) = rollout_tip_jacobian(&owned[i], params[i], opts);
+                assert_eq!(status, want_status, "sample {i}, chunks of {width}");
+                assert_eq!(bits(&tip), bits(&want_tip), "tip of sample {i}, chunks of {width}");
+                assert_eq!(bits(&jac), bits(&want_jac), "Jacobian of sample {i}, chunks of {width}");
             }
         }
     }
 
-    /// θ of 6 segments (12 parameters: a full chunk of tangents and a partial one, or three
-    /// half chunks) and spline knots, on a ragged batch of mixed ropes where fast samples stop early at different steps:
+    /// θ of 6 segments (12 parameters: a full chunk of tangents and a partial one, three half
+    /// chunks, or one at a time, groups of lanes then mixing samples and parameters) and
+    /// spline knots, on a ragged batch of mixed ropes where fast samples stop early at different
+    /// steps:
     /// each lane's tip, Jacobian and status are the generic ones bit for bit, on every
     /// instruction set the CPU has and the scalar fallback.
     #[test]
