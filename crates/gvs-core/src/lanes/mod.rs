@@ -61,7 +61,7 @@ pub(crate) fn dispatch<J: LaneJob>(job: J) -> J::Output {
 
 /// The lane counts the batch path can run here, widest first: 8 and 4 on AVX-512, 4 on AVX2, 1
 /// on the baseline. An AVX-512 CPU runs AVX2 as well, 4 lanes in about 0.6 of the time of 8
-/// ([`NARROW_GROUP_TIME`]): a small batch can have more groups, on more threads, in less time.
+/// (`NARROW_GROUP_TIME`): a small batch can have more groups, on more threads, in less time.
 pub fn lane_counts() -> &'static [usize] {
     match simd_level() {
         #[cfg(target_arch = "x86_64")]
