@@ -13,7 +13,7 @@
 //! of the dispatched f64 path.
 
 use crate::kinematics::MAGNUS_C;
-use crate::lanes::pack::{MAX_LANES, PackNumber, ad, joint_rotation, ad_col, add6, coadj, dexp_dot_apply, exp_and_dexp, identity, mul_mtv, scale6, splat3, splat_pose, sub6, unit6, Pack, Pose, Tw};
+use crate::lanes::pack::{half_link, Frame, MAX_LANES, PackNumber, ad, joint_rotation, ad_col, add6, coadj, const_pose, dexp_dot_apply, exp_and_dexp, mul_mtv, scale6, splat3, sub6, unit6, Pack, Pose, Tw};
 use crate::model::WhipModel;
 use pulp::Simd;
 
@@ -133,14 +133,6 @@ impl<S: Simd> LaneRopes<S> {
     }
 }
 
-/// Pose, twist and acceleration of the walk's current site (as [`crate::kinematics::Frame`]).
-#[derive(Clone, Copy)]
-struct LaneFrame<S: Simd> {
-    g: Pose<Pack<S>>,
-    eta: Tw<Pack<S>>,
-    psi: Tw<Pack<S>>,
-}
-
 /// `J[:, ..k] ← Ad_{g⁻¹} J[:, ..k]`, the arithmetic of `kinematics::adj_inv_rows`.
 #[inline(always)]
 fn adj_inv_columns<S: Simd>(jac: &mut [Pack<S>], n: usize, g: &Pose<Pack<S>>, k: usize) {
@@ -165,22 +157,20 @@ fn adj_inv_columns<S: Simd>(jac: &mut [Pack<S>], n: usize, g: &Pose<Pack<S>>, k:
     }
 }
 
-/// `kinematics::advance_joint_common` with `S q̈ + Ṡ q̇` = `sd_qd`.
+/// [`Frame::advance`] with the Jacobian's first `n_active` columns carried along
+/// (`kinematics::advance_joint_common`).
 #[inline(always)]
-fn advance<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usize, n_active: usize, gs: &Pose<Pack<S>>, s_qd: &Tw<Pack<S>>, sd_qd: &Tw<Pack<S>>) {
-    frame.psi = gs.adj_inv(&add6(&add6(&frame.psi, sd_qd), &ad(&frame.eta, s_qd)));
-    frame.eta = gs.adj_inv(&add6(&frame.eta, s_qd));
+fn advance<S: Simd>(frame: &mut Frame<Pack<S>>, jac: &mut [Pack<S>], n: usize, n_active: usize, gs: &Pose<Pack<S>>, s_qd: &Tw<Pack<S>>, sd_qd: &Tw<Pack<S>>) {
+    frame.advance(gs, s_qd, sd_qd);
     adj_inv_columns(jac, n, gs, n_active);
-    frame.g = frame.g.compose(gs);
 }
 
-/// `kinematics::advance_fixed`: across a constant offset.
+/// [`Frame::advance_fixed`] with the Jacobian's first `n_active` columns carried along
+/// (`kinematics::advance_fixed`).
 #[inline(always)]
-fn advance_fixed<S: Simd>(frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], n: usize, n_active: usize, g_off: &Pose<Pack<S>>) {
-    frame.psi = g_off.adj_inv(&frame.psi);
-    frame.eta = g_off.adj_inv(&frame.eta);
+fn advance_fixed<S: Simd>(frame: &mut Frame<Pack<S>>, jac: &mut [Pack<S>], n: usize, n_active: usize, g_off: &Pose<Pack<S>>) {
+    frame.advance_fixed(g_off);
     adj_inv_columns(jac, n, g_off, n_active);
-    frame.g = frame.g.compose(g_off);
 }
 
 /// `kinematics::zanna_strains`: `Φ₁ x`, `Φ₂ x` of rope coordinates x (f64 or dual packs), each
@@ -204,7 +194,7 @@ pub(super) fn zanna_strains<S: Simd, P: PackNumber<S>>(model: &WhipModel, step: 
 /// One rope step of the dynamics grid (`kinematics::advance_rope` with a Jacobian, no `q̈`, no
 /// rope scales).
 #[inline(always)]
-fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut [Pack<S>], lanes: &RopeStepLanes<S>, qr: &[Pack<S>], qdr: &[Pack<S>]) {
+fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut Frame<Pack<S>>, jac: &mut [Pack<S>], lanes: &RopeStepLanes<S>, qr: &[Pack<S>], qdr: &[Pack<S>]) {
     let n = model.ndof();
     let (half_h, ch2) = (lanes.half_h, lanes.ch2);
     let x = &model.rope.xi_star;
@@ -245,7 +235,7 @@ fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut LaneFrame<S>, jac: &mut 
 /// A mass site with diagonal inertia `inertia` and its square root: adds `Jᵀ w` to `force` and
 /// writes its rows `√M_p J` (6 × n) into slot `slot` of the stack of Gram rows.
 #[inline(always)]
-fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, slot: usize, frame: &LaneFrame<S>, gravity: [f64; 3], inertia: &[Pack<S>; 6], sqrt_inertia: &[Pack<S>; 6]) {
+fn visit_mass_site<S: Simd>(ws: &mut LaneWorkspace<S>, n: usize, slot: usize, frame: &Frame<Pack<S>>, gravity: [f64; 3], inertia: &[Pack<S>; 6], sqrt_inertia: &[Pack<S>; 6]) {
     let a_g = mul_mtv(&frame.g.r, &splat3(frame.eta[0].simd(), gravity));
     let mut acc = [-frame.psi[0], -frame.psi[1], -frame.psi[2], -frame.psi[3], -frame.psi[4], -frame.psi[5]];
     for k in 0..3 {
@@ -452,7 +442,7 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneR
     // The mass sites whose rows wait in `ws.rows` ([`GRAM_SITES`]), and how many of them are
     // the links'.
     let (mut waiting, mut links_waiting) = (0, m);
-    let mut frame = LaneFrame { g: identity(simd), eta: [z; 6], psi: [z; 6] };
+    let mut frame = Frame::base(z);
     for (i, joint) in model.joints.iter().enumerate() {
         let axis = splat3(simd, [joint.axis[0], joint.axis[1], joint.axis[2]]);
         let s = [axis[0], axis[1], axis[2], z, z, z];
@@ -462,14 +452,14 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneR
         }
         let s_qd = [s[0] * qd[i], s[1] * qd[i], s[2] * qd[i], s[3] * qd[i], s[4] * qd[i], s[5] * qd[i]];
         advance(&mut frame, &mut ws.jac, n, i + 1, &gs, &s_qd, &[z; 6]);
-        let half = splat_pose(simd, &crate::lie::Se3::translation(nalgebra::Vector3::new(0.5 * joint.link.length, 0.0, 0.0)));
+        let half = half_link(z, joint.link.length);
         advance_fixed(&mut frame, &mut ws.jac, n, i + 1, &half);
         let link = &joint.link;
         visit_mass_site(ws, n, waiting, &frame, gravity, &link.inertia.map(|x| Pack::splat(simd, x)), &link.sqrt_inertia.map(|x| Pack::splat(simd, x)));
         waiting += 1;
         advance_fixed(&mut frame, &mut ws.jac, n, i + 1, &half);
     }
-    advance_fixed(&mut frame, &mut ws.jac, n, m, &splat_pose(simd, &model.rope_attachment));
+    advance_fixed(&mut frame, &mut ws.jac, n, m, &const_pose(z, &model.rope_attachment));
     let (qr, qdr) = (&q[m..], &qd[m..]);
     let mut steps = ropes.steps.iter().peekable();
     assert!(steps.peek().is_some(), "assemble_lanes: the rope has no mass sites");

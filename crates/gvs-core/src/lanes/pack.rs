@@ -298,20 +298,6 @@ pub fn splat3<S: Simd>(simd: S, v: [f64; 3]) -> V3<Pack<S>> {
     [Pack::splat(simd, v[0]), Pack::splat(simd, v[1]), Pack::splat(simd, v[2])]
 }
 
-/// The constant pose `(r, p)` in every lane.
-#[inline(always)]
-pub fn splat_pose<S: Simd>(simd: S, g: &crate::lie::Se3<f64>) -> Pose<Pack<S>> {
-    let r = matrix!(|i, j| Pack::splat(simd, g.r[(i, j)]));
-    Pose { r, p: splat3(simd, [g.p[0], g.p[1], g.p[2]]) }
-}
-
-/// The identity pose.
-#[inline(always)]
-pub fn identity<S: Simd>(simd: S) -> Pose<Pack<S>> {
-    let (z, o) = (Pack::zero(simd), Pack::splat(simd, 1.0));
-    Pose { r: [[o, z, z], [z, o, z], [z, z, o]], p: [z; 3] }
-}
-
 #[inline(always)]
 fn add3<P: Lane>(a: &V3<P>, b: &V3<P>) -> V3<P> {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
@@ -465,6 +451,47 @@ impl<P: Lane> Pose<P> {
         let w = ang(x);
         tw(&mul_mtv(&self.r, &w), &mul_mtv(&self.r, &sub3(&lin(x), &cross(&self.p, &w))))
     }
+}
+
+/// Pose, twist and acceleration of the walk's current site, on lane numbers (as
+/// [`crate::kinematics::Frame`]): `g`, `η` and `ψ = η̇` in the site's body frame.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Frame<P> {
+    pub(crate) g: Pose<P>,
+    pub(crate) eta: Tw<P>,
+    pub(crate) psi: Tw<P>,
+}
+
+impl<P: Lane> Frame<P> {
+    /// The base of the chain: the identity pose, at rest, on the lanes of `zero`.
+    #[inline(always)]
+    pub(crate) fn base(zero: P) -> Self {
+        Frame { g: const_pose(zero, &crate::lie::Se3::identity()), eta: [zero; 6], psi: [zero; 6] }
+    }
+
+    /// Across a joint or a rope step of relative pose `gs` (`kinematics::advance_joint_common`),
+    /// with `S q̇` = `s_qd` and `S q̈ + Ṡ q̇` = `sd_qd`.
+    #[inline(always)]
+    pub(crate) fn advance(&mut self, gs: &Pose<P>, s_qd: &Tw<P>, sd_qd: &Tw<P>) {
+        self.psi = gs.adj_inv(&add6(&add6(&self.psi, sd_qd), &ad(&self.eta, s_qd)));
+        self.eta = gs.adj_inv(&add6(&self.eta, s_qd));
+        self.g = self.g.compose(gs);
+    }
+
+    /// Across the constant offset `g_off` (`kinematics::advance_fixed`).
+    #[inline(always)]
+    pub(crate) fn advance_fixed(&mut self, g_off: &Pose<P>) {
+        self.psi = g_off.adj_inv(&self.psi);
+        self.eta = g_off.adj_inv(&self.eta);
+        self.g = self.g.compose(g_off);
+    }
+}
+
+/// The constant offset from a joint to its link's centre of mass, half the link's `length` [m]
+/// along x.
+#[inline(always)]
+pub(crate) fn half_link<P: Lane>(zero: P, length: f64) -> Pose<P> {
+    const_pose(zero, &crate::lie::Se3::translation(nalgebra::Vector3::new(0.5 * length, 0.0, 0.0)))
 }
 
 /// [`ExpCoeffs`] of every lane, as packs: each lane's are computed by the f64 code itself,

@@ -13,17 +13,8 @@
 use pulp::Simd;
 
 use crate::lanes::dynamics::{zanna_strains, LaneRopes};
-use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, dexp_dot_apply, dot3, exp_and_dexp, joint_rotation, like3, mul_mtv, scale6, times6, Dexp, Pack, PackNumber, Pose, Tw};
-use crate::lie::Se3;
+use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, half_link, Frame, dexp_dot_apply, dot3, exp_and_dexp, joint_rotation, like3, mul_mtv, scale6, times6, Dexp, Pack, PackNumber, Pose, Tw};
 use crate::model::WhipModel;
-
-/// Pose, twist and acceleration of the walk's current site (as [`crate::kinematics::Frame`]).
-#[derive(Clone, Copy)]
-struct Frame<P> {
-    g: Pose<P>,
-    eta: Tw<P>,
-    psi: Tw<P>,
-}
 
 /// What the forward pass of a rope step keeps: the step's pose and `T(Ω)`, its Zanna strains,
 /// and the wrench of the mass point at its end.
@@ -52,35 +43,11 @@ impl<P: Lane> RneaLanes<P> {
     }
 }
 
-/// `kinematics::advance_joint_common` without a Jacobian: `S q̇` = `s_qd`, `S q̈ + Ṡ q̇` =
-/// `sd_qd`.
-#[inline(always)]
-fn advance<P: Lane>(frame: &mut Frame<P>, gs: &Pose<P>, s_qd: &Tw<P>, sd_qd: &Tw<P>) {
-    frame.psi = gs.adj_inv(&add6(&add6(&frame.psi, sd_qd), &ad(&frame.eta, s_qd)));
-    frame.eta = gs.adj_inv(&add6(&frame.eta, s_qd));
-    frame.g = frame.g.compose(gs);
-}
-
-/// `kinematics::advance_fixed` without a Jacobian: across a constant offset.
-#[inline(always)]
-fn advance_fixed<P: Lane>(frame: &mut Frame<P>, g_off: &Pose<P>) {
-    frame.psi = g_off.adj_inv(&frame.psi);
-    frame.eta = g_off.adj_inv(&frame.eta);
-    frame.g = frame.g.compose(g_off);
-}
-
 /// A joint's axis as constant lane numbers (`T::cst`). Functions, not closures, here and below:
 /// closures inside the kernels are outlined and lose the instruction set (docs/performance.md).
 #[inline(always)]
 fn joint_axis<P: Lane>(zero: P, a: &nalgebra::Vector3<f64>) -> [P; 3] {
     like3(zero, [a[0], a[1], a[2]])
-}
-
-/// The constant offset from a joint to its link's centre of mass, half the link's `length` [m]
-/// along x.
-#[inline(always)]
-fn half_link<P: Lane>(zero: P, length: f64) -> Pose<P> {
-    const_pose(zero, &Se3::translation(nalgebra::Vector3::new(0.5 * length, 0.0, 0.0)))
 }
 
 /// The site wrench of `rnea`'s forward pass, `f = M_p (ψ − a_g) + coadj(η) M_p η` with
@@ -111,22 +78,22 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
     let zero = q[0].like(0.0);
     let c = |v: f64| zero.like(v);
     let gravity = [c(model.gravity[0]), c(model.gravity[1]), c(model.gravity[2])];
-    let mut frame = Frame { g: const_pose(zero, &Se3::identity()), eta: [zero; 6], psi: [zero; 6] };
+    let mut frame = Frame::base(zero);
     ws.joints.clear();
     ws.rope.clear();
     for (i, joint) in model.joints.iter().enumerate() {
         let axis = joint_axis(zero, &joint.axis);
         let s = [axis[0], axis[1], axis[2], zero, zero, zero];
         let gs = Pose { r: joint_rotation::<S, P>(&joint.axis, q[i]), p: [zero; 3] };
-        advance(&mut frame, &gs, &scale6(&s, qd[i]), &scale6(&s, qdd[i]));
+        frame.advance(&gs, &scale6(&s, qd[i]), &scale6(&s, qdd[i]));
         let half = half_link(zero, joint.link.length);
-        advance_fixed(&mut frame, &half);
+        frame.advance_fixed(&half);
         let inertia = joint.link.inertia.map(|x| Pack::splat(zero.simd(), x));
         ws.joints.push((gs, site_wrench(&frame, &gravity, &inertia)));
-        advance_fixed(&mut frame, &half);
+        frame.advance_fixed(&half);
     }
     let attachment = const_pose(zero, &model.rope_attachment);
-    advance_fixed(&mut frame, &attachment);
+    frame.advance_fixed(&attachment);
     let (qr, qdr, qddr) = (&q[m..], &qd[m..], &qdd[m..]);
     let x = &model.rope.xi_star;
     let reference: Tw<P> = [c(x[0]), c(x[1]), c(x[2]), c(x[3]), c(x[4]), c(x[5])];
@@ -146,7 +113,7 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
         let (gs, dexp, coeffs) = exp_and_dexp(&omega);
         let s_qd = dexp.apply(&omega_dot);
         let sd_qd = add6(&dexp_dot_apply(&omega, &omega_dot, &coeffs, &omega_dot), &dexp.apply(&z_acc));
-        advance(&mut frame, &gs, &s_qd, &sd_qd);
+        frame.advance(&gs, &s_qd, &sd_qd);
         let wrench = site_wrench(&frame, &gravity, &lanes.inertia);
         ws.rope.push(RopeRecord { gs, dexp, xi1, xi2, wrench });
     }
