@@ -13,10 +13,11 @@ cd "$ROOT"
 source "${DIDP_VENV:-$ROOT/.venv}/bin/activate"
 
 # gvs-py is a cdylib for the Python extension (it links against the interpreter only when Python
-# loads it); it has no Rust tests and is exercised by pytest, so cargo tests the core only.
-echo "[test] cargo test --release -p gvs-core"
+# loads it); it has no Rust tests and is exercised by pytest, so cargo tests the core only, in
+# the quick-release profile (Cargo.toml): optimised as release, built in less time.
+echo "[test] cargo test --profile quick-release -p gvs-core"
 set +e
-cargo test --release -p gvs-core
+cargo test --profile quick-release -p gvs-core
 cargo_rc=$?
 
 echo "[test] pytest tests/"
