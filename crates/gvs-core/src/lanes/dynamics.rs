@@ -217,19 +217,22 @@ fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut Frame<Pack<S>>, jac: &mu
     // generic `a·0` turns the other columns NaN and this kernel leaves them, so `M` and `F`
     // may differ in which of their non-finite entries are NaN.
     // Column by column, each column's six entries one after the other: a group owns only a few
-    // columns, and six fixed rows per column leave no short inner loop. The rows are sliced to
-    // the rope's columns once, so that the entries need no checks.
+    // columns, and six fixed rows per column leave no short inner loop. The rows and the basis
+    // values are sliced to the group's columns, all to one length, so that the entries need no
+    // checks.
     let m = model.n_joints();
     let mut rope_rows = jac[..6 * n].chunks_exact_mut(n);
-    let rows: [&mut [Pack<S>]; 6] = std::array::from_fn(|_| &mut rope_rows.next().expect("six rows")[m..]);
+    let mut rows: [&mut [Pack<S>]; 6] = std::array::from_fn(|_| &mut rope_rows.next().expect("six rows")[m..]);
     for g in &model.rope.basis.groups {
         let half_e = unit6(g.row, half_h);
         let a = dexp.apply(&sub6(&half_e, &scale6(&ad_col(&xi2, g.row), ch2)));
         let b = dexp.apply(&add6(&half_e, &scale6(&ad_col(&xi1, g.row), ch2)));
-        for c in g.cols.clone() {
-            let (f1, f2) = (lanes.phi1[c], lanes.phi2[c]);
+        let (phi1, phi2) = (&lanes.phi1[g.cols.clone()], &lanes.phi2[g.cols.clone()]);
+        let group_rows = rows.each_mut().map(|row| &mut row[g.cols.clone()]);
+        for c in 0..phi1.len() {
+            let (f1, f2) = (phi1[c], phi2[c]);
             for i in 0..6 {
-                rows[i][c] += a[i] * f1 + b[i] * f2;
+                group_rows[i][c] += a[i] * f1 + b[i] * f2;
             }
         }
     }
