@@ -130,8 +130,12 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
         for g in groups {
             let half = y[g.row].times(lanes.half_h);
             let (alpha, beta) = (half + c2[g.row].times(lanes.ch2), half - c1[g.row].times(lanes.ch2));
-            for col in g.cols.clone() {
-                tau[m + col] += alpha.times(lanes.phi1[col]) + beta.times(lanes.phi2[col]);
+            // Sliced to the group's columns, all to one length, so that the entries need no
+            // checks (as the assembly's rank-two update).
+            let (phi1, phi2) = (&lanes.phi1[g.cols.clone()], &lanes.phi2[g.cols.clone()]);
+            let tau_g = &mut tau[m + g.cols.start..m + g.cols.end];
+            for c in 0..phi1.len() {
+                tau_g[c] += alpha.times(phi1[c]) + beta.times(phi2[c]);
             }
         }
     }
