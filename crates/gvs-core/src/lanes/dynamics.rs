@@ -216,6 +216,7 @@ fn advance_rope<S: Simd>(model: &WhipModel, frame: &mut Frame<Pack<S>>, jac: &mu
     // of about 1e150 and more (the model's limits stop a rollout at |q_r| = 500); there the
     // generic `a·0` turns the other columns NaN and this kernel leaves them, so `M` and `F`
     // may differ in which of their non-finite entries are NaN.
+    //
     // Column by column, each column's six entries one after the other: a group owns only a few
     // columns, and six fixed rows per column leave no short inner loop. The rows and the basis
     // values are sliced to the group's columns, all to one length, so that the entries need no
