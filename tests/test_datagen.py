@@ -252,6 +252,25 @@ def test_sigkill_then_resume_is_byte_identical(ref: Path, tmp_path: Path) -> Non
 # --------------------------------------------------------------------------------------------------
 
 
+def test_meta_written_by_another_process_meanwhile_is_checked_not_refused(ref: Path,
+                                                                         tmp_path: Path) -> None:
+    """The race of two processes starting one directory: meta.json was absent when this run read
+    it and is there when it lists the directory. The run checks that meta.json, as if it had
+    read it first, instead of calling the directory foreign."""
+    from didp.datagen.generation import _check_target
+    from didp.datagen.meta import read_meta
+
+    out = tmp_path / "joined"
+    out.mkdir()
+    shutil.copy(ref / "meta.json", out / "meta.json")
+    meta = read_meta(ref)
+    assert meta is not None
+    _check_target(out, None, meta, resume=False, joining=True)  # the same dataset: joined
+    other = {**meta, "config": {**meta["config"], "seed": meta["config"]["seed"] + 1}}
+    with pytest.raises(datagen.DatagenError, match="already holds a different dataset"):
+        _check_target(out, None, other, resume=False, joining=True)
+
+
 def test_concurrent_ranges_then_finalize_equal_one_run(ref: Path, tmp_path: Path) -> None:
     """Two processes fill one (new) directory at the same time; --finalize gives ref's bytes."""
     out = tmp_path / "split"

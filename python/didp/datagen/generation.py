@@ -55,6 +55,12 @@ def _check_target(out: Path, old: dict[str, Any] | None, new_meta: dict[str, Any
     whose meta.json is `old` (None: it has none). A complete `old` of this dataset passes."""
     if old is None:
         entries = _foreign_entries(out) if out.is_dir() else []
+        if META_FILE in entries:
+            # Another process started this directory since `old` was read (meta.json is
+            # written atomically, so it is whole): this run joins or refuses it as it would
+            # have had it been there.
+            _check_target(out, read_meta(out), new_meta, resume=resume, joining=joining)
+            return
         if entries:
             raise DatagenError(f"--out {out}: directory is not empty and holds no {META_FILE} "
                                f"({', '.join(entries[:5])}{', …' if len(entries) > 5 else ''}); "
