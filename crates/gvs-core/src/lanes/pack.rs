@@ -298,6 +298,13 @@ pub fn splat3<S: Simd>(simd: S, v: [f64; 3]) -> V3<Pack<S>> {
     [Pack::splat(simd, v[0]), Pack::splat(simd, v[1]), Pack::splat(simd, v[2])]
 }
 
+/// The constant `v` in every lane of a 6-vector. Written out, not `v.map(..)`: that closure was
+/// called outlined, its splats outside the target-feature region.
+#[inline(always)]
+pub fn splat6<S: Simd>(simd: S, v: &[f64; 6]) -> Tw<Pack<S>> {
+    [Pack::splat(simd, v[0]), Pack::splat(simd, v[1]), Pack::splat(simd, v[2]), Pack::splat(simd, v[3]), Pack::splat(simd, v[4]), Pack::splat(simd, v[5])]
+}
+
 #[inline(always)]
 fn add3<P: Lane>(a: &V3<P>, b: &V3<P>) -> V3<P> {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]

@@ -13,7 +13,7 @@
 use pulp::Simd;
 
 use crate::lanes::dynamics::{zanna_strains, LaneRopes};
-use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, half_link, Frame, dexp_dot_apply, dot3, exp_and_dexp, joint_rotation, like3, mul_mtv, scale6, times6, Dexp, Pack, PackNumber, Pose, Tw};
+use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, half_link, Frame, dexp_dot_apply, dot3, exp_and_dexp, joint_rotation, like3, mul_mtv, scale6, splat6, times6, Dexp, Pack, PackNumber, Pose, Tw};
 use crate::model::WhipModel;
 
 /// What the forward pass of a rope step keeps: the step's pose and `T(Ω)`, its Zanna strains,
@@ -88,7 +88,7 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
         frame.advance(&gs, &scale6(&s, qd[i]), &scale6(&s, qdd[i]));
         let half = half_link(zero, joint.link.length);
         frame.advance_fixed(&half);
-        let inertia = joint.link.inertia.map(|x| Pack::splat(zero.simd(), x));
+        let inertia = splat6(zero.simd(), &joint.link.inertia);
         ws.joints.push((gs, site_wrench(&frame, &gravity, &inertia)));
         frame.advance_fixed(&half);
     }

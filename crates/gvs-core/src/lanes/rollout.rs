@@ -93,7 +93,9 @@ pub(crate) fn cholesky_solve_columns<S: Simd, const N: usize>(l: &[Pack<S>], n: 
             }
         }
         let d = l[i * n + i];
-        b[i] = s.map(|x| x / d);
+        for (x, y) in b[i].iter_mut().zip(s) {
+            *x = y / d;
+        }
     }
     for i in (0..n).rev() {
         let mut s = b[i];
@@ -104,7 +106,9 @@ pub(crate) fn cholesky_solve_columns<S: Simd, const N: usize>(l: &[Pack<S>], n: 
             }
         }
         let d = l[i * n + i];
-        b[i] = s.map(|x| x / d);
+        for (x, y) in b[i].iter_mut().zip(s) {
+            *x = y / d;
+        }
     }
 }
 

@@ -148,7 +148,9 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const P: usize, const FMA: 
             }
         }
         for (b, t) in self.rhs.iter_mut().zip(&self.tau[m..]) {
-            *b = t.map(|x| -x);
+            for (x, &y) in b.iter_mut().zip(t) {
+                *x = -y;
+            }
         }
         cholesky_solve_columns(values.rope_factor(), r, &mut self.rhs);
         for ((a, &v), d) in xdot[r..].iter_mut().zip(&self.qdd_rope).zip(&self.rhs) {
