@@ -93,6 +93,8 @@ pub(crate) fn cholesky_solve_columns<S: Simd, const N: usize>(l: &[Pack<S>], n: 
             }
         }
         let d = l[i * n + i];
+        // A loop, not `s.map(..)`: that closure was compiled outlined, each division a call
+        // outside the target-feature region ("Closures in the dual kernels", docs/performance.md).
         for (x, y) in b[i].iter_mut().zip(s) {
             *x = y / d;
         }

@@ -147,6 +147,7 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const P: usize, const FMA: 
                 t[first..first + P].copy_from_slice(&p.eps);
             }
         }
+        // Loops, not `t.map(|x| -x)`, which was compiled outlined (as the solves' divisions).
         for (b, t) in self.rhs.iter_mut().zip(&self.tau[m..]) {
             for (x, &y) in b.iter_mut().zip(t) {
                 *x = -y;
