@@ -13,7 +13,7 @@
 //! of the dispatched f64 path.
 
 use crate::kinematics::MAGNUS_C;
-use crate::lanes::pack::{half_link, Frame, MAX_LANES, PackNumber, ad, joint_rotation, ad_col, add6, coadj, const_pose, dexp_dot_apply, exp_and_dexp, mul_mtv, scale6, splat3, sub6, unit6, Pack, Pose, Tw};
+use crate::lanes::pack::{half_link, Frame, MAX_LANES, PackNumber, ad, joint_rotation, ad_col, add6, coadj, const_pose, dexp_dot_apply, exp_and_dexp, mul_mtv, scale6, splat3, splat6, sub6, unit6, Pack, Pose, Tw};
 use crate::model::WhipModel;
 use pulp::Simd;
 
@@ -463,7 +463,7 @@ pub fn assemble_lanes<S: Simd, const FMA: bool>(model: &WhipModel, ropes: &LaneR
         let half = half_link(z, joint.link.length);
         advance_fixed(&mut frame, &mut ws.jac, n, i + 1, &half);
         let link = &joint.link;
-        visit_mass_site(ws, n, waiting, &frame, gravity, &link.inertia.map(|x| Pack::splat(simd, x)), &link.sqrt_inertia.map(|x| Pack::splat(simd, x)));
+        visit_mass_site(ws, n, waiting, &frame, gravity, &splat6(simd, &link.inertia), &splat6(simd, &link.sqrt_inertia));
         waiting += 1;
         advance_fixed(&mut frame, &mut ws.jac, n, i + 1, &half);
     }
