@@ -189,8 +189,11 @@ mod tests {
         duals: &'a [[Vec<Dual<N>>; 3]],
     }
 
+    /// Per lane: its `τ` on f64 packs and on dual packs.
+    type LaneTaus = Vec<(Vec<f64>, Vec<Dual<N>>)>;
+
     impl LaneJob for Rnea<'_> {
-        type Output = Vec<(Vec<f64>, Vec<Dual<N>>)>;
+        type Output = LaneTaus;
         fn run<S: Simd, const FMA: bool>(self, simd: S) -> Self::Output {
             let Rnea { structure, models, states, duals } = self;
             let n = structure.ndof();
@@ -209,7 +212,7 @@ mod tests {
     /// `rnea_lanes` on f64 and on dual packs against the generic `rnea` of every lane on its own
     /// rope, bit for bit, at configurations whose rope steps take either branch of the
     /// exponential's coefficients.
-    fn check(lanes: usize, run: &dyn Fn(Rnea<'_>) -> Vec<(Vec<f64>, Vec<Dual<N>>)>) {
+    fn check(lanes: usize, run: &dyn Fn(Rnea<'_>) -> LaneTaus) {
         let model = WhipModel::whip20();
         let rows = [[1.0, 1100.0, 1e6, 1e3], [0.8, 1400.0, 2e6, 5e2], [1.3, 900.0, 6e5, 2e3], [1.1, 1100.0, 1e6, 0.0]];
         let ropes: Vec<f64> = (0..lanes).flat_map(|l| rows[l % rows.len()]).collect();
