@@ -151,8 +151,11 @@ pub fn check_threads(py: Python<'_>, threads: Option<usize>) -> PyResult<Option<
     }
 }
 
+/// A float64 NumPy array of any shape, as the bindings return them.
+pub type Arr<'py> = Bound<'py, PyArrayDyn<f64>>;
+
 /// Moves `data` into a NumPy array of `shape` (no copy). A size mismatch is a bug in gvs-core.
-pub fn to_numpy<'py>(py: Python<'py>, what: &str, data: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+pub fn to_numpy<'py>(py: Python<'py>, what: &str, data: Vec<f64>, shape: &[usize]) -> PyResult<Arr<'py>> {
     let n = data.len();
     let arr = ArrayD::from_shape_vec(IxDyn(shape), data).map_err(|_| {
         GvsError::new_err(format!(

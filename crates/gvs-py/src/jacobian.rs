@@ -3,16 +3,13 @@
 
 use gvs_core::batch;
 use gvs_core::ropes::{SampleModels, N_ROPE_PARAMS};
-use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 
-use crate::convert::{check_threads, to_numpy, ArrayArg, Dim};
+use crate::convert::{check_threads, to_numpy, Arr, ArrayArg, Dim};
 use crate::error::{run_attached, run_detached};
 use crate::kinematics::{configurations, per_configuration};
 use crate::model::PyWhipModel;
 use crate::simulate::{knots, options, ropes_arg};
-
-type Arr<'py> = Bound<'py, PyArrayDyn<f64>>;
 
 /// `(tip (B, 3), jac (jac_shape), status)` from a core result.
 fn tip_jacobian_tuple<'py>(py: Python<'py>, r: batch::TipJacobian, jac_shape: &[usize]) -> PyResult<(Arr<'py>, Arr<'py>, Vec<String>)> {

@@ -2,10 +2,9 @@
 
 use gvs_core::batch;
 use gvs_core::WhipModel;
-use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 
-use crate::convert::{check_threads, to_numpy, ArrayArg, Dim};
+use crate::convert::{check_threads, to_numpy, Arr, ArrayArg, Dim};
 use crate::error::run_detached;
 use crate::model::PyWhipModel;
 
@@ -30,7 +29,7 @@ pub fn per_configuration<'py>(
     what: &str,
     tail: &[usize],
     f: PerConfiguration,
-) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+) -> PyResult<Arr<'py>> {
     let (q, b) = configurations(py, q, "q", model.ndof())?;
     let threads = check_threads(py, threads)?;
     let out = run_detached(py, move || f(model, &q, threads))?;
@@ -54,7 +53,7 @@ pub fn arm_points<'py>(
     model: &Bound<'py, PyWhipModel>,
     q: &Bound<'py, PyAny>,
     threads: Option<usize>,
-) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+) -> PyResult<Arr<'py>> {
     let model = &model.get().inner;
     per_configuration(py, model, q, threads, "arm_points", &[model.n_joints() + 1, 3], batch::arm_points)
 }
@@ -75,7 +74,7 @@ pub fn tip_pose<'py>(
     model: &Bound<'py, PyWhipModel>,
     q: &Bound<'py, PyAny>,
     threads: Option<usize>,
-) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+) -> PyResult<Arr<'py>> {
     let model = &model.get().inner;
     per_configuration(py, model, q, threads, "tip_pose", &[4, 4], batch::tip_pose)
 }
@@ -96,7 +95,7 @@ pub fn mass_matrix<'py>(
     model: &Bound<'py, PyWhipModel>,
     q: &Bound<'py, PyAny>,
     threads: Option<usize>,
-) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+) -> PyResult<Arr<'py>> {
     let model = &model.get().inner;
     let n = model.ndof();
     per_configuration(py, model, q, threads, "mass_matrix", &[n, n], batch::mass_matrix)
@@ -120,7 +119,7 @@ pub fn energy<'py>(
     q: &Bound<'py, PyAny>,
     qd: &Bound<'py, PyAny>,
     threads: Option<usize>,
-) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+) -> PyResult<Arr<'py>> {
     let model = &model.get().inner;
     let n = model.ndof();
     let (q, b) = configurations(py, q, "q", n)?;
@@ -133,8 +132,16 @@ pub fn energy<'py>(
     to_numpy(py, "energy", out, &[b])
 }
 
+/// A batch of states: q, q̇, q̈, each (B, ndof) row-major, and B.
+struct States {
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    qdd: Vec<f64>,
+    b: usize,
+}
+
 /// Extracts a state (q, q̇, q̈), each (B, ndof), checked against `q`'s batch.
-fn state<'py>(py: Python<'py>, q: &Bound<'py, PyAny>, qd: &Bound<'py, PyAny>, qdd: &Bound<'py, PyAny>, n: usize) -> PyResult<(Vec<f64>, Vec<f64>, Vec<f64>, usize)> {
+fn state<'py>(py: Python<'py>, q: &Bound<'py, PyAny>, qd: &Bound<'py, PyAny>, qdd: &Bound<'py, PyAny>, n: usize) -> PyResult<States> {
     let (q, b) = configurations(py, q, "q", n)?;
     let mut rates = Vec::with_capacity(2);
     for (obj, name) in [(qd, "qd"), (qdd, "qdd")] {
@@ -145,7 +152,7 @@ fn state<'py>(py: Python<'py>, q: &Bound<'py, PyAny>, qd: &Bound<'py, PyAny>, qd
     }
     let qdd = rates.pop().unwrap_or_default();
     let qd = rates.pop().unwrap_or_default();
-    Ok((q, qd, qdd, b))
+    Ok(States { q, qd, qdd, b })
 }
 
 /// Inverse dynamics τ = M(q) q̈ − F(q, q̇) + K q + D q̇ by the recursive Newton–Euler algorithm.
@@ -166,10 +173,10 @@ pub fn inverse_dynamics<'py>(
     qd: &Bound<'py, PyAny>,
     qdd: &Bound<'py, PyAny>,
     threads: Option<usize>,
-) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+) -> PyResult<Arr<'py>> {
     let model = &model.get().inner;
     let n = model.ndof();
-    let (q, qd, qdd, b) = state(py, q, qd, qdd, n)?;
+    let States { q, qd, qdd, b } = state(py, q, qd, qdd, n)?;
     let threads = check_threads(py, threads)?;
     let out = run_detached(py, move || batch::inverse_dynamics(model, &q, &qd, &qdd, threads))?;
     to_numpy(py, "inverse_dynamics", out, &[b, n])
@@ -193,10 +200,10 @@ pub fn inverse_dynamics_jacobian<'py>(
     qd: &Bound<'py, PyAny>,
     qdd: &Bound<'py, PyAny>,
     threads: Option<usize>,
-) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<f64>>)> {
+) -> PyResult<(Arr<'py>, Arr<'py>)> {
     let model = &model.get().inner;
     let n = model.ndof();
-    let (q, qd, qdd, b) = state(py, q, qd, qdd, n)?;
+    let States { q, qd, qdd, b } = state(py, q, qd, qdd, n)?;
     let threads = check_threads(py, threads)?;
     let (tau, jac) = run_detached(py, move || batch::inverse_dynamics_jacobian(model, &q, &qd, &qdd, threads))?;
     Ok((to_numpy(py, "inverse_dynamics", tau, &[b, n])?, to_numpy(py, "inverse_dynamics_jacobian", jac, &[b, n, 3 * n])?))
