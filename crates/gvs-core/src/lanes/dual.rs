@@ -173,6 +173,10 @@ impl<S: Simd, const N: usize> PackNumber<S> for DualPack<S, N> {
     fn from_scalars(simd: S, x: &[Dual<N>]) -> Self {
         Self::from_duals(simd, x)
     }
+    #[inline(always)]
+    fn from_values(v: Pack<S>) -> Self {
+        Self::constant(v)
+    }
 }
 
 impl<S: Simd, const N: usize> Lane for DualPack<S, N> {

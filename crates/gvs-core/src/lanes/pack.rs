@@ -217,6 +217,8 @@ pub trait PackNumber<S: Simd>: Lane {
     fn lane(&self, l: usize) -> Self::Scalar;
     /// Lane `l` holds `x[l]` (`x.len()` = [`Pack::LANES`]).
     fn from_scalars(simd: S, x: &[Self::Scalar]) -> Self;
+    /// The values `v`, with zero tangents if the number has any (`T::cst` of each lane's value).
+    fn from_values(v: Pack<S>) -> Self;
 }
 
 impl<S: Simd> PackNumber<S> for Pack<S> {
@@ -236,6 +238,10 @@ impl<S: Simd> PackNumber<S> for Pack<S> {
     #[inline(always)]
     fn from_scalars(simd: S, x: &[f64]) -> Self {
         Pack::from_lanes(simd, x)
+    }
+    #[inline(always)]
+    fn from_values(v: Pack<S>) -> Self {
+        v
     }
 }
 
@@ -396,6 +402,37 @@ fn hat3<P: Lane>(w: &V3<P>) -> M3<P> {
 pub fn ad<P: Lane>(x: &Tw<P>, y: &Tw<P>) -> Tw<P> {
     let (wx, vx, wy, vy) = (ang(x), lin(x), ang(y), lin(y));
     tw(&cross(&wx, &wy), &add3(&cross(&wx, &vy), &cross(&vx, &wy)))
+}
+
+/// [`ad`] of values `x` (f64 packs) and lane numbers `y`: `ad` of `x` lifted to constants
+/// ([`PackNumber::from_values`]) in fewer operations, each product `x_i y_j` as
+/// `y_j.times(x_i)`. For finite values the bits are `ad`'s but for the sign of a zero tangent:
+/// a dual product's tangent `0 · y_j + x_i ε_j` drops the `0 · y_j` (±0, or NaN where `y_j`
+/// is not finite).
+#[inline(always)]
+pub fn ad_of_values<S: Simd, P: PackNumber<S>>(x: &Tw<Pack<S>>, y: &Tw<P>) -> Tw<P> {
+    let (wx, vx, wy, vy) = (ang(x), lin(x), ang(y), lin(y));
+    tw(&cross_of_values(&wx, &wy), &add3(&cross_of_values(&wx, &vy), &cross_of_values(&vx, &wy)))
+}
+
+/// [`ad`] of lane numbers `x` and values `y` (f64 packs), as [`ad_of_values`]: each product
+/// `x_i y_j` as `x_i.times(y_j)`.
+#[inline(always)]
+pub fn ad_by_values<S: Simd, P: PackNumber<S>>(x: &Tw<P>, y: &Tw<Pack<S>>) -> Tw<P> {
+    let (wx, vx, wy, vy) = (ang(x), lin(x), ang(y), lin(y));
+    tw(&cross_by_values(&wx, &wy), &add3(&cross_by_values(&wx, &vy), &cross_by_values(&vx, &wy)))
+}
+
+/// [`cross`] of values `a` and lane numbers `b` ([`ad_of_values`]).
+#[inline(always)]
+fn cross_of_values<S: Simd, P: PackNumber<S>>(a: &V3<Pack<S>>, b: &V3<P>) -> V3<P> {
+    [b[2].times(a[1]) - b[1].times(a[2]), b[0].times(a[2]) - b[2].times(a[0]), b[1].times(a[0]) - b[0].times(a[1])]
+}
+
+/// [`cross`] of lane numbers `a` and values `b` ([`ad_by_values`]).
+#[inline(always)]
+fn cross_by_values<S: Simd, P: PackNumber<S>>(a: &V3<P>, b: &V3<Pack<S>>) -> V3<P> {
+    [a[1].times(b[2]) - a[2].times(b[1]), a[2].times(b[0]) - a[0].times(b[2]), a[0].times(b[1]) - a[1].times(b[0])]
 }
 
 /// [`crate::lie::coadj`]: `ad(x)ᵀ h`.

@@ -13,7 +13,7 @@
 use pulp::Simd;
 
 use crate::lanes::dynamics::{zanna_strains, LaneRopes};
-use crate::lanes::pack::{ad, add6, ang, Lane, coadj, const_pose, half_link, Frame, dexp_dot_apply, dot3, exp_and_dexp, joint_rotation, like3, mul_mtv, scale6, splat6, times6, Dexp, Pack, PackNumber, Pose, Tw};
+use crate::lanes::pack::{ad, ad_by_values, ad_of_values, add6, ang, Lane, coadj, const_pose, half_link, Frame, dexp_dot_apply, dot3, exp_and_dexp, joint_rotation, like3, mul_mtv, scale6, splat6, times6, Dexp, Pack, PackNumber, Pose, Tw};
 use crate::model::WhipModel;
 
 /// What the forward pass of a rope step keeps: the step's pose and `T(Ω)`, its Zanna strains,
@@ -43,6 +43,12 @@ impl<P: Lane> RneaLanes<P> {
     }
 }
 
+/// Values as lane numbers ([`PackNumber::from_values`]).
+#[inline(always)]
+fn lift6<S: Simd, P: PackNumber<S>>(x: &Tw<Pack<S>>) -> Tw<P> {
+    [P::from_values(x[0]), P::from_values(x[1]), P::from_values(x[2]), P::from_values(x[3]), P::from_values(x[4]), P::from_values(x[5])]
+}
+
 /// A joint's axis as constant lane numbers (`T::cst`). Functions, not closures, here and below:
 /// closures inside the kernels are outlined and lose the instruction set (docs/performance.md).
 #[inline(always)]
@@ -67,14 +73,23 @@ fn site_wrench<S: Simd, P: PackNumber<S>>(frame: &Frame<P>, gravity: &[P; 3], in
     add6(&acc, &coadj(&frame.eta, &m_eta))
 }
 
-/// Writes `τ = M(q) q̈ − F(q, q̇) + K q + D q̇` (n) of every lane for `q`, `qd`, `qdd` (n each),
-/// lane l on its rope of `ropes` and everything else from `model`: [`crate::rnea::rnea`] of
-/// each lane on its scalar (no rope scales).
+/// Writes `τ = M(q) q̈ − F(q, q̇) + K q + D q̇` (n) of every lane for `q`, `qd` (n each) and
+/// `q̈` = (`qdd_joints` (m), `qdd_rope` (r)), lane l on its rope of `ropes` and everything else
+/// from `model`: [`crate::rnea::rnea`] of each lane on its scalar (no rope scales), with the
+/// rope's accelerations values, constants of the lane's scalar. On dual packs that is what the
+/// tangent rollouts ask: there `q̈_r` is the forward dynamics' f64 solution, and its tangents are
+/// solved for from this `dID`, not fed into it (lanes/tangent.rs). The products of those values
+/// are scalings ([`PackNumber::times`], [`ad_of_values`]), which give the generic bits but for
+/// the sign of a zero tangent, as the tangent rollouts allow (lanes/tangent.rs).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &LaneRopes<S>, ws: &mut RneaLanes<P>, q: &[P], qd: &[P], qdd: &[P], tau: &mut [P]) {
+pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &LaneRopes<S>, ws: &mut RneaLanes<P>, q: &[P], qd: &[P], qdd_joints: &[P], qdd_rope: &[Pack<S>], tau: &mut [P]) {
     let (n, m) = (model.ndof(), model.n_joints());
-    assert!(q.len() == n && qd.len() == n && qdd.len() == n && tau.len() == n, "rnea_lanes: expected q, qd, qdd and tau of {n} numbers");
+    assert!(
+        q.len() == n && qd.len() == n && qdd_joints.len() == m && qdd_rope.len() == n - m && tau.len() == n,
+        "rnea_lanes: expected q, qd and tau of {n} numbers, qdd_joints of {m}, qdd_rope of {}",
+        n - m
+    );
     let zero = q[0].like(0.0);
     let c = |v: f64| zero.like(v);
     let gravity = [c(model.gravity[0]), c(model.gravity[1]), c(model.gravity[2])];
@@ -85,7 +100,7 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
         let axis = joint_axis(zero, &joint.axis);
         let s = [axis[0], axis[1], axis[2], zero, zero, zero];
         let gs = Pose { r: joint_rotation::<S, P>(&joint.axis, q[i]), p: [zero; 3] };
-        frame.advance(&gs, &scale6(&s, qd[i]), &scale6(&s, qdd[i]));
+        frame.advance(&gs, &scale6(&s, qd[i]), &scale6(&s, qdd_joints[i]));
         let half = half_link(zero, joint.link.length);
         frame.advance_fixed(&half);
         let inertia = splat6(zero.simd(), &joint.link.inertia);
@@ -94,7 +109,7 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
     }
     let attachment = const_pose(zero, &model.rope_attachment);
     frame.advance_fixed(&attachment);
-    let (qr, qdr, qddr) = (&q[m..], &qd[m..], &qdd[m..]);
+    let (qr, qdr) = (&q[m..], &qd[m..]);
     let x = &model.rope.xi_star;
     let reference: Tw<P> = [c(x[0]), c(x[1]), c(x[2]), c(x[3]), c(x[4]), c(x[5])];
     for lanes in &ropes.steps {
@@ -105,10 +120,12 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
         let [xid1, xid2] = zanna_strains(model, lanes, qdr);
         let omega = add6(&times6(&add6(&xi1, &xi2), half_h), &times6(&ad(&xi1, &xi2), ch2));
         let omega_dot = add6(&times6(&add6(&xid1, &xid2), half_h), &times6(&add6(&ad(&xid1, &xi2), &ad(&xi1, &xid2)), ch2));
-        let [xidd1, xidd2] = zanna_strains(model, lanes, qddr);
+        // The strain accelerations are values: f64 packs, scaling the lane numbers they meet.
+        let [xidd1, xidd2] = zanna_strains(model, lanes, qdd_rope);
+        let xidd_sum = lift6::<S, P>(&scale6(&add6(&xidd1, &xidd2), half_h));
         let z_acc = add6(
             &times6(&ad(&xid1, &xid2), lanes.two_ch2),
-            &add6(&times6(&add6(&xidd1, &xidd2), half_h), &times6(&add6(&ad(&xidd1, &xi2), &ad(&xi1, &xidd2)), ch2)),
+            &add6(&xidd_sum, &times6(&add6(&ad_of_values(&xidd1, &xi2), &ad_by_values(&xi1, &xidd2)), ch2)),
         );
         let (gs, dexp, coeffs) = exp_and_dexp(&omega);
         let s_qd = dexp.apply(&omega_dot);
@@ -196,15 +213,17 @@ mod tests {
         type Output = LaneTaus;
         fn run<S: Simd, const FMA: bool>(self, simd: S) -> Self::Output {
             let Rnea { structure, models, states, duals } = self;
-            let n = structure.ndof();
+            let (n, m) = (structure.ndof(), structure.n_joints());
             let ropes = LaneRopes::of(simd, structure, models).unwrap();
             let lanes = Pack::<S>::LANES;
             let f64s = |k: usize| (0..n).map(|i| Pack::from_lanes(simd, &(0..lanes).map(|l| states[l][k][i]).collect::<Vec<_>>())).collect::<Vec<_>>();
             let mut tau = vec![Pack::zero(simd); n];
-            rnea_lanes(structure, &ropes, &mut RneaLanes::new(), &f64s(0), &f64s(1), &f64s(2), &mut tau);
+            let qdd = f64s(2);
+            rnea_lanes(structure, &ropes, &mut RneaLanes::new(), &f64s(0), &f64s(1), &qdd[..m], &qdd[m..], &mut tau);
             let dual_packs = |k: usize| (0..n).map(|i| DualPack::from_duals(simd, &(0..lanes).map(|l| duals[l][k][i]).collect::<Vec<_>>())).collect::<Vec<_>>();
             let mut tau_d = vec![DualPack::<S, N>::constant(Pack::zero(simd)); n];
-            rnea_lanes(structure, &ropes, &mut RneaLanes::new(), &dual_packs(0), &dual_packs(1), &dual_packs(2), &mut tau_d);
+            // The rope's accelerations as values: `duals` seeds no tangents there.
+            rnea_lanes(structure, &ropes, &mut RneaLanes::new(), &dual_packs(0), &dual_packs(1), &dual_packs(2)[..m], &qdd[m..], &mut tau_d);
             (0..lanes).map(|l| (tau.iter().map(|t| t.lanes()[l]).collect(), tau_d.iter().map(|t| t.lane(l)).collect())).collect()
         }
     }
@@ -222,7 +241,13 @@ mod tests {
         let n = model.ndof();
         for scale in [0.05, 1.0, 4.0] {
             let states: Vec<[Vec<f64>; 3]> = (0..lanes as u64).map(|l| [uniform(n, 1 + 31 * l, scale), uniform(n, 2 + 31 * l, 2.0 * scale), uniform(n, 3 + 31 * l, 5.0)]).collect();
-            let duals: Vec<[Vec<Dual<N>>; 3]> = states.iter().enumerate().map(|(l, s)| std::array::from_fn(|k| seeded(&s[k], (10 * (k + 1) + l) as u64))).collect();
+            let mut duals: Vec<[Vec<Dual<N>>; 3]> = states.iter().enumerate().map(|(l, s)| std::array::from_fn(|k| seeded(&s[k], (10 * (k + 1) + l) as u64))).collect();
+            // `rnea_lanes` takes the rope's accelerations as values.
+            for d in &mut duals {
+                for x in &mut d[2][model.n_joints()..] {
+                    *x = Dual::constant(x.re);
+                }
+            }
             let got = run(Rnea { structure: models.structure(), models: &refs, states: &states, duals: &duals });
             for (l, (tau, tau_d)) in got.iter().enumerate() {
                 let mut want = vec![0.0; n];

@@ -5,7 +5,8 @@
 //! `N` packs of tangents), integrated by the same RK4 loop as the plain batch path
 //! ([`rk4_lanes`]). Each right-hand side is [`crate::tangent::TangentWorkspace`]'s on every
 //! lane: the f64 forward dynamics of the values ([`LaneValues`], the plain batch path's), one
-//! inverse-dynamics pass on dual packs ([`rnea_lanes`]) for `dID`, and the solves
+//! inverse-dynamics pass on dual packs ([`rnea_lanes`], with `q̈_r` as values: its tangents in
+//! are zero, as in the generic code, where they are constants) for `dID`, and the solves
 //! `M_rr dq̈_r = −dID_r`, `dτ = dID_j + M_jr dq̈_r` with the f64 factor. The joint paths and
 //! the final tip pose run the generic code lane by lane, on `Dual<N>`.
 //!
@@ -17,7 +18,8 @@
 //! and q̈ are all zero on every lane, writing +0 for its `dID`. θ is seeded segment by
 //! segment ([`crate::tangent::PathParams::seeded_param`]) and a segment's set points move
 //! nothing before the segment starts, so with 4 segments the pass of segments 2 and 3 is
-//! skipped over the first half of the rollout. The generic code computes those zeros, with
+//! skipped over the first half of the rollout. Products with `q̈_r`'s values are scalings,
+//! without the generic dual product's `0 · y` tangent terms. The generic code computes those zeros, with
 //! signs that depend on the values; the bits of every nonzero result are the same all the
 //! same, because a tangent is only ever added to, subtracted from or multiplied by other
 //! numbers (divisions and functions take the values): a zero term leaves a nonzero sum as it
@@ -55,10 +57,8 @@ struct TangentLanes<'a, S: Simd, J, const N: usize, const P: usize, const FMA: b
     q: Vec<DualPack<S, N>>,
     qd: Vec<DualPack<S, N>>,
     qdd_joints: Vec<DualPack<S, N>>,
-    /// `q̈` with the tangents of `q̈_j` and the value of `q̈_r` (n).
-    qdd: Vec<DualPack<S, N>>,
-    /// The inverse dynamics on `P` tangents at a time: its buffers, its inputs `q`, `q̇`, `q̈`
-    /// and its output `ID` (n each).
+    /// The inverse dynamics on `P` tangents at a time: its buffers, its inputs `q`, `q̇` (n) and
+    /// `q̈_j` (m) (`q̈_r` goes in as the values of `qdd_rope`), and its output `ID` (n).
     rnea: RneaLanes<DualPack<S, P>>,
     pass_in: [Vec<DualPack<S, P>>; 3],
     pass_tau: Vec<DualPack<S, P>>,
@@ -83,9 +83,8 @@ impl<'a, S: Simd, J, const N: usize, const P: usize, const FMA: bool> TangentLan
             q: vec![d; n],
             qd: vec![d; n],
             qdd_joints: vec![d; m],
-            qdd: vec![d; n],
             rnea: RneaLanes::new(),
-            pass_in: std::array::from_fn(|_| vec![DualPack::constant(z); n]),
+            pass_in: [vec![DualPack::constant(z); n], vec![DualPack::constant(z); n], vec![DualPack::constant(z); m]],
             pass_tau: vec![DualPack::constant(z); n],
             tau: vec![[z; N]; n],
             qdd_rope: vec![z; r],
@@ -117,10 +116,6 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const P: usize, const FMA: 
             *v = d.re;
         }
         let failed = values.prescribed::<FMA>(model, &mut self.qdd_rope, &mut self.torque);
-        self.qdd[..m].copy_from_slice(&self.qdd_joints);
-        for (a, &v) in self.qdd[m..].iter_mut().zip(&self.qdd_rope) {
-            *a = DualPack::constant(v);
-        }
         // Every tangent of a dual is computed apart from the others, so passes over a few
         // tangents at a time give the bits of one pass over all of them, with a fraction of the
         // live registers (and of the code, inlined, to compile). Tangents no path seeds are
@@ -129,20 +124,20 @@ impl<S: Simd, J: JointPath<Dual<N>>, const N: usize, const P: usize, const FMA: 
         // not started): its `dID` would be zeros too, whose signs no nonzero result depends on
         // (module docs).
         for first in (0..self.seeded.min(N)).step_by(P) {
-            if zero_tangents::<S, N, P>(&self.q, first) && zero_tangents::<S, N, P>(&self.qd, first) && zero_tangents::<S, N, P>(&self.qdd, first) {
+            if zero_tangents::<S, N, P>(&self.q, first) && zero_tangents::<S, N, P>(&self.qd, first) && zero_tangents::<S, N, P>(&self.qdd_joints, first) {
                 let zero = x[0].re.like(0.0);
                 for t in self.tau.iter_mut() {
                     t[first..first + P].fill(zero);
                 }
                 continue;
             }
-            for (dst, src) in self.pass_in.iter_mut().zip([&self.q, &self.qd, &self.qdd]) {
+            for (dst, src) in self.pass_in.iter_mut().zip([&self.q, &self.qd, &self.qdd_joints]) {
                 for (a, b) in dst.iter_mut().zip(src) {
                     *a = DualPack { re: b.re, eps: std::array::from_fn(|e| b.eps[first + e]) };
                 }
             }
-            let [q, qd, qdd] = &self.pass_in;
-            rnea_lanes(model, values.ropes, &mut self.rnea, q, qd, qdd, &mut self.pass_tau);
+            let [q, qd, qdd_joints] = &self.pass_in;
+            rnea_lanes(model, values.ropes, &mut self.rnea, q, qd, qdd_joints, &self.qdd_rope, &mut self.pass_tau);
             for (t, p) in self.tau.iter_mut().zip(&self.pass_tau) {
                 t[first..first + P].copy_from_slice(&p.eps);
             }
