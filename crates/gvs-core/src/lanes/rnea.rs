@@ -75,12 +75,12 @@ fn site_wrench<S: Simd, P: PackNumber<S>>(frame: &Frame<P>, gravity: &[P; 3], in
 
 /// Writes `τ = M(q) q̈ − F(q, q̇) + K q + D q̇` (n) of every lane for `q`, `qd` (n each) and
 /// `q̈` = (`qdd_joints` (m), `qdd_rope` (r)), lane l on its rope of `ropes` and everything else
-/// from `model`: [`crate::rnea::rnea`] of each lane on its scalar (no rope scales), with the
-/// rope's accelerations values, constants of the lane's scalar. On dual packs that is what the
-/// tangent rollouts ask: there `q̈_r` is the forward dynamics' f64 solution, and its tangents are
-/// solved for from this `dID`, not fed into it (lanes/tangent.rs). The products of those values
-/// are scalings ([`PackNumber::times`], [`ad_of_values`]), which give the generic bits but for
-/// the sign of a zero tangent, as the tangent rollouts allow (lanes/tangent.rs).
+/// from `model`: [`crate::rnea::rnea`] of each lane on its scalar (no rope scales), the rope's
+/// accelerations being f64 values, constants of that scalar. That is what the tangent rollouts
+/// ask (lanes/tangent.rs): their `q̈_r` is the forward dynamics' f64 solution, whose tangents are
+/// solved for from this `dID`, not fed into it. On dual packs the products with those values
+/// are scalings ([`PackNumber::times`], [`ad_of_values`]): the generic bits but for the sign of
+/// a zero tangent.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &LaneRopes<S>, ws: &mut RneaLanes<P>, q: &[P], qd: &[P], qdd_joints: &[P], qdd_rope: &[Pack<S>], tau: &mut [P]) {

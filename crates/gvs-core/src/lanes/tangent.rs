@@ -19,12 +19,13 @@
 //! segment ([`crate::tangent::PathParams::seeded_param`]) and a segment's set points move
 //! nothing before the segment starts, so with 4 segments the pass of segments 2 and 3 is
 //! skipped over the first half of the rollout. Products with `q̈_r`'s values are scalings,
-//! without the generic dual product's `0 · y` tangent terms. The generic code computes those zeros, with
-//! signs that depend on the values; the bits of every nonzero result are the same all the
-//! same, because a tangent is only ever added to, subtracted from or multiplied by other
-//! numbers (divisions and functions take the values): a zero term leaves a nonzero sum as it
-//! is whatever its sign, and a product with a zero is zero. So every lane's tip and Jacobian
-//! are the generic bits, except that an entry that is exactly zero may differ in its sign.
+//! without the generic dual product's `0 · y` tangent terms. The generic code computes those
+//! zeros, with signs that depend on the values; the bits of every nonzero result are the same
+//! all the same, because a tangent is only ever added to, subtracted from or multiplied by
+//! other numbers (divisions and functions take the values): a zero term leaves a nonzero sum
+//! as it is whatever its sign, and a product with a zero is zero. So every lane's tip and
+//! Jacobian are the generic bits, except that an entry that is exactly zero may differ in its
+//! sign.
 
 use pulp::Simd;
 
