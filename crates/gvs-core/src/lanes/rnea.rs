@@ -122,10 +122,10 @@ pub(crate) fn rnea_lanes<S: Simd, P: PackNumber<S>>(model: &WhipModel, ropes: &L
         let omega_dot = add6(&times6(&add6(&xid1, &xid2), half_h), &times6(&add6(&ad(&xid1, &xi2), &ad(&xi1, &xid2)), ch2));
         // The strain accelerations are values: f64 packs, scaling the lane numbers they meet.
         let [xidd1, xidd2] = zanna_strains(model, lanes, qdd_rope);
-        let xidd_sum = lift6::<S, P>(&scale6(&add6(&xidd1, &xidd2), half_h));
+        let half_h_xidd = lift6::<S, P>(&scale6(&add6(&xidd1, &xidd2), half_h));
         let z_acc = add6(
             &times6(&ad(&xid1, &xid2), lanes.two_ch2),
-            &add6(&xidd_sum, &times6(&add6(&ad_of_values(&xidd1, &xi2), &ad_by_values(&xi1, &xidd2)), ch2)),
+            &add6(&half_h_xidd, &times6(&add6(&ad_of_values(&xidd1, &xi2), &ad_by_values(&xi1, &xidd2)), ch2)),
         );
         let (gs, dexp, coeffs) = exp_and_dexp(&omega);
         let s_qd = dexp.apply(&omega_dot);
